@@ -1,0 +1,100 @@
+"""FMI interface table of the ``SpaceRobotPlant`` FMU (DESIGN.md section 4).
+
+Pure data, no FMI import: the pythonfmu slave class registers its variables from
+this table and the build step (``build/build_fmus.py``) reads the same table to
+write units, ``UnitDefinitions`` and ``ModelStructure`` into modelDescription.xml.
+
+Each entry is a dict with keys
+``name``, ``causality`` ("input" | "output" | "parameter"), ``unit`` (a unit
+string known to the build step; "1" for dimensionless), ``description``,
+``start`` (inputs and parameters), ``variability`` ("continuous" for inputs and
+outputs, "fixed" or "tunable" for parameters), ``type`` ("Real" | "Integer" |
+"Boolean"), and for outputs ``depends_on``: the inputs the output depends on
+directly at the same communication point (empty: none; the plant has no direct
+feedthrough, its outputs are functions of its state only).
+"""
+
+MODEL_NAME = "SpaceRobotPlant"
+MODEL_DESCRIPTION = (
+    "Planar free-floating space robot (base + 2 links) with two flexible joints "
+    "(Spong model, Zhou eqs 1-2); fixed-step RK4 with inputs held over each step."
+)
+
+
+def _in(name, unit, description, start=0.0):
+    return dict(name=name, causality="input", unit=unit, description=description,
+                start=start, variability="continuous", type="Real")
+
+
+def _out(name, unit, description):
+    return dict(name=name, causality="output", unit=unit, description=description,
+                variability="continuous", type="Real", depends_on=())
+
+
+def _par(name, unit, description, start, variability="fixed"):
+    return dict(name=name, causality="parameter", unit=unit, description=description,
+                start=start, variability=variability, type="Real")
+
+
+INPUTS = [
+    _in("tau1", "N.m", "Motor torque of joint 1 (rotor side, eq 1)"),
+    _in("tau2", "N.m", "Motor torque of joint 2 (rotor side, eq 1)"),
+    _in("d1", "N.m", "Disturbance torque at joint 1, added to the joint torque on the links"),
+    _in("d2", "N.m", "Disturbance torque at joint 2, added to the joint torque on the links"),
+]
+
+OUTPUTS = [
+    _out("q1", "rad", "Joint 1 angle (link 1 relative to base)"),
+    _out("q2", "rad", "Joint 2 angle (link 2 relative to link 1)"),
+    _out("dq1", "rad/s", "Joint 1 angular velocity"),
+    _out("dq2", "rad/s", "Joint 2 angular velocity"),
+    _out("theta1", "rad", "Rotor 1 angle (motor side of joint 1)"),
+    _out("theta2", "rad", "Rotor 2 angle (motor side of joint 2)"),
+    _out("dtheta1", "rad/s", "Rotor 1 angular velocity"),
+    _out("dtheta2", "rad/s", "Rotor 2 angular velocity"),
+    _out("z1", "N.m", "Joint 1 elastic torque K1 (theta1 - q1) + B1 (dtheta1 - dq1)"),
+    _out("z2", "N.m", "Joint 2 elastic torque K2 (theta2 - q2) + B2 (dtheta2 - dq2)"),
+    _out("x0", "m", "Base centre-of-mass x position (inertial frame)"),
+    _out("y0", "m", "Base centre-of-mass y position (inertial frame)"),
+    _out("q0", "rad", "Base attitude angle"),
+    _out("dx0", "m/s", "Base centre-of-mass x velocity"),
+    _out("dy0", "m/s", "Base centre-of-mass y velocity"),
+    _out("dq0", "rad/s", "Base angular velocity"),
+    _out("xe", "m", "End-effector (tip of link 2) x position"),
+    _out("ye", "m", "End-effector (tip of link 2) y position"),
+    _out("px", "kg.m/s", "Total linear momentum of base + links + payload, x"),
+    _out("py", "kg.m/s", "Total linear momentum of base + links + payload, y"),
+    _out("Lz", "kg.m2/s", "Total angular momentum of base + links + payload about the origin"),
+    _out("energy", "J", "Kinetic (links, base, payload, rotors) + elastic energy"),
+]
+
+PARAMETERS = [
+    _par("m0", "kg", "Base mass", 100.0),
+    _par("J0", "kg.m2", "Base moment of inertia about its centre of mass", 20.0),
+    _par("m1", "kg", "Link 1 mass", 1.5),
+    _par("m2", "kg", "Link 2 mass", 1.5),
+    _par("J1", "kg.m2", "Link 1 moment of inertia about its centre of mass", 2.5),
+    _par("J2", "kg.m2", "Link 2 moment of inertia about its centre of mass", 2.5),
+    _par("b0", "m", "Distance from base centre of mass to joint 1 (along the base x axis)", 0.5),
+    _par("L1", "m", "Link 1 length (joint 1 to joint 2)", 4.5),
+    _par("L2", "m", "Link 2 length (joint 2 to tip)", 4.5),
+    _par("a1", "m", "Distance from joint 1 to the centre of mass of link 1", 2.0),
+    _par("a2", "m", "Distance from joint 2 to the centre of mass of link 2", 2.5),
+    _par("m_payload", "kg", "Point-mass payload at the tip of link 2", 0.0),
+    _par("K1", "N.m/rad", "Joint 1 stiffness", 200.0),
+    _par("K2", "N.m/rad", "Joint 2 stiffness", 200.0),
+    _par("B1", "N.m.s/rad", "Joint 1 damping (spring-damper in parallel with K1)", 0.0),
+    _par("B2", "N.m.s/rad", "Joint 2 damping (spring-damper in parallel with K2)", 0.0),
+    _par("Jm1", "kg.m2", "Rotor 1 inertia (Jtheta)", 0.5),
+    _par("Jm2", "kg.m2", "Rotor 2 inertia (Jtheta)", 0.5),
+    _par("q1_0", "rad", "Initial joint 1 angle", 0.2),
+    _par("q2_0", "rad", "Initial joint 2 angle", 1.4),
+    _par("theta1_0", "rad", "Initial rotor 1 angle", 0.2),
+    _par("theta2_0", "rad", "Initial rotor 2 angle", 1.4),
+    _par("q0_0", "rad", "Initial base attitude", 0.0),
+    _par("x0_0", "m", "Initial base centre-of-mass x position", 0.0),
+    _par("y0_0", "m", "Initial base centre-of-mass y position", 0.0),
+    _par("max_substep", "s", "Largest internal RK4 sub-step", 1e-3),
+]
+
+VARIABLES = INPUTS + OUTPUTS + PARAMETERS
