@@ -1,0 +1,509 @@
+/*
+ * fmi2_status_shim.c - FMI 2.0 co-simulation front end for pythonfmu 0.7.0 FMUs.
+ *
+ * Why: pythonfmu's binary turns every Python exception into fmi2Fatal (after
+ * which FMI allows no further use of the instance), and a do_step returning
+ * False into fmi2Discard. A Python slave therefore cannot answer a bad input
+ * or parameter with fmi2Error while staying usable. This shim makes that
+ * possible:
+ *
+ *   binaries/linux64/<MODEL_NAME>.so            this shim (what the host loads)
+ *   binaries/linux64/<MODEL_NAME>_pythonfmu.so  pythonfmu's libpythonfmu-export.so
+ *
+ * The shim exports the complete FMI 2.0 co-simulation API and forwards every
+ * call to the inner library next to itself (found with dladdr, opened once with
+ * RTLD_NOW | RTLD_LOCAL). The inner instance is created with its own logger
+ * callback (shim_logger, componentEnvironment = the shim's per-instance
+ * ShimComponent) and always with loggingOn = fmi2True, because pythonfmu only
+ * passes the messages of Fmi2Slave.log() on when logging is on.
+ *
+ * Rules:
+ *   - A message of status fmi2Error or fmi2Fatal logged by the inner during a
+ *     call marks that call as failed: an inner result of fmi2OK, fmi2Warning
+ *     or fmi2Discard becomes fmi2Error (fmi2Fatal stays fmi2Fatal). So a slave
+ *     fails a call with self.log(msg, Fmi2Status.error) and a normal return.
+ *   - Messages reach the host logger if the host asked for logging
+ *     (fmi2Instantiate / fmi2SetDebugLogging, including the category filter)
+ *     or if their status is fmi2Warning or worse, whatever the host asked.
+ *     fmi2SetDebugLogging only records the host's wish; inner logging stays on.
+ *   - The host's logger receives the message text as its format argument with
+ *     every '%' doubled, so a printf-style host logger prints it verbatim.
+ *     The variadic arguments the shim logger receives are not used: pythonfmu
+ *     passes finished text (from Python or C++ exceptions) as the "format"
+ *     and no arguments, so formatting it with vsnprintf would read
+ *     nonexistent arguments whenever the text contains a '%'.
+ *
+ * Threading: FMI 2.0 forbids calling one instance from several threads at the
+ * same time, and the inner logs synchronously, before its call returns. All
+ * mutable state is per instance (ShimComponent). The only globals are the
+ * inner library handle and its function pointers, written once under
+ * pthread_once and read-only afterwards.
+ *
+ * Build (done by build_fmus.py; the FMI headers are the ones shipped by fmpy):
+ *   cc -shared -fPIC -O2 -fvisibility=hidden -I<fmpy>/c-code \
+ *      -o <MODEL_NAME>.so fmi2_status_shim.c -ldl -pthread
+ */
+
+#define _GNU_SOURCE /* dladdr */
+#include <dlfcn.h>
+#include <pthread.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi2Functions.h"
+
+/* Suffix that turns this library's file name into the inner library's. */
+#define INNER_SUFFIX "_pythonfmu.so"
+#define SHIM_PATH_MAX 4096
+
+/* FMI functions forwarded to the inner library. Not in the list:
+ * fmi2GetTypesPlatform and fmi2GetVersion (answered from the FMI 2.0 headers)
+ * and fmi2SetDebugLogging (recorded by the shim, never forwarded). */
+#define SHIM_INNER_FUNCTIONS(X)                                                \
+    X(Instantiate) X(FreeInstance) X(SetupExperiment)                          \
+    X(EnterInitializationMode) X(ExitInitializationMode) X(Terminate) X(Reset) \
+    X(GetReal) X(GetInteger) X(GetBoolean) X(GetString)                        \
+    X(SetReal) X(SetInteger) X(SetBoolean) X(SetString)                        \
+    X(GetFMUstate) X(SetFMUstate) X(FreeFMUstate) X(SerializedFMUstateSize)    \
+    X(SerializeFMUstate) X(DeSerializeFMUstate) X(GetDirectionalDerivative)    \
+    X(SetRealInputDerivatives) X(GetRealOutputDerivatives) X(DoStep)           \
+    X(CancelStep) X(GetStatus) X(GetRealStatus) X(GetIntegerStatus)            \
+    X(GetBooleanStatus) X(GetStringStatus)
+
+static struct {
+    void *handle; /* NULL if loading failed; then `error` says why */
+    char error[SHIM_PATH_MAX + 1024];
+#define SHIM_DECLARE_POINTER(name) fmi2##name##TYPE *name;
+    SHIM_INNER_FUNCTIONS(SHIM_DECLARE_POINTER)
+#undef SHIM_DECLARE_POINTER
+} inner_lib;
+
+static pthread_once_t inner_lib_once = PTHREAD_ONCE_INIT;
+
+/* One FMU instance as seen by the host. */
+typedef struct {
+    fmi2Component inner;                   /* the pythonfmu instance */
+    fmi2CallbackFunctions inner_callbacks; /* given to the inner; pythonfmu keeps
+                                              the pointer, so it lives as long as
+                                              the instance */
+    fmi2CallbackLogger host_logger;        /* may be NULL: messages dropped */
+    fmi2ComponentEnvironment host_environment;
+    fmi2Boolean host_logging_on;
+    size_t n_categories;                   /* 0: host logs all categories */
+    char **categories;
+    int error_logged;                      /* fmi2Error/fmi2Fatal logged in
+                                              the current call */
+} ShimComponent;
+
+/* pthread_once routine: open the inner library and resolve its functions. */
+static void load_inner(void)
+{
+    Dl_info info;
+    if (!dladdr((void *)&load_inner, &info) || info.dli_fname == NULL) {
+        snprintf(inner_lib.error, sizeof inner_lib.error,
+                 "fmi2_status_shim: cannot determine the path of the shim library");
+        return;
+    }
+
+    /* "<dir>/<MODEL_NAME>.so" -> "<dir>/<MODEL_NAME>_pythonfmu.so" */
+    size_t stem = strlen(info.dli_fname);
+    if (stem > 3 && strcmp(info.dli_fname + stem - 3, ".so") == 0)
+        stem -= 3;
+    char path[SHIM_PATH_MAX];
+    if ((size_t)snprintf(path, sizeof path, "%.*s%s", (int)stem, info.dli_fname,
+                         INNER_SUFFIX) >= sizeof path) {
+        snprintf(inner_lib.error, sizeof inner_lib.error,
+                 "fmi2_status_shim: path of the inner library too long");
+        return;
+    }
+
+    void *handle = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    if (handle == NULL) {
+        snprintf(inner_lib.error, sizeof inner_lib.error,
+                 "fmi2_status_shim: cannot load %s: %s", path, dlerror());
+        return;
+    }
+
+#define SHIM_RESOLVE(name)                                                     \
+    inner_lib.name = (fmi2##name##TYPE *)dlsym(handle, "fmi2" #name);          \
+    if (inner_lib.name == NULL) {                                              \
+        snprintf(inner_lib.error, sizeof inner_lib.error,                      \
+                 "fmi2_status_shim: %s does not export fmi2" #name, path);     \
+        dlclose(handle);                                                       \
+        return;                                                                \
+    }
+    SHIM_INNER_FUNCTIONS(SHIM_RESOLVE)
+#undef SHIM_RESOLVE
+
+    inner_lib.handle = handle;
+}
+
+static int host_wants_category(const ShimComponent *s, fmi2String category)
+{
+    if (!s->host_logging_on)
+        return 0;
+    if (s->n_categories == 0)
+        return 1;
+    for (size_t i = 0; i < s->n_categories; ++i)
+        if (category != NULL && strcmp(s->categories[i], category) == 0)
+            return 1;
+    return 0;
+}
+
+/* Pass `text` to the host logger as a format string that prints verbatim. */
+static void log_to_host(fmi2CallbackLogger logger, fmi2ComponentEnvironment env,
+                        fmi2String instanceName, fmi2Status status,
+                        fmi2String category, const char *text)
+{
+    size_t n_percent = 0;
+    for (const char *p = text; *p; ++p)
+        n_percent += (*p == '%');
+    if (n_percent == 0) {
+        logger(env, instanceName, status, category, text);
+        return;
+    }
+
+    char *escaped = malloc(strlen(text) + n_percent + 1);
+    if (escaped == NULL) {
+        logger(env, instanceName, status, category,
+               "(message dropped: out of memory while escaping '%%')");
+        return;
+    }
+    char *q = escaped;
+    for (const char *p = text; *p; ++p) {
+        *q++ = *p;
+        if (*p == '%')
+            *q++ = '%';
+    }
+    *q = '\0';
+    logger(env, instanceName, status, category, escaped);
+    free(escaped);
+}
+
+/* The logger given to the inner instance (see the rules at the top). */
+static void shim_logger(fmi2ComponentEnvironment env, fmi2String instanceName,
+                        fmi2Status status, fmi2String category,
+                        fmi2String message, ...)
+{
+    ShimComponent *s = (ShimComponent *)env;
+    int severe = status == fmi2Warning || status == fmi2Discard ||
+                 status == fmi2Error || status == fmi2Fatal;
+
+    if (status == fmi2Error || status == fmi2Fatal)
+        s->error_logged = 1;
+    if (s->host_logger == NULL || message == NULL)
+        return;
+    if (severe || host_wants_category(s, category))
+        log_to_host(s->host_logger, s->host_environment, instanceName, status,
+                    category, message);
+}
+
+static void free_categories(ShimComponent *s)
+{
+    for (size_t i = 0; i < s->n_categories; ++i)
+        free(s->categories[i]);
+    free(s->categories);
+    s->categories = NULL;
+    s->n_categories = 0;
+}
+
+/* Start of a forwarded call: forget errors logged by earlier calls. */
+static ShimComponent *begin_call(fmi2Component c)
+{
+    ShimComponent *s = (ShimComponent *)c;
+    if (s != NULL)
+        s->error_logged = 0;
+    return s;
+}
+
+/* End of a forwarded call: an error logged during it makes it fail. */
+static fmi2Status end_call(const ShimComponent *s, fmi2Status status)
+{
+    if (s->error_logged &&
+        (status == fmi2OK || status == fmi2Warning || status == fmi2Discard))
+        return fmi2Error;
+    return status;
+}
+
+/* Forward FMI function `name` of instance `c`; a NULL instance gives fmi2Error. */
+#define FORWARD(name, c, ...)                                                  \
+    do {                                                                       \
+        ShimComponent *s_ = begin_call(c);                                     \
+        if (s_ == NULL)                                                        \
+            return fmi2Error;                                                  \
+        return end_call(s_, inner_lib.name(s_->inner, __VA_ARGS__));           \
+    } while (0)
+
+#define FORWARD0(name, c)                                                      \
+    do {                                                                       \
+        ShimComponent *s_ = begin_call(c);                                     \
+        if (s_ == NULL)                                                        \
+            return fmi2Error;                                                  \
+        return end_call(s_, inner_lib.name(s_->inner));                        \
+    } while (0)
+
+/* ---------------------------------------------------------------------------
+ * Common functions
+ * ------------------------------------------------------------------------- */
+
+const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+
+const char *fmi2GetVersion(void) { return fmi2Version; }
+
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn,
+                               size_t nCategories, const fmi2String categories[])
+{
+    ShimComponent *s = (ShimComponent *)c;
+    if (s == NULL)
+        return fmi2Error;
+
+    char **copy = NULL;
+    if (nCategories > 0) {
+        copy = calloc(nCategories, sizeof *copy);
+        if (copy == NULL)
+            return fmi2Error;
+        for (size_t i = 0; i < nCategories; ++i) {
+            copy[i] = strdup(categories[i] != NULL ? categories[i] : "");
+            if (copy[i] == NULL) {
+                for (size_t j = 0; j < i; ++j)
+                    free(copy[j]);
+                free(copy);
+                return fmi2Error;
+            }
+        }
+    }
+    free_categories(s);
+    s->categories = copy;
+    s->n_categories = nCategories;
+    s->host_logging_on = loggingOn;
+    return fmi2OK;
+}
+
+fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
+                              fmi2String fmuGUID, fmi2String fmuResourceLocation,
+                              const fmi2CallbackFunctions *functions,
+                              fmi2Boolean visible, fmi2Boolean loggingOn)
+{
+    pthread_once(&inner_lib_once, load_inner);
+    if (inner_lib.handle == NULL) {
+        if (functions != NULL && functions->logger != NULL)
+            log_to_host(functions->logger, functions->componentEnvironment,
+                        instanceName, fmi2Fatal, "logStatusFatal", inner_lib.error);
+        return NULL;
+    }
+
+    ShimComponent *s = calloc(1, sizeof *s);
+    if (s == NULL) {
+        if (functions != NULL && functions->logger != NULL)
+            functions->logger(functions->componentEnvironment, instanceName,
+                              fmi2Fatal, "logStatusFatal",
+                              "fmi2_status_shim: out of memory");
+        return NULL;
+    }
+    if (functions != NULL) {
+        s->host_logger = functions->logger;
+        s->host_environment = functions->componentEnvironment;
+        s->inner_callbacks.allocateMemory = functions->allocateMemory;
+        s->inner_callbacks.freeMemory = functions->freeMemory;
+    }
+    s->host_logging_on = loggingOn;
+    s->inner_callbacks.logger = shim_logger;
+    s->inner_callbacks.stepFinished = NULL; /* no asynchronous doStep */
+    s->inner_callbacks.componentEnvironment = s;
+
+    s->inner = inner_lib.Instantiate(instanceName, fmuType, fmuGUID,
+                                 fmuResourceLocation, &s->inner_callbacks,
+                                 visible, fmi2True);
+    if (s->inner == NULL) {
+        free(s);
+        return NULL;
+    }
+    return s;
+}
+
+void fmi2FreeInstance(fmi2Component c)
+{
+    ShimComponent *s = (ShimComponent *)c;
+    if (s == NULL)
+        return;
+    inner_lib.FreeInstance(s->inner);
+    free_categories(s);
+    free(s);
+}
+
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
+                               fmi2Real tolerance, fmi2Real startTime,
+                               fmi2Boolean stopTimeDefined, fmi2Real stopTime)
+{
+    FORWARD(SetupExperiment, c, toleranceDefined, tolerance, startTime,
+            stopTimeDefined, stopTime);
+}
+
+fmi2Status fmi2EnterInitializationMode(fmi2Component c)
+{
+    FORWARD0(EnterInitializationMode, c);
+}
+
+fmi2Status fmi2ExitInitializationMode(fmi2Component c)
+{
+    FORWARD0(ExitInitializationMode, c);
+}
+
+fmi2Status fmi2Terminate(fmi2Component c) { FORWARD0(Terminate, c); }
+
+fmi2Status fmi2Reset(fmi2Component c) { FORWARD0(Reset, c); }
+
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[],
+                       size_t nvr, fmi2Real value[])
+{
+    FORWARD(GetReal, c, vr, nvr, value);
+}
+
+fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[],
+                          size_t nvr, fmi2Integer value[])
+{
+    FORWARD(GetInteger, c, vr, nvr, value);
+}
+
+fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[],
+                          size_t nvr, fmi2Boolean value[])
+{
+    FORWARD(GetBoolean, c, vr, nvr, value);
+}
+
+fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[],
+                         size_t nvr, fmi2String value[])
+{
+    FORWARD(GetString, c, vr, nvr, value);
+}
+
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[],
+                       size_t nvr, const fmi2Real value[])
+{
+    FORWARD(SetReal, c, vr, nvr, value);
+}
+
+fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[],
+                          size_t nvr, const fmi2Integer value[])
+{
+    FORWARD(SetInteger, c, vr, nvr, value);
+}
+
+fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[],
+                          size_t nvr, const fmi2Boolean value[])
+{
+    FORWARD(SetBoolean, c, vr, nvr, value);
+}
+
+fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[],
+                         size_t nvr, const fmi2String value[])
+{
+    FORWARD(SetString, c, vr, nvr, value);
+}
+
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
+{
+    FORWARD(GetFMUstate, c, FMUstate);
+}
+
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
+{
+    FORWARD(SetFMUstate, c, FMUstate);
+}
+
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
+{
+    FORWARD(FreeFMUstate, c, FMUstate);
+}
+
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate,
+                                      size_t *size)
+{
+    FORWARD(SerializedFMUstateSize, c, FMUstate, size);
+}
+
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
+                                 fmi2Byte serializedState[], size_t size)
+{
+    FORWARD(SerializeFMUstate, c, FMUstate, serializedState, size);
+}
+
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c,
+                                   const fmi2Byte serializedState[],
+                                   size_t size, fmi2FMUstate *FMUstate)
+{
+    FORWARD(DeSerializeFMUstate, c, serializedState, size, FMUstate);
+}
+
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c,
+                                        const fmi2ValueReference vUnknown_ref[],
+                                        size_t nUnknown,
+                                        const fmi2ValueReference vKnown_ref[],
+                                        size_t nKnown,
+                                        const fmi2Real dvKnown[],
+                                        fmi2Real dvUnknown[])
+{
+    FORWARD(GetDirectionalDerivative, c, vUnknown_ref, nUnknown, vKnown_ref,
+            nKnown, dvKnown, dvUnknown);
+}
+
+/* ---------------------------------------------------------------------------
+ * Co-simulation functions
+ * ------------------------------------------------------------------------- */
+
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component c,
+                                       const fmi2ValueReference vr[], size_t nvr,
+                                       const fmi2Integer order[],
+                                       const fmi2Real value[])
+{
+    FORWARD(SetRealInputDerivatives, c, vr, nvr, order, value);
+}
+
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c,
+                                        const fmi2ValueReference vr[],
+                                        size_t nvr, const fmi2Integer order[],
+                                        fmi2Real value[])
+{
+    FORWARD(GetRealOutputDerivatives, c, vr, nvr, order, value);
+}
+
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
+                      fmi2Real communicationStepSize,
+                      fmi2Boolean noSetFMUStatePriorToCurrentPoint)
+{
+    FORWARD(DoStep, c, currentCommunicationPoint, communicationStepSize,
+            noSetFMUStatePriorToCurrentPoint);
+}
+
+fmi2Status fmi2CancelStep(fmi2Component c) { FORWARD0(CancelStep, c); }
+
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s,
+                         fmi2Status *value)
+{
+    FORWARD(GetStatus, c, s, value);
+}
+
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s,
+                             fmi2Real *value)
+{
+    FORWARD(GetRealStatus, c, s, value);
+}
+
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s,
+                                fmi2Integer *value)
+{
+    FORWARD(GetIntegerStatus, c, s, value);
+}
+
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s,
+                                fmi2Boolean *value)
+{
+    FORWARD(GetBooleanStatus, c, s, value);
+}
+
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s,
+                               fmi2String *value)
+{
+    FORWARD(GetStringStatus, c, s, value);
+}

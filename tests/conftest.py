@@ -1,0 +1,93 @@
+"""Shared pytest fixtures: the project's FMUs, built once per test session.
+
+``built_fmus`` gives ``{"plant": Path, "controller": Path}``; ``plant_fmu`` and
+``controller_fmu`` give one path each. A fixture skips, naming the missing
+file, while its package is incomplete, and errors with the build message if
+the package does not build; the tests of one FMU run without the other.
+
+The build module is imported as ``spacerobot_build.build_fmus`` (the package
+``spacerobot_build`` is the ``build/`` directory, see pyproject.toml); without
+``pip install -e .`` this conftest maps that name onto ``build/`` itself.
+"""
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+if str(REPO_ROOT) not in sys.path:
+    sys.path.insert(0, str(REPO_ROOT))
+
+try:
+    import spacerobot_build  # noqa: F401  (installed with pip install -e .)
+except ImportError:
+    _spec = importlib.util.spec_from_file_location(
+        "spacerobot_build", REPO_ROOT / "build" / "__init__.py",
+        submodule_search_locations=[str(REPO_ROOT / "build")])
+    sys.modules["spacerobot_build"] = importlib.util.module_from_spec(_spec)
+    _spec.loader.exec_module(sys.modules["spacerobot_build"])
+
+from spacerobot_build import build_fmus  # noqa: E402
+
+
+def _missing_source(package: str) -> str | None:
+    """Why ``package`` cannot be built yet, or None if its sources exist."""
+    if not (REPO_ROOT / package / "interface.py").is_file():
+        return f"{package}/interface.py does not exist yet"
+    script = build_fmus.slave_script(package)
+    if not script.is_file():
+        return f"{package}/{script.name} does not exist yet"
+    return None
+
+
+@pytest.fixture(scope="session")
+def _project_fmus(tmp_path_factory) -> dict[str, tuple[str, Path | str]]:
+    """Build each project FMU once: key -> ("built", path) | ("missing" | "failed", why).
+
+    The packages are built one by one with ``build_fmu`` (which is all that
+    ``build_all`` does), so that a broken package does not block the tests of
+    the other one.
+    """
+    out_dir = tmp_path_factory.mktemp("fmus")
+    results = {}
+    for key, package in build_fmus.PACKAGES.items():
+        reason = _missing_source(package)
+        if reason is not None:
+            results[key] = ("missing", reason)
+            continue
+        try:
+            results[key] = ("built", build_fmus.build_fmu(package, out_dir))
+        except build_fmus.BuildError as exc:
+            results[key] = ("failed", f"building {package} failed: {exc}")
+    return results
+
+
+def _project_fmu(results, key: str) -> Path:
+    """The FMU of ``key``; skip while its sources are missing, fail if it did not build."""
+    status, value = results[key]
+    if status == "missing":
+        pytest.skip(value)
+    if status == "failed":
+        pytest.fail(value, pytrace=False)
+    return value
+
+
+@pytest.fixture(scope="session")
+def built_fmus(_project_fmus) -> dict[str, Path]:
+    """Both FMUs, built into a temporary folder: {"plant": Path, "controller": Path}."""
+    return {key: _project_fmu(_project_fmus, key) for key in build_fmus.PACKAGES}
+
+
+@pytest.fixture(scope="session")
+def plant_fmu(_project_fmus) -> Path:
+    """The SpaceRobotPlant FMU."""
+    return _project_fmu(_project_fmus, "plant")
+
+
+@pytest.fixture(scope="session")
+def controller_fmu(_project_fmus) -> Path:
+    """The FlexJointController FMU."""
+    return _project_fmu(_project_fmus, "controller")

@@ -1,0 +1,548 @@
+"""Tests of build/build_fmus.py and the FMI status shim, on a tiny probe FMU.
+
+The probe package ``fmu_probe`` (written to a temporary folder) follows the
+project conventions: ``interface.py`` with the table, ``ProbeModel.py`` with
+the slave, which reports bad values with ``self.log(..., Fmi2Status.error)``.
+Its model: input u [m], parameter gain [1] (must be >= 0), outputs
+y = gain * integral of u dt [m.s] (no direct feedthrough) and v = gain * u [m].
+"""
+from __future__ import annotations
+
+import compileall
+import contextlib
+import math
+import subprocess
+import sys
+import threading
+import zipfile
+from pathlib import Path
+
+import fmpy
+import numpy as np
+import pytest
+from fmpy import extract, read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE,
+                       fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
+                       fmi2CallbackLoggerTYPE, fmi2Error, fmi2OK, free)
+from fmpy.validation import validate_fmu
+
+import pythonfmu
+from spacerobot_build import build_fmus
+from spacerobot_build.build_fmus import BuildError, build_fmu, parse_unit
+
+PROBE_INTERFACE = '''\
+"""Interface table of the ProbeModel test FMU."""
+MODEL_NAME = "ProbeModel"
+MODEL_DESCRIPTION = "Probe FMU of the build tests: y = gain * integral of u, v = gain * u"
+VARIABLES = [
+    dict(name="u", causality="input", unit="m", description="Probe input",
+         start=0.0, variability="continuous", type="Real"),
+    dict(name="gain", causality="parameter", unit="1", description="Gain, must be >= 0",
+         start=1.0, variability="fixed", type="Real"),
+    dict(name="y", causality="output", unit="m.s", description="gain times the integral of u",
+         variability="continuous", type="Real", depends_on=()),
+    dict(name="v", causality="output", unit="m", description="gain times u",
+         variability="continuous", type="Real", depends_on=("u",)),
+]
+'''
+
+PROBE_SLAVE = '''\
+"""Probe slave following the error convention of build/build_fmus.py."""
+import math
+
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+from pythonfmu.enums import Fmi2Status
+
+from fmu_probe.interface import VARIABLES
+
+
+class ProbeModel(Fmi2Slave):
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.integral = 0.0
+        for var in VARIABLES:
+            if "start" in var:
+                setattr(self, var["name"], var["start"])
+        special = {
+            "u": dict(setter=self._set_u),
+            "y": dict(getter=lambda: self.gain * self.integral),
+            "v": dict(getter=lambda: self.gain * self.u),
+        }
+        for var in VARIABLES:
+            self.register_variable(Real(
+                var["name"], causality=Fmi2Causality[var["causality"]],
+                variability=Fmi2Variability[var["variability"]],
+                description=var["description"], **special.get(var["name"], {})))
+
+    def _set_u(self, value):
+        if not math.isfinite(value):
+            self.log(f"input u = {value} is not finite; value ignored, 0% applied",
+                     Fmi2Status.error)
+            return
+        self.u = value
+
+    def exit_initialization_mode(self):
+        if not self.gain >= 0:
+            self.log(f"parameter gain = {self.gain} must be >= 0", Fmi2Status.error)
+        else:
+            self.log(f"initialized with gain = {self.gain}")
+
+    def do_step(self, current_time, step_size):
+        if abs(self.u) > 1e6:
+            self.log(f"u = {self.u} too large for a step", Fmi2Status.error)
+            return False
+        self.integral += self.u * step_size
+        return True
+
+    def _get_fmu_state(self):
+        return dict(super()._get_fmu_state(), integral=self.integral)
+'''
+
+U, GAIN, Y, V = range(4)  # value references, in table order
+PYTHONFMU_LIBRARY = (Path(pythonfmu.__file__).parent
+                     / "resources/binaries/linux64/libpythonfmu-export.so")
+
+
+def write_probe(root: Path, interface: str = PROBE_INTERFACE) -> Path:
+    """Write the probe package under ``root`` and return its directory."""
+    package = root / "fmu_probe"
+    package.mkdir(parents=True)
+    (package / "interface.py").write_text(interface)
+    (package / "ProbeModel.py").write_text(PROBE_SLAVE)
+    return package
+
+
+@pytest.fixture(scope="module")
+def probe_dir(tmp_path_factory) -> Path:
+    package = write_probe(tmp_path_factory.mktemp("probe_src"))
+    compileall.compile_dir(package, quiet=1)  # a __pycache__ the build must drop
+    return package
+
+
+@pytest.fixture(scope="module")
+def probe_fmu(probe_dir, tmp_path_factory) -> Path:
+    return build_fmu(probe_dir, tmp_path_factory.mktemp("probe_fmu"))
+
+
+@pytest.fixture(scope="module")
+def probe_fmu_no_shim(probe_dir, tmp_path_factory) -> Path:
+    with pytest.warns(UserWarning, match="without the FMI status shim"):
+        return build_fmu(probe_dir, tmp_path_factory.mktemp("probe_no_shim"), shim=False)
+
+
+@contextlib.contextmanager
+def instance(fmu: Path, unzip_dir: Path, name: str = "probe", logging_on: bool = False):
+    """An instantiated FMU2Slave and the list of (status, message) it logs."""
+    if not unzip_dir.exists():
+        extract(str(fmu), unzipdir=str(unzip_dir))
+    md = read_model_description(str(fmu))
+    messages = []
+
+    def logger(environment, instance_name, status, category, message):
+        messages.append((status, message.decode()))
+
+    # No fmpy.logging.addLoggerProxy here: it keeps the logger in a C global that
+    # would dangle after this instance and crash later users of fmpy's default
+    # callbacks. So the logger sees the message as sent: a printf format.
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=str(unzip_dir),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+    slave.instantiate(callbacks=callbacks, loggingOn=logging_on)
+    try:
+        yield slave, messages
+    finally:
+        slave.freeInstance()
+
+
+def initialize(slave: FMU2Slave, gain: float = 1.0) -> None:
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    slave.setReal([GAIN], [gain])
+    slave.exitInitializationMode()
+
+
+def errors(messages) -> list[str]:
+    return [text for status, text in messages if status == fmi2Error]
+
+
+# --- the unit parser and the checks of the interface table --------------------
+
+@pytest.mark.parametrize("unit, exponents", [
+    ("rad", {"rad": 1}),
+    ("rad/s", {"rad": 1, "s": -1}),
+    ("rad/s2", {"rad": 1, "s": -2}),
+    ("m", {"m": 1}),
+    ("m/s", {"m": 1, "s": -1}),
+    ("kg", {"kg": 1}),
+    ("kg.m2", {"kg": 1, "m": 2}),
+    ("kg.m/s", {"kg": 1, "m": 1, "s": -1}),
+    ("kg.m2/s", {"kg": 1, "m": 2, "s": -1}),
+    ("N.m", {"kg": 1, "m": 2, "s": -2}),
+    ("N.m/rad", {"kg": 1, "m": 2, "s": -2, "rad": -1}),
+    ("N.m.s/rad", {"kg": 1, "m": 2, "s": -1, "rad": -1}),
+    ("J", {"kg": 1, "m": 2, "s": -2}),
+    ("s", {"s": 1}),
+    ("1/s", {"s": -1}),
+    ("1", {}),
+    ("m.s", {"m": 1, "s": 1}),
+    ("s-1", {"s": -1}),
+])
+def test_parse_unit(unit, exponents):
+    assert parse_unit(unit) == exponents
+
+
+@pytest.mark.parametrize("unit", ["furlong", "mm", "m/s/s", "N m", "kg.", ""])
+def test_parse_unit_rejects_unknown_units(unit):
+    with pytest.raises(BuildError, match=f"unit {unit!r}"):
+        parse_unit(unit)
+
+
+@pytest.mark.parametrize("old, new, culprit", [
+    ('unit="m.s"', 'unit="furlong/fortnight"', "'furlong/fortnight'"),
+    ('description="gain times u"', 'description=""', "variable 'v' has no description"),
+    ('depends_on=("u",)', 'depends_on=("w",)', "variable 'v': depends_on"),
+    ('variability="fixed"', 'variability="continuous"', "variable 'gain'"),
+])
+def test_bad_interface_table_fails_the_build(tmp_path, old, new, culprit):
+    package = write_probe(tmp_path, PROBE_INTERFACE.replace(old, new))
+    with pytest.raises(BuildError, match=culprit):
+        build_fmu(package, tmp_path / "out")
+    assert not (tmp_path / "out" / "ProbeModel.fmu").exists()
+
+
+def test_missing_slave_script_fails_the_build(tmp_path):
+    package = write_probe(tmp_path)
+    (package / "ProbeModel.py").unlink()
+    with pytest.raises(BuildError, match="ProbeModel.py does not exist"):
+        build_fmu(package, tmp_path)
+
+
+def test_missing_c_compiler_fails_the_build(probe_dir, tmp_path, monkeypatch):
+    monkeypatch.setenv("CC", "no-such-cc")
+    with pytest.raises(BuildError, match="no C compiler found .*--no-shim"):
+        build_fmu(probe_dir, tmp_path)
+
+
+# --- modelDescription.xml and archive ----------------------------------------
+
+def test_validate_fmu_reports_no_problem(probe_fmu, probe_fmu_no_shim):
+    assert validate_fmu(str(probe_fmu)) == []
+    assert validate_fmu(str(probe_fmu_no_shim)) == []
+
+
+def test_units_and_unit_definitions(probe_fmu):
+    md = read_model_description(str(probe_fmu))
+    assert {v.name: v.unit for v in md.modelVariables} == {
+        "u": "m", "gain": "1", "y": "m.s", "v": "m"}
+    base = {unit.name: unit.baseUnit for unit in md.unitDefinitions}
+    assert set(base) == {"m", "1", "m.s"}
+    exponents = ("kg", "m", "s", "A", "K", "mol", "cd", "rad", "factor", "offset")
+    assert [getattr(base["m.s"], e) for e in exponents] == [0, 1, 1, 0, 0, 0, 0, 0, 1, 0]
+    assert [getattr(base["1"], e) for e in exponents] == [0] * 8 + [1, 0]
+
+
+def test_variable_attributes(probe_fmu):
+    md = read_model_description(str(probe_fmu))
+    variables = {v.name: v for v in md.modelVariables}
+    assert all(v.description for v in md.modelVariables)
+    gain = variables["gain"]
+    assert (gain.causality, gain.variability, gain.initial) == ("parameter", "fixed", "exact")
+    assert float(gain.start) == 1.0
+    assert (variables["u"].causality, float(variables["u"].start)) == ("input", 0.0)
+    assert {variables[n].initial for n in ("y", "v")} == {"calculated"}
+    assert variables["y"].start is None
+
+
+def test_model_structure(probe_fmu):
+    md = read_model_description(str(probe_fmu))
+    outputs = {u.variable.name: ([d.name for d in u.dependencies], u.dependenciesKind)
+               for u in md.outputs}
+    assert outputs == {"y": ([], None), "v": (["u"], ["dependent"])}
+    initial = {u.variable.name: [d.name for d in u.dependencies] for u in md.initialUnknowns}
+    assert initial == {"y": ["gain"], "v": ["u", "gain"]}
+
+
+def test_model_attributes(probe_fmu):
+    md = read_model_description(str(probe_fmu))
+    assert md.description.startswith("Probe FMU of the build tests")
+    experiment = md.defaultExperiment
+    assert [float(experiment.startTime), float(experiment.stopTime),
+            float(experiment.stepSize)] == [0.0, 20.0, 1e-3]
+    cs = md.coSimulation
+    assert not cs.needsExecutionTool
+    assert cs.canHandleVariableCommunicationStepSize
+    assert cs.canGetAndSetFMUstate and cs.canSerializeFMUstate
+    xml = zipfile.ZipFile(probe_fmu).read("modelDescription.xml").decode()
+    assert 'needsExecutionTool="false"' in xml
+
+
+def test_archive_contents(probe_fmu, probe_dir):
+    assert (probe_dir / "__pycache__").is_dir()
+    with zipfile.ZipFile(probe_fmu) as fmu:
+        names = fmu.namelist()
+        shim = fmu.read("binaries/linux64/ProbeModel.so")
+        inner = fmu.read("binaries/linux64/ProbeModel_pythonfmu.so")
+    for name in names:
+        parts = name.split("/")
+        assert "__pycache__" not in parts and not name.endswith(".pyc"), name
+        assert not {"orchestrator", "tests", "build"} & set(parts), name
+    resources = {n.split("/")[1] for n in names if n.startswith("resources/")}
+    assert resources == {"ProbeModel.py", "slavemodule.txt", "pythonfmu", "fmu_probe"}
+    assert "resources/fmu_probe/interface.py" in names
+    assert inner == PYTHONFMU_LIBRARY.read_bytes()
+    assert shim != inner
+
+
+def test_no_shim_build_ships_pythonfmu_binary_alone(probe_fmu_no_shim, tmp_path):
+    with zipfile.ZipFile(probe_fmu_no_shim) as fmu:
+        assert "binaries/linux64/ProbeModel_pythonfmu.so" not in fmu.namelist()
+        assert fmu.read("binaries/linux64/ProbeModel.so") == PYTHONFMU_LIBRARY.read_bytes()
+    # Without the shim a logged error is only a message: fmi2SetReal returns fmi2OK.
+    with instance(probe_fmu_no_shim, tmp_path / "x", logging_on=True) as (slave, messages):
+        initialize(slave)
+        slave.setReal([U], [math.nan])
+        # pythonfmu passes the text unescaped as the printf format: a formatting host
+        # (e.g. fmpy's default logger) would read "0% a" as a conversion.
+        assert errors(messages) == ["input u = nan is not finite; value ignored, 0% applied"]
+
+
+def test_build_all_and_cli(probe_dir, tmp_path, monkeypatch):
+    monkeypatch.setitem(build_fmus.PACKAGES, "plant", str(probe_dir))
+    monkeypatch.setitem(build_fmus.PACKAGES, "controller", str(probe_dir))
+    assert build_fmus.build_all(tmp_path / "all") == [tmp_path / "all" / "ProbeModel.fmu"] * 2
+    assert build_fmus.main(["--only", "plant", "--out", str(tmp_path / "cli")]) == 0
+    assert (tmp_path / "cli" / "ProbeModel.fmu").is_file()
+    script = Path(build_fmus.__file__)
+    help_text = subprocess.run([sys.executable, str(script), "--help"],
+                               capture_output=True, text=True, check=True).stdout
+    assert "--only" in help_text and "--no-shim" in help_text
+
+
+@pytest.mark.parametrize("fmu_fixture, package", [("plant_fmu", "fmu_plant"),
+                                                  ("controller_fmu", "fmu_controller")])
+def test_project_fmu_hygiene(request, fmu_fixture, package):
+    """The real FMUs (skipped while their sources are missing) meet DESIGN.md section 4."""
+    fmu = request.getfixturevalue(fmu_fixture)
+    assert validate_fmu(str(fmu)) == []
+    table = build_fmus.load_interface(package).VARIABLES
+    md = read_model_description(str(fmu))
+    assert [(v.name, v.description, v.unit) for v in md.modelVariables] == [
+        (var["name"], var["description"], var["unit"] if var["type"] == "Real" else None)
+        for var in table]
+    outputs = {var["name"] for var in table if var["causality"] == "output"}
+    assert {u.variable.name for u in md.initialUnknowns} == outputs
+    assert not md.coSimulation.needsExecutionTool
+    model = md.coSimulation.modelIdentifier
+    with zipfile.ZipFile(fmu) as archive:
+        names = archive.namelist()
+    assert {f"binaries/linux64/{model}.so", f"binaries/linux64/{model}_pythonfmu.so"} <= set(names)
+    assert {n.split("/")[1] for n in names if n.startswith("resources/")} == {
+        f"{model}.py", "slavemodule.txt", "pythonfmu", package}
+    assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
+
+
+# --- FMI status shim ----------------------------------------------------------
+
+def run_probe(slave, inputs, bad=None):
+    """Step with ``inputs`` (dt = 0.1); before step ``bad[0]``, set u = ``bad[1]``."""
+    results = []
+    for k, u in enumerate(inputs):
+        slave.setReal([U], [u])
+        if bad is not None and k == bad[0]:
+            with pytest.raises(FMICallException) as failure:
+                slave.setReal([U], [bad[1]])
+            assert failure.value.status == fmi2Error
+        slave.doStep(0.1 * k, 0.1)
+        results.append(slave.getReal([Y, V]))
+    return results
+
+
+@pytest.mark.parametrize("bad_value", [math.nan, math.inf, -math.inf])
+def test_bad_input_gives_error_and_instance_keeps_working(probe_fmu, tmp_path, bad_value):
+    inputs = [1.0, 2.0, 3.0, 4.0, 5.0]
+    with instance(probe_fmu, tmp_path / "x", "reference") as (slave, _):
+        initialize(slave, gain=2.0)
+        expected = run_probe(slave, inputs)
+    with instance(probe_fmu, tmp_path / "x", "faulty") as (slave, messages):
+        initialize(slave, gain=2.0)
+        assert run_probe(slave, inputs, bad=(2, bad_value)) == expected
+        slave.terminate()
+    # The shim doubles '%': the message is a printf format printing the text verbatim.
+    assert errors(messages) == [f"input u = {bad_value} is not finite; value ignored, 0%% applied"]
+    assert expected[-1] == pytest.approx([2.0 * 1.5, 10.0])
+
+
+def test_failed_do_step_gives_error_and_instance_keeps_working(probe_fmu, tmp_path):
+    with instance(probe_fmu, tmp_path / "x") as (slave, messages):
+        initialize(slave)
+        slave.setReal([U], [1.0])
+        slave.doStep(0.0, 0.1)
+        slave.setReal([U], [1e7])
+        with pytest.raises(FMICallException) as failure:
+            slave.doStep(0.1, 0.1)  # do_step logs an error and returns False
+        assert failure.value.status == fmi2Error
+        assert errors(messages) == ["u = 10000000.0 too large for a step"]
+        slave.setReal([U], [1.0])
+        slave.doStep(0.1, 0.1)
+        assert slave.getReal([Y]) == pytest.approx([0.2])
+
+
+def test_bad_parameter_gives_error_in_exit_initialization_mode(probe_fmu, tmp_path):
+    with instance(probe_fmu, tmp_path / "x") as (slave, messages):
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        slave.setReal([GAIN], [-1.0])
+        with pytest.raises(FMICallException) as failure:
+            slave.exitInitializationMode()
+        assert failure.value.status == fmi2Error
+        assert errors(messages) == ["parameter gain = -1.0 must be >= 0"]
+        slave.reset()  # the instance recovers through fmi2Reset
+        initialize(slave, gain=3.0)
+        slave.setReal([U], [1.0])
+        slave.doStep(0.0, 0.5)
+        assert slave.getReal([Y, V]) == pytest.approx([1.5, 3.0])
+
+
+def test_bad_parameter_fails_simulate_fmu(probe_fmu):
+    with pytest.raises(FMICallException) as failure:
+        simulate_fmu(str(probe_fmu), stop_time=0.1, output_interval=0.01,
+                     start_values={"gain": -1.0})
+    assert failure.value.function == "fmi2ExitInitializationMode"
+    assert failure.value.status == fmi2Error
+
+
+def test_simulate_fmu(probe_fmu):
+    signal = np.array([(0.0, 2.0), (1.0, 2.0)], dtype=[("time", float), ("u", float)])
+    result = simulate_fmu(str(probe_fmu), stop_time=1.0, output_interval=0.01,
+                          start_values={"gain": 0.5}, input=signal)
+    assert result["y"][-1] == pytest.approx(1.0)
+    assert result["v"][-1] == pytest.approx(1.0)
+
+
+def test_errors_reach_logger_with_logging_off(probe_fmu, tmp_path):
+    with instance(probe_fmu, tmp_path / "x", logging_on=False) as (slave, messages):
+        initialize(slave)
+        assert messages == []  # the OK message of exit_initialization_mode is held back
+        with pytest.raises(FMICallException):
+            slave.setReal([U], [math.nan])
+        assert messages == [(fmi2Error, "input u = nan is not finite; value ignored, 0%% applied")]
+
+
+@pytest.mark.parametrize("logging_on, categories, expected", [
+    (False, None, []),
+    (True, None, [(fmi2OK, "initialized with gain = 1.0")]),
+    (False, [], [(fmi2OK, "initialized with gain = 1.0")]),      # setDebugLogging(True)
+    (True, ["logStatusError"], []),                              # OK messages are "logAll"
+    (True, ["logAll"], [(fmi2OK, "initialized with gain = 1.0")]),
+], ids=["off", "on", "switched-on", "other-category", "logAll"])
+def test_ok_messages_follow_host_logging(probe_fmu, tmp_path, logging_on, categories, expected):
+    with instance(probe_fmu, tmp_path / "x", logging_on=logging_on) as (slave, messages):
+        if categories is not None:
+            slave.setDebugLogging(True, categories)
+        initialize(slave)
+        assert messages == expected
+
+
+def test_fmu_state_round_trip(probe_fmu, tmp_path):
+    with instance(probe_fmu, tmp_path / "x") as (slave, _):
+        initialize(slave)
+        slave.setReal([U], [1.0])
+        slave.doStep(0.0, 0.5)
+        state = slave.getFMUstate()
+        serialized = slave.serializeFMUstate(state)
+        slave.doStep(0.5, 0.5)
+        assert slave.getReal([Y]) == pytest.approx([1.0])
+        slave.setFMUstate(state)
+        assert slave.getReal([Y]) == pytest.approx([0.5])
+        slave.doStep(0.5, 0.5)
+        restored = slave.deSerializeFMUstate(serialized)
+        slave.setFMUstate(restored)
+        assert slave.getReal([Y]) == pytest.approx([0.5])
+        slave.freeFMUstate(state)
+        slave.freeFMUstate(restored)
+
+
+def test_two_instances_are_independent(probe_fmu, tmp_path):
+    unzip_dir = tmp_path / "x"
+    with instance(probe_fmu, unzip_dir, "a") as (a, a_messages), \
+            instance(probe_fmu, unzip_dir, "b") as (b, b_messages):
+        initialize(a, gain=1.0)
+        initialize(b, gain=3.0)
+        for k in range(4):
+            a.setReal([U], [1.0])
+            b.setReal([U], [2.0])
+            if k == 1:
+                with pytest.raises(FMICallException):
+                    a.setReal([U], [math.nan])
+                b.doStep(0.1 * k, 0.1)  # b is unaffected by a's failed call
+                a.doStep(0.1 * k, 0.1)
+            else:
+                a.doStep(0.1 * k, 0.1)
+                b.doStep(0.1 * k, 0.1)
+        assert a.getReal([Y, V]) == pytest.approx([0.4, 1.0])
+        assert b.getReal([Y, V]) == pytest.approx([2.4, 6.0])
+    assert len(errors(a_messages)) == 1
+    assert b_messages == []
+
+
+def test_instances_in_parallel_threads(probe_fmu, tmp_path):
+    """Errors are per instance even when two instances run in two threads."""
+    unzip_dir = tmp_path / "x"
+    n_steps = 300
+    outcome = {}
+    start = threading.Barrier(2)
+
+    def run(name, inject_nan):
+        with instance(probe_fmu, unzip_dir, name) as (slave, messages):
+            initialize(slave)
+            failures = 0
+            start.wait()
+            for k in range(n_steps):
+                try:
+                    slave.setReal([U], [math.nan if inject_nan and k % 3 == 1 else 1.0])
+                except FMICallException:
+                    failures += 1
+                slave.doStep(0.01 * k, 0.01)
+            outcome[name] = (failures, len(errors(messages)), slave.getReal([Y])[0])
+
+    extract(str(probe_fmu), unzipdir=str(unzip_dir))
+    threads = [threading.Thread(target=run, args=("faulty", True)),
+               threading.Thread(target=run, args=("clean", False))]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert outcome["faulty"][:2] == (n_steps // 3, n_steps // 3)
+    assert outcome["faulty"][2] == pytest.approx(0.01 * n_steps)  # NaN ignored, u stays 1
+    assert outcome["clean"] == (0, 0, pytest.approx(0.01 * n_steps))
+
+
+def test_shim_source_compiles_without_warnings(tmp_path):
+    proc = subprocess.run(
+        ["cc", "-shared", "-fPIC", "-O2", "-Wall", "-Wextra", "-fvisibility=hidden",
+         f"-I{Path(fmpy.__file__).parent / 'c-code'}", "-o", str(tmp_path / "shim.so"),
+         str(build_fmus.SHIM_SOURCE), "-ldl", "-pthread"], capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+
+
+def test_shim_exports_the_fmi2_co_simulation_api(probe_fmu, tmp_path):
+    shim = tmp_path / "ProbeModel.so"
+    shim.write_bytes(zipfile.ZipFile(probe_fmu).read("binaries/linux64/ProbeModel.so"))
+    listing = subprocess.run(["nm", "-D", "--defined-only", str(shim)],
+                             capture_output=True, text=True, check=True).stdout
+    assert {line.split()[-1] for line in listing.splitlines()} == set("""
+        fmi2GetTypesPlatform fmi2GetVersion fmi2SetDebugLogging fmi2Instantiate
+        fmi2FreeInstance fmi2SetupExperiment fmi2EnterInitializationMode
+        fmi2ExitInitializationMode fmi2Terminate fmi2Reset fmi2GetReal fmi2GetInteger
+        fmi2GetBoolean fmi2GetString fmi2SetReal fmi2SetInteger fmi2SetBoolean
+        fmi2SetString fmi2GetFMUstate fmi2SetFMUstate fmi2FreeFMUstate
+        fmi2SerializedFMUstateSize fmi2SerializeFMUstate fmi2DeSerializeFMUstate
+        fmi2GetDirectionalDerivative fmi2SetRealInputDerivatives
+        fmi2GetRealOutputDerivatives fmi2DoStep fmi2CancelStep fmi2GetStatus
+        fmi2GetRealStatus fmi2GetIntegerStatus fmi2GetBooleanStatus fmi2GetStringStatus
+        """.split())
