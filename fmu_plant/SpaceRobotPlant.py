@@ -1,0 +1,160 @@
+"""pythonfmu slave class of the ``SpaceRobotPlant`` FMU (thin FMI mapping only).
+
+The physics lives in :mod:`fmu_plant.dynamics`; the variable table in
+:mod:`fmu_plant.interface`. Semantics (DESIGN.md section 5):
+
+* ``do_step(t, h)`` holds the inputs constant over [t, t+h] and integrates
+  with ``ceil(h / max_substep)`` equal RK4 sub-steps, so any communication
+  step works, including one that is not a multiple of ``max_substep``.
+* Errors never raise (pythonfmu turns an exception into fmi2Fatal and drops
+  the instance): the call logs a message with status error, which the build's
+  status shim returns as fmi2Error. A rejected call leaves the state unchanged:
+  a NaN/Inf input keeps the previous input value; a step that would produce a
+  non-finite state is not committed.
+* FMU state get/set/serialize stores the integrator state, the held inputs,
+  all variable values and the CoM; restoring continues bit-identically.
+"""
+import math
+
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+from pythonfmu.enums import Fmi2Status
+from pythonfmu.default_experiment import DefaultExperiment
+
+from fmu_plant import dynamics as dyn
+from fmu_plant import interface as itf
+
+_PARAM_FIELDS = tuple(f for f in dyn.PlantParams.__dataclass_fields__ if not f.startswith("_"))
+
+
+class SpaceRobotPlant(Fmi2Slave):
+    author = "spacerobot"
+    description = itf.MODEL_DESCRIPTION
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=1e-3)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.modelName = itf.MODEL_NAME
+        self._names = [v["name"] for v in itf.VARIABLES]
+        self._vr = {n: i for i, n in enumerate(self._names)}
+        self._vals = [float(v.get("start", 0.0)) for v in itf.VARIABLES]
+        self._causality = [v["causality"] for v in itf.VARIABLES]
+        self._fixed = [v.get("variability") == "fixed" for v in itf.VARIABLES]
+        self._in_vr = [self._vr[v["name"]] for v in itf.INPUTS]
+        self._out_vr = [(self._vr[v["name"]], v["name"]) for v in itf.OUTPUTS]
+        self._initialized = False
+        self._model = None
+        self._y = None
+        self._rc = (0.0, 0.0)
+        for i, v in enumerate(itf.VARIABLES):
+            self.register_variable(Real(
+                v["name"],
+                causality=getattr(Fmi2Causality, v["causality"]),
+                variability=getattr(Fmi2Variability, v["variability"]),
+                description=v["description"],
+                getter=(lambda i=i: self._vals[i]),
+                setter=(lambda x, i=i: self._set(i, x)),
+            ))
+        self._reset_state()
+
+    # ------------------------------------------------------------------ helpers
+    def _error(self, msg):
+        self.log(msg, Fmi2Status.error)
+
+    def _param(self, name):
+        return self._vals[self._vr[name]]
+
+    def _reset_state(self):
+        """(Re)build model, state and outputs from the parameter values; True if valid."""
+        try:
+            p = dyn.PlantParams(**{n: self._param(n) for n in _PARAM_FIELDS})
+            mdl = dyn.make_model(p)
+        except ValueError as exc:
+            self._error(f"{itf.MODEL_NAME}: {exc}")
+            return False
+        h = self._param("max_substep")
+        if not (math.isfinite(h) and h > 0.0):
+            self._error(f"{itf.MODEL_NAME}: parameter max_substep must be > 0 s, got {h!r}")
+            return False
+        y = dyn.initial_state(q=(self._param("q1_0"), self._param("q2_0")),
+                              theta=(self._param("theta1_0"), self._param("theta2_0")),
+                              q0=self._param("q0_0"))
+        if not all(math.isfinite(v) for v in y):
+            self._error(f"{itf.MODEL_NAME}: initial angles must be finite")
+            return False
+        self._model = mdl
+        self._y = y
+        self._rc = dyn.centre_of_mass(y, (self._param("x0_0"), self._param("y0_0")), mdl)
+        self._publish()
+        return True
+
+    def _publish(self):
+        out = dyn.outputs(self._y, self._rc, self._model)
+        vals = self._vals
+        for vr, name in self._out_vr:
+            vals[vr] = float(out[name])
+
+    def _set(self, i, x):
+        name = self._names[i]
+        kind = self._causality[i]
+        if kind == "output":
+            self._error(f"{itf.MODEL_NAME}: {name} is an output and cannot be set")
+            return
+        x = float(x)
+        if not math.isfinite(x):
+            self._error(f"{itf.MODEL_NAME}: {kind} {name} must be finite, got {x!r}; "
+                        f"value ignored, state unchanged")
+            return
+        if kind == "parameter" and self._initialized and self._fixed[i]:
+            self._error(f"{itf.MODEL_NAME}: parameter {name} is fixed; set it before "
+                        f"exitInitializationMode")
+            return
+        self._vals[i] = x
+
+    # --------------------------------------------------------------- FMI calls
+    def set_real(self, vrs, values):
+        for vr, x in zip(vrs, values):
+            self._set(vr, x)
+
+    def get_real(self, vrs):
+        vals = self._vals
+        return [vals[vr] for vr in vrs]
+
+    def enter_initialization_mode(self):
+        self._initialized = False
+
+    def exit_initialization_mode(self):
+        self._initialized = self._reset_state()
+
+    def do_step(self, current_time, step_size):
+        if not self._initialized:
+            self._error(f"{itf.MODEL_NAME}: doStep at t={current_time} refused: the FMU is not "
+                        f"initialised (invalid parameters at exitInitializationMode)")
+            return True
+        if not (math.isfinite(step_size) and step_size > 0.0):
+            self._error(f"{itf.MODEL_NAME}: communication step size must be > 0, got {step_size!r}")
+            return True
+        vals = self._vals
+        tau1, tau2, d1, d2 = (vals[vr] for vr in self._in_vr)
+        y = dyn.advance(self._y, step_size, self._param("max_substep"), tau1, tau2, d1, d2,
+                        self._model)
+        if not all(math.isfinite(v) for v in y):
+            self._error(f"{itf.MODEL_NAME}: state became non-finite in [{current_time}, "
+                        f"{current_time + step_size}] s; step rejected, state unchanged")
+            return True
+        self._y = y
+        self._publish()
+        return True
+
+    # -------------------------------------------------------------- FMU state
+    def _get_fmu_state(self):
+        return {"vals": list(self._vals), "y": list(self._y), "rc": list(self._rc),
+                "initialized": self._initialized}
+
+    def _set_fmu_state(self, state):
+        self._vals = [float(v) for v in state["vals"]]
+        self._initialized = False
+        if self._reset_state():
+            self._y = tuple(float(v) for v in state["y"])
+            self._rc = tuple(float(v) for v in state["rc"])
+            self._initialized = bool(state["initialized"])
+            self._publish()

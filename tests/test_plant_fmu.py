@@ -1,0 +1,221 @@
+"""The built SpaceRobotPlant.fmu, loaded with fmpy: interface, semantics, errors, FMU state."""
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import extract, read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave
+from fmpy.validation import validate_fmu
+
+from fmu_plant import dynamics as dyn
+from fmu_plant import interface as itf
+
+FMI2_ERROR = 3
+
+
+class Plant:
+    """Small helper around FMU2Slave with a message-capturing logger."""
+
+    def __init__(self, path, params=None, instance="plant"):
+        from fmpy.fmi2 import (fmi2CallbackFunctions, fmi2CallbackLoggerTYPE,
+                               fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE)
+        import ctypes
+
+        self.md = read_model_description(str(path))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.dir = extract(str(path))
+        self.messages = []
+        libc = ctypes.CDLL(None)
+        libc.calloc.restype = ctypes.c_void_p
+        libc.calloc.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
+        libc.free.argtypes = [ctypes.c_void_p]
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(
+            lambda env, name, status, cat, msg: self.messages.append((status, msg.decode())))
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(lambda n, s: libc.calloc(n, s))
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(lambda p: libc.free(p))
+        self._cb = cb
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier,
+                             instanceName=instance)
+        self.fmu.instantiate(callbacks=cb, loggingOn=False)
+        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.enterInitializationMode()
+        for k, v in (params or {}).items():
+            self.fmu.setReal([self.vr[k]], [v])
+
+    def init(self):
+        self.fmu.exitInitializationMode()
+        return self
+
+    def set(self, **kw):
+        self.fmu.setReal([self.vr[k] for k in kw], list(kw.values()))
+
+    def get(self, *names):
+        return self.fmu.getReal([self.vr[n] for n in names])
+
+    def outputs(self):
+        names = [v["name"] for v in itf.OUTPUTS]
+        return dict(zip(names, self.get(*names)))
+
+    def close(self):
+        self.fmu.terminate()
+        self.fmu.freeInstance()
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def test_validate_fmu_reports_zero_problems(plant_fmu):
+    assert validate_fmu(str(plant_fmu)) == []
+
+
+def test_model_description_interface(plant_fmu):
+    md = read_model_description(str(plant_fmu))
+    assert md.coSimulation.needsExecutionTool is False
+    assert md.defaultExperiment.stopTime == "20.0" or float(md.defaultExperiment.stopTime) == 20
+    assert float(md.defaultExperiment.stepSize) == 1e-3
+    by = {v.name: v for v in md.modelVariables}
+    for v in itf.VARIABLES:
+        mv = by[v["name"]]
+        assert mv.causality == v["causality"]
+        assert mv.unit == v["unit"] and mv.description
+    assert {u.variable.name for u in md.outputs} == {v["name"] for v in itf.OUTPUTS}
+    assert all(not u.dependencies for u in md.outputs)       # no direct feedthrough
+    assert {u.variable.name for u in md.initialUnknowns} == {v["name"] for v in itf.OUTPUTS}
+    with __import__("zipfile").ZipFile(plant_fmu) as z:
+        names = z.namelist()
+    assert not any("orchestrator" in n or "fmu_controller" in n or "__pycache__" in n
+                   for n in names)
+
+
+def test_fmu_matches_pure_functions_bitwise(plant_fmu):
+    """Each communication step equals dynamics.advance with the same held inputs."""
+    p = Plant(plant_fmu, {"m_payload": 3.0, "B1": 0.5}).init()
+    mdl = dyn.make_model(dyn.PlantParams(m_payload=3.0, B1=0.5))
+    y = dyn.initial_state()
+    rc = dyn.centre_of_mass(y, (0.0, 0.0), mdl)
+    rng = np.random.default_rng(1)
+    t = 0.0
+    for k in range(200):
+        u = rng.normal(0, 10, 4).tolist()
+        h = 2.5e-3 if k % 3 else 1e-3                # includes steps that are not multiples
+        p.set(tau1=u[0], tau2=u[1], d1=u[2], d2=u[3])
+        p.fmu.doStep(t, h)
+        t += h
+        y = dyn.advance(y, h, 1e-3, *u, mdl)
+    ref = dyn.outputs(y, rc, mdl)
+    got = p.outputs()
+    for k, v in ref.items():
+        assert got[k] == float(v), k
+    p.close()
+
+
+def test_fmpy_simulate_with_input_file(plant_fmu, tmp_path):
+    csv = tmp_path / "torques.csv"
+    t = np.arange(0, 5.0001, 0.01)
+    with open(csv, "w") as f:
+        f.write('"time","tau1","tau2"\n')
+        for ti in t:
+            f.write(f"{ti},{5 * np.sin(ti)},{-3 * np.cos(2 * ti)}\n")
+    out = tmp_path / "out.csv"
+    fmpy_cli = str(Path(sys.executable).with_name("fmpy"))      # the fmpy console script
+    cmd = [fmpy_cli, "simulate", str(plant_fmu),
+           "--stop-time", "5", "--output-interval", "0.001", "--input-file", str(csv),
+           "--output-file", str(out)]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    data = np.genfromtxt(out, delimiter=",", names=True)
+    assert data["time"][-1] == pytest.approx(5.0)
+    assert np.ptp(data["q1"]) > 0.01                         # torques moved the arm
+    assert np.abs(data["Lz"]).max() < 1e-9
+    assert np.abs(data["px"]).max() < 1e-9
+
+
+def test_simulate_fmu_api_runs_default_experiment(plant_fmu):
+    res = simulate_fmu(str(plant_fmu), stop_time=1.0, output=["q1", "energy"])
+    assert res["time"][-1] == pytest.approx(1.0)
+    assert res["q1"][0] == pytest.approx(0.2)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+def test_non_finite_torque_gives_error_and_keeps_state(plant_fmu, bad):
+    p = Plant(plant_fmu).init()
+    p.set(tau1=2.0, tau2=1.0)
+    p.fmu.doStep(0.0, 1e-3)
+    before = p.outputs()
+    with pytest.raises(FMICallException) as ei:
+        p.set(tau1=bad)
+    assert ei.value.status == FMI2_ERROR
+    assert any("tau1" in m for s, m in p.messages if s == FMI2_ERROR)
+    assert p.outputs() == before
+    # the previous input is held and the instance keeps working
+    p.fmu.doStep(1e-3, 1e-3)
+    q = Plant(plant_fmu, instance="ref").init()
+    q.set(tau1=2.0, tau2=1.0)
+    q.fmu.doStep(0.0, 1e-3)
+    q.fmu.doStep(1e-3, 1e-3)
+    assert p.outputs() == q.outputs()
+    p.close()
+    q.close()
+
+
+@pytest.mark.parametrize("name,value", [("m0", 0.0), ("m1", -1.5), ("J2", 0.0), ("J0", -2.0),
+                                        ("K1", 0.0), ("L2", -1.0), ("a1", 0.0), ("B2", -0.5),
+                                        ("m_payload", -1.0), ("Jm1", 0.0),
+                                        ("max_substep", 0.0), ("max_substep", -1e-3)])
+def test_invalid_parameter_fails_initialisation_naming_it(plant_fmu, name, value):
+    p = Plant(plant_fmu, {name: value})
+    with pytest.raises(FMICallException) as ei:
+        p.init()
+    assert ei.value.status == FMI2_ERROR
+    assert any(name in m for s, m in p.messages if s == FMI2_ERROR), p.messages
+    with pytest.raises(FMICallException):
+        p.fmu.doStep(0.0, 1e-3)                              # refuses to step
+    p.close()
+
+
+@pytest.mark.parametrize("h", [0.0, -1e-3])
+def test_non_positive_communication_step_gives_error(plant_fmu, h):
+    p = Plant(plant_fmu).init()
+    before = p.outputs()
+    with pytest.raises(FMICallException) as ei:
+        p.fmu.doStep(0.0, h)
+    assert ei.value.status == FMI2_ERROR
+    assert p.outputs() == before
+    p.fmu.doStep(0.0, 1e-3)                                  # still usable
+    p.close()
+
+
+def test_fmu_state_restore_is_bit_identical(plant_fmu):
+    p = Plant(plant_fmu, {"m_payload": 2.0}).init()
+    t = 0.0
+    for k in range(50):
+        p.set(tau1=np.sin(k), tau2=np.cos(k))
+        p.fmu.doStep(t, 1e-3)
+        t += 1e-3
+    state = p.fmu.getFMUstate()
+    blob = p.fmu.serializeFMUstate(state)
+
+    def run(p, t):
+        rows = []
+        for k in range(50):
+            p.set(tau1=0.3 * k, tau2=-0.1 * k, d1=0.2)
+            p.fmu.doStep(t + k * 1e-3, 1e-3)
+            rows.append(list(p.outputs().values()))
+        return rows
+
+    first = run(p, t)
+    p.fmu.setFMUstate(state)
+    second = run(p, t)
+    assert first == second
+    # serialised state into a fresh instance
+    q = Plant(plant_fmu, instance="other").init()
+    q.fmu.setFMUstate(q.fmu.deSerializeFMUstate(blob))
+    third = run(q, t)
+    assert first == third
+    p.fmu.freeFMUstate(state)
+    p.close()
+    q.close()
