@@ -40,7 +40,10 @@ class SpaceRobotPlant(Fmi2Slave):
         self._causality = [v["causality"] for v in itf.VARIABLES]
         self._fixed = [v.get("variability") == "fixed" for v in itf.VARIABLES]
         self._in_vr = [self._vr[v["name"]] for v in itf.INPUTS]
-        self._out_vr = [(self._vr[v["name"]], v["name"]) for v in itf.OUTPUTS]
+        out_vr = [self._vr[n] for n in dyn.OUTPUT_NAMES]
+        # outputs are contiguous in the table and in dyn.OUTPUT_NAMES order: one slice update
+        assert out_vr == list(range(out_vr[0], out_vr[0] + len(out_vr))), "output order"
+        self._out = slice(out_vr[0], out_vr[0] + len(out_vr))
         self._initialized = False
         self._model = None
         self._y = None
@@ -88,10 +91,7 @@ class SpaceRobotPlant(Fmi2Slave):
         return True
 
     def _publish(self):
-        out = dyn.outputs(self._y, self._rc, self._model)
-        vals = self._vals
-        for vr, name in self._out_vr:
-            vals[vr] = float(out[name])
+        self._vals[self._out] = dyn.output_values(self._y, self._rc, self._model)
 
     def _set(self, i, x):
         name = self._names[i]

@@ -402,50 +402,58 @@ def centre_of_mass(y, base_xy, mdl: Model) -> tuple[float, float]:
             base_xy[1] + sum(gi * math.sin(a) for gi, a in zip(g, ph)))
 
 
-def outputs(y, rc, mdl: Model) -> dict:
-    """All FMU outputs (DESIGN.md 4) for state y and fixed system CoM rc = (xc, yc) [m].
+OUTPUT_NAMES = ("q1", "q2", "dq1", "dq2", "theta1", "theta2", "dtheta1", "dtheta2", "z1", "z2",
+                "x0", "y0", "q0", "dx0", "dy0", "dq0", "xe", "ye", "px", "py", "Lz", "energy")
+
+
+def output_values(y, rc, mdl: Model) -> tuple:
+    """All outputs (DESIGN.md 4) in the order of OUTPUT_NAMES, for state y and fixed CoM rc [m].
 
     Base position/velocity follow from the CoM at rest: r0 = rc - sum_i g_i e(phi_i).
-    Momentum and angular momentum (about the origin) are recomputed body by body
-    from positions and velocities, independently of the reduction, so they are a
-    real check of the model, not an identity.
+    Momentum, angular momentum (about the origin) and kinetic energy are recomputed
+    body by body from positions and velocities, independently of the reduction, so
+    they are a real check of the model, not an identity. Units: rad, rad/s, N m, m,
+    m/s, kg m/s, kg m^2/s, J.
     """
     q0, q1, q2, _, v1, v2, t1, t2, dt1, dt2 = y
     w0 = base_rate(y, mdl)
+    w1 = w0 + v1
+    w2 = w1 + v2
     p = mdl.p
-    ph = (q0, q0 + q1, q0 + q1 + q2)
-    w = (w0, w0 + v1, w0 + v1 + v2)
-    cs = [math.cos(a) for a in ph]
-    sn = [math.sin(a) for a in ph]
-    g = mdl.g
-    x0 = rc[0] - sum(g[i] * cs[i] for i in range(3))
-    y0 = rc[1] - sum(g[i] * sn[i] for i in range(3))
-    dx0 = sum(g[i] * w[i] * sn[i] for i in range(3))
-    dy0 = -sum(g[i] * w[i] * cs[i] for i in range(3))
-    px = py = Lz = 0.0
-    ke = 0.0
+    a1 = q0 + q1
+    a2 = a1 + q2
+    c0, s0 = math.cos(q0), math.sin(q0)
+    c1, s1 = math.cos(a1), math.sin(a1)
+    c2, s2 = math.cos(a2), math.sin(a2)
+    g0, g1, g2 = mdl.g
+    x0 = rc[0] - g0 * c0 - g1 * c1 - g2 * c2
+    y0 = rc[1] - g0 * s0 - g1 * s1 - g2 * s2
+    dx0 = g0 * w0 * s0 + g1 * w1 * s1 + g2 * w2 * s2
+    dy0 = -(g0 * w0 * c0 + g1 * w1 * c1 + g2 * w2 * c2)
+    px = py = Lz = ke = 0.0
+    om = (w0, w1, w2, 0.0)
     for k in range(4):
-        lk = mdl.l[k]
-        xk = x0 + sum(lk[i] * cs[i] for i in range(3))
-        yk = y0 + sum(lk[i] * sn[i] for i in range(3))
-        vx = dx0 - sum(lk[i] * w[i] * sn[i] for i in range(3))
-        vy = dy0 + sum(lk[i] * w[i] * cs[i] for i in range(3))
+        l0, l1, l2 = mdl.l[k]
         mk = mdl.m[k]
-        om = w[k] if k < 3 else 0.0
+        xk = x0 + l0 * c0 + l1 * c1 + l2 * c2
+        yk = y0 + l0 * s0 + l1 * s1 + l2 * s2
+        vx = dx0 - l0 * w0 * s0 - l1 * w1 * s1 - l2 * w2 * s2
+        vy = dy0 + l0 * w0 * c0 + l1 * w1 * c1 + l2 * w2 * c2
+        Jw = mdl.J[k] * om[k]
         px += mk * vx
         py += mk * vy
-        Lz += mk * (xk * vy - yk * vx) + mdl.J[k] * om
-        ke += 0.5 * (mk * (vx * vx + vy * vy) + mdl.J[k] * om * om)
-    lt = mdl.l[3]
-    xe = x0 + sum(lt[i] * cs[i] for i in range(3))
-    ye = y0 + sum(lt[i] * sn[i] for i in range(3))
+        Lz += mk * (xk * vy - yk * vx) + Jw
+        ke += 0.5 * (mk * (vx * vx + vy * vy) + Jw * om[k])
+    # xk, yk of the last body (the payload point) is the tip of link 2
     e1 = t1 - q1
     e2 = t2 - q2
     ke += 0.5 * (p.Jm1 * dt1 * dt1 + p.Jm2 * dt2 * dt2)
     energy = ke + 0.5 * (p.K1 * e1 * e1 + p.K2 * e2 * e2)
-    return dict(
-        q1=q1, q2=q2, dq1=v1, dq2=v2, theta1=t1, theta2=t2, dtheta1=dt1, dtheta2=dt2,
-        z1=p.K1 * e1 + p.B1 * (dt1 - v1), z2=p.K2 * e2 + p.B2 * (dt2 - v2),
-        x0=x0, y0=y0, q0=q0, dx0=dx0, dy0=dy0, dq0=w0, xe=xe, ye=ye,
-        px=px, py=py, Lz=Lz, energy=energy,
-    )
+    return (q1, q2, v1, v2, t1, t2, dt1, dt2,
+            p.K1 * e1 + p.B1 * (dt1 - v1), p.K2 * e2 + p.B2 * (dt2 - v2),
+            x0, y0, q0, dx0, dy0, w0, xk, yk, px, py, Lz, energy)
+
+
+def outputs(y, rc, mdl: Model) -> dict:
+    """:func:`output_values` as a dict keyed by OUTPUT_NAMES."""
+    return dict(zip(OUTPUT_NAMES, output_values(y, rc, mdl)))
