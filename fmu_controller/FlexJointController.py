@@ -1,0 +1,358 @@
+"""pythonfmu slave ``FlexJointController``: thin FMI 2.0 co-simulation wrapper of the laws.
+
+Only maps FMI variables (table in :mod:`fmu_controller.interface`) to the pure
+functions of :mod:`fmu_controller.laws`; no control equation is written here.
+
+Semantics (DESIGN.md 5, a sampled-data controller):
+
+* Direct feedthrough without delay: the outputs read with fmi2GetReal are
+  computed from the inputs most recently set, the current time and the current
+  estimates W, c, sigma. They are computed lazily and cached: a set of an input
+  (or parameter) or a doStep invalidates the cache, the next read of an output
+  recomputes it.
+* ``doStep(t, h)``: advances W, c, sigma over [t, t+h] by one explicit-Euler
+  step of the adaptation laws (eqs 26-28) with the inputs held at their value
+  at t (the same sample the outputs were computed from), then sets the time to
+  t + h. The master's communication point t is authoritative.
+* Errors never raise (pythonfmu would turn an exception into fmi2Fatal): the
+  call logs a message with status error, which the build's status shim turns
+  into fmi2Error. A non-finite input value is ignored (the previous value is
+  kept) and doStep refuses to advance W, c, sigma until the input is set to a
+  finite value again; invalid parameters are reported by
+  exitInitializationMode, naming the parameter, and doStep then refuses to run.
+* FMU state (get/set/serialize) holds the time, inputs, parameters, phase and
+  copies of the numpy arrays W, c, sigma; serialisation is exact (JSON with
+  float repr and base64 IEEE-754 array bytes).
+"""
+import base64
+import json
+import math
+
+import numpy as np
+from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu.enums import Fmi2Status
+
+from fmu_controller import interface, laws
+from fmu_controller.rbf import Network
+
+_IN, _OUT, _PAR = 0, 1, 2
+_INSTANTIATED, _INIT, _STEP, _FAILED, _TERMINATED = "instantiated", "initialization", "step", "failed", "terminated"
+_TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
+_CAUSALITY = {"input": Fmi2Causality.input, "output": Fmi2Causality.output,
+              "parameter": Fmi2Causality.parameter}
+_VARIABILITY = {"continuous": Fmi2Variability.continuous, "fixed": Fmi2Variability.fixed,
+                "tunable": Fmi2Variability.tunable}
+_INPUT_NAMES = tuple(v["name"] for v in interface.INPUTS)
+_OUTPUT_NAMES = tuple(v["name"] for v in interface.OUTPUTS)
+_PARAM_NAMES = tuple(v["name"] for v in interface.PARAMETERS)
+_NET_KEYS = ("n_hidden", "seed", "width_min", "width_max")
+
+
+class FlexJointController(Fmi2Slave):
+    """Adaptive RBF-NN + robust + VDFC controller (Zhou); see the module docstring."""
+
+    description = interface.MODEL_DESCRIPTION
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=1e-3)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.modelName = interface.MODEL_NAME
+        for v in interface.PARAMETERS:
+            setattr(self, v["name"], v["start"])
+        self._u = [float(v["start"]) for v in interface.INPUTS]
+        self._bad = set()                     # indices of inputs whose last set value was not finite
+        self._y = [0.0] * len(_OUTPUT_NAMES)
+        self._sample = None
+        self._dirty = True
+        self._time = 0.0
+        self._phase = _INSTANTIATED
+        self._p = None
+        self._net = None
+        self._net_key = None
+        self._rmap = {}                       # vr -> (kind, index or name) for Real variables
+        self._imap = {}                       # vr -> name for Integer parameters
+        self._bmap = {}                       # vr -> name for Boolean parameters
+        self._fixed = set()                   # vrs of fixed parameters
+        for var in interface.VARIABLES:
+            self._register(var)
+        self._all_inputs = [vr for vr, (kind, _) in self._rmap.items() if kind == _IN]
+
+    # ------------------------------------------------------------------ registration
+    def _register(self, var):
+        name = var["name"]
+        vr = len(self.vars)
+        causality = var["causality"]
+        kw = dict(causality=_CAUSALITY[causality], variability=_VARIABILITY[var["variability"]],
+                  description=var["description"])
+        if causality == "input":
+            i = _INPUT_NAMES.index(name)
+            kw.update(getter=lambda: self._u[i], setter=lambda v: self.set_real([vr], [v]))
+            self._rmap[vr] = (_IN, i)
+        elif causality == "output":
+            i = _OUTPUT_NAMES.index(name)
+            kw.update(getter=lambda: self.get_real([vr])[0])
+            self._rmap[vr] = (_OUT, i)
+        else:
+            kind = var["type"]
+            if kind == "Real":
+                self._rmap[vr] = (_PAR, name)
+            elif kind == "Integer":
+                self._imap[vr] = name
+            else:
+                self._bmap[vr] = name
+            if var["variability"] == "fixed":
+                self._fixed.add(vr)
+        self.register_variable(_TYPES[var["type"]](name, **kw))
+
+    # ------------------------------------------------------------------ helpers
+    def _error(self, msg):
+        self.log(f"{self.instance_name}: {msg}", Fmi2Status.error)
+
+    def _params_from_attributes(self):
+        return laws.ControllerParams(**{n: getattr(self, n) for n in _PARAM_NAMES}).validate()
+
+    def _evaluate(self):
+        """Recompute the cached outputs from the current time, inputs and estimates."""
+        self._dirty = False
+        self._sample = None
+        if self._phase == _STEP:
+            p = self._p
+        else:                                  # before/while initialising: current parameters
+            try:
+                p = self._params_from_attributes()
+            except ValueError:                 # reported by exitInitializationMode
+                self._y = [math.nan] * len(_OUTPUT_NAMES)
+                return
+        try:
+            if self._phase != _STEP:
+                key = tuple(getattr(p, k) for k in _NET_KEYS)
+                if self._net is None or key != self._net_key:
+                    self._net, self._net_key = laws.initial_network(p), key
+            out, self._sample = laws.evaluate(self._time, self._u, self._net, p)
+            self._y = laws.flatten(out)
+        except Exception as exc:  # noqa: BLE001 - never raise out of the slave
+            self._sample = None
+            self._y = [math.nan] * len(_OUTPUT_NAMES)
+            self._error(f"evaluating the control law failed: {exc!r}")
+
+    def _set_parameter(self, vr, name, value):
+        if self._phase not in (_INSTANTIATED, _INIT) and vr in self._fixed:
+            self._error(f"parameter {name} is fixed and cannot be set after initialization")
+            return
+        setattr(self, name, value)
+        self._dirty = True
+
+    # ------------------------------------------------------------------ FMI: life cycle
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        try:
+            self._time = float(start_time)
+            self._dirty = True
+        except Exception as exc:  # noqa: BLE001
+            self._error(f"setupExperiment failed: {exc!r}")
+
+    def enter_initialization_mode(self):
+        self._phase = _INIT
+
+    def exit_initialization_mode(self):
+        try:
+            p = self._params_from_attributes()
+        except ValueError as exc:
+            self._phase = _FAILED
+            self._error(f"invalid parameter: {exc}")
+            return
+        except Exception as exc:  # noqa: BLE001
+            self._phase = _FAILED
+            self._error(f"invalid parameters: {exc!r}")
+            return
+        self._p = p
+        self._net = laws.initial_network(p)
+        self._net_key = tuple(getattr(p, k) for k in _NET_KEYS)
+        self._phase = _STEP
+        self._dirty = True
+
+    def terminate(self):
+        self._phase = _TERMINATED
+
+    def do_step(self, current_time, step_size):
+        try:
+            if self._phase != _STEP:
+                self._error(f"doStep refused: the instance is not initialized (phase: {self._phase})")
+                return True
+            if not (step_size > 0.0 and math.isfinite(step_size)):
+                self._error(f"doStep refused: communication step size must be > 0, got {step_size!r}")
+                return True
+            if self._bad:
+                names = ", ".join(_INPUT_NAMES[i] for i in sorted(self._bad))
+                self._error(f"doStep refused: input {names} is not finite; W, c, sigma unchanged")
+                return True
+            if abs(current_time - self._time) > 1e-9 * step_size:
+                # the master's time is authoritative; within a rounding error of our own
+                # time the cached sample (the one the master read) is used as it is
+                self._time = current_time
+                self._dirty = True
+            if self._dirty:
+                self._evaluate()
+            if self._sample is None:
+                self._error("doStep refused: the control law could not be evaluated")
+                return True
+            self._net = laws.adapt(self._net, self._sample, self._p, step_size)
+            self._time = current_time + step_size
+            self._dirty = True
+        except Exception as exc:  # noqa: BLE001
+            self._error(f"doStep failed: {exc!r}")
+        return True
+
+    # ------------------------------------------------------------------ FMI: get/set
+    def get_real(self, vrs):
+        res = []
+        try:
+            rmap = self._rmap
+            for vr in vrs:
+                kind, i = rmap[vr]
+                if kind == _OUT:
+                    if self._dirty:
+                        self._evaluate()
+                    res.append(self._y[i])
+                elif kind == _IN:
+                    res.append(self._u[i])
+                else:
+                    res.append(float(getattr(self, i)))
+        except KeyError as exc:
+            self._error(f"getReal: value reference {exc} is not a Real variable")
+        except Exception as exc:  # noqa: BLE001
+            self._error(f"getReal failed: {exc!r}")
+        res.extend([math.nan] * (len(vrs) - len(res)))
+        return res
+
+    def set_real(self, vrs, values):
+        if vrs == self._all_inputs:            # fast path: all measurements, in table order
+            total = sum(values)
+            if total - total == 0.0:           # all finite (else: per value below, with errors)
+                self._u = [float(v) for v in values]
+                self._bad.clear()
+                self._dirty = True
+                return
+        try:
+            rmap = self._rmap
+            u = self._u
+            for vr, v in zip(vrs, values):
+                kind, i = rmap[vr]
+                if kind == _IN:
+                    if v - v == 0.0:           # finite (NaN and +-Inf give NaN)
+                        u[i] = v
+                        if self._bad:
+                            self._bad.discard(i)
+                        self._dirty = True
+                    else:
+                        self._bad.add(i)
+                        self._error(f"input {_INPUT_NAMES[i]} = {v!r} is not finite: value ignored, "
+                                    f"doStep refused until it is set to a finite value")
+                elif kind == _PAR:
+                    self._set_parameter(vr, i, float(v))
+                else:
+                    self._error(f"setReal: output {_OUTPUT_NAMES[i]} cannot be set")
+        except KeyError as exc:
+            self._error(f"setReal: value reference {exc} is not a settable Real variable")
+        except Exception as exc:  # noqa: BLE001
+            self._error(f"setReal failed: {exc!r}")
+
+    def get_integer(self, vrs):
+        return self._get_other(vrs, self._imap, int, "Integer")
+
+    def get_boolean(self, vrs):
+        return self._get_other(vrs, self._bmap, bool, "Boolean")
+
+    def get_string(self, vrs):
+        if len(vrs):
+            self._error("getString: the model has no String variables")
+        return [""] * len(vrs)
+
+    def set_integer(self, vrs, values):
+        self._set_other(vrs, values, self._imap, int, "Integer")
+
+    def set_boolean(self, vrs, values):
+        self._set_other(vrs, values, self._bmap, bool, "Boolean")
+
+    def set_string(self, vrs, values):
+        if len(vrs):
+            self._error("setString: the model has no String variables")
+
+    def _get_other(self, vrs, table, conv, kind):
+        res = []
+        try:
+            for vr in vrs:
+                res.append(conv(getattr(self, table[vr])))
+        except KeyError as exc:
+            self._error(f"get{kind}: value reference {exc} is not an {kind} variable")
+        except Exception as exc:  # noqa: BLE001
+            self._error(f"get{kind} failed: {exc!r}")
+        res.extend([conv(0)] * (len(vrs) - len(res)))
+        return res
+
+    def _set_other(self, vrs, values, table, conv, kind):
+        try:
+            for vr, v in zip(vrs, values):
+                self._set_parameter(vr, table[vr], conv(v))
+        except KeyError as exc:
+            self._error(f"set{kind}: value reference {exc} is not a settable {kind} variable")
+        except Exception as exc:  # noqa: BLE001
+            self._error(f"set{kind} failed: {exc!r}")
+
+    # ------------------------------------------------------------------ FMU state
+    def _get_fmu_state(self):
+        net = self._net
+        return {
+            "params": {n: getattr(self, n) for n in _PARAM_NAMES},
+            "u": list(self._u),
+            "bad": sorted(self._bad),
+            "time": self._time,
+            "phase": self._phase,
+            "net": None if net is None else [a.copy() for a in net],
+        }
+
+    def _set_fmu_state(self, state):
+        try:
+            if not isinstance(state, dict) or "net" not in state:
+                self._error(f"setFMUstate: not a FlexJointController state ({state.get('error', '')})"
+                            if isinstance(state, dict) else "setFMUstate: not a FlexJointController state")
+                return
+            for n in _PARAM_NAMES:
+                setattr(self, n, state["params"][n])
+            self._u = [float(v) for v in state["u"]]
+            self._bad = set(int(i) for i in state["bad"])
+            self._time = float(state["time"])
+            self._phase = state["phase"]
+            net = state["net"]
+            if net is None:
+                self._net = None
+                self._net_key = None
+            else:
+                self._net = Network(*(np.array(a, dtype=float) for a in net))
+                self._net_key = tuple(getattr(self, k) for k in _NET_KEYS)
+            self._p = self._params_from_attributes() if self._phase == _STEP else None
+            self._dirty = True
+        except Exception as exc:  # noqa: BLE001
+            self._error(f"setFMUstate failed: {exc!r}")
+
+    @staticmethod
+    def _fmu_state_to_bytes(state):
+        doc = dict(state)
+        if state.get("net") is not None:
+            doc["net"] = [{"shape": list(a.shape),
+                           "data": base64.b64encode(np.ascontiguousarray(a, dtype="<f8").tobytes()).decode("ascii")}
+                          for a in state["net"]]
+        doc["format"] = "FlexJointController-state-1"
+        return json.dumps(doc).encode("utf-8")
+
+    @staticmethod
+    def _fmu_state_from_bytes(data):
+        try:
+            doc = json.loads(bytes(data).decode("utf-8"))
+            if doc.pop("format", None) != "FlexJointController-state-1":
+                return {"error": "unknown serialized state format"}
+            if doc.get("net") is not None:
+                doc["net"] = [np.frombuffer(base64.b64decode(a["data"]), dtype="<f8").reshape(a["shape"]).copy()
+                              for a in doc["net"]]
+            return doc
+        except Exception as exc:  # noqa: BLE001 - a bad byte string must not crash the host
+            return {"error": f"cannot deserialize: {exc!r}"}
