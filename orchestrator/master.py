@@ -1,0 +1,510 @@
+"""fmpy-based co-simulation master for FMI 2.0 co-simulation FMUs.
+
+Knows FMI and connections, not physics. Semantics (DESIGN.md section 5):
+
+* Time grid ``t_n = t0 + n * h`` (never accumulated); each FMU has a
+  communication step ``m_i * h`` (an integer multiple of the base step h) and
+  is stepped at the base steps n with ``n % m_i == 0``, its inputs held over
+  its step (zero-order hold).
+* Initialisation: parameters are applied, then outputs are read after
+  exitInitializationMode and propagated once along the connections, in order,
+  so every FMU starts from consistent initial inputs.
+* Gauss-Seidel (default): at each communication point the FMUs that are due
+  get their inputs in ``order`` (default: FMUs with direct feedthrough first),
+  and an FMU with direct feedthrough is read again after its inputs are set.
+  For the plant/controller loop this gives plant -> controller -> plant with
+  no one-step delay. Then all due FMUs step.
+* Jacobi: all inputs are set from the outputs read after the previous step,
+  then all due FMUs step: a one-step delay on every connection, like
+  libcosim's fixed-step algorithm and fmpy's SSP runner.
+* A failure (an FMI status >= fmi2Error, an exception inside the FMU, a
+  non-finite output, or an output past a divergence bound) stops the run:
+  the result up to that point is kept and marked incomplete, with the FMU,
+  the simulated time and the call named.
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import shutil
+import tempfile
+import time as _time
+import zipfile
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE,
+                       fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE)
+
+_STATUS = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
+
+
+class ConfigurationError(ValueError):
+    """A bad FMU file, parameter, connection or step configuration (nothing was run)."""
+
+
+class SimulationFailure(RuntimeError):
+    """An FMU failed during the run; carries where and when."""
+
+    def __init__(self, fmu: str, time: float, call: str, detail: str):
+        self.fmu, self.time, self.call, self.detail = fmu, time, call, detail
+        super().__init__(f"FMU '{fmu}' failed at t = {time:.6g} s in {call}: {detail}")
+
+
+@dataclass(frozen=True)
+class Connection:
+    """One signal: output ``src.src_var`` feeds input ``dst.dst_var``."""
+
+    src: str
+    src_var: str
+    dst: str
+    dst_var: str
+
+    def __str__(self):
+        return f"{self.src}.{self.src_var} -> {self.dst}.{self.dst_var}"
+
+
+def sha256(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+class Slave:
+    """One FMU instance driven through fmpy's FMU2Slave (raw ctypes on the hot path)."""
+
+    def __init__(self, name: str, path, parameters: dict | None = None, step_multiple: int = 1):
+        self.name = name
+        self.path = Path(path)
+        self.parameters = dict(parameters or {})
+        if not isinstance(step_multiple, int) or step_multiple < 1:
+            raise ConfigurationError(f"FMU '{name}': step multiple must be an integer >= 1, "
+                                     f"got {step_multiple!r}")
+        self.step_multiple = step_multiple
+        if not self.path.is_file():
+            raise ConfigurationError(f"FMU '{name}': file not found: {self.path}")
+        if not zipfile.is_zipfile(self.path):
+            raise ConfigurationError(f"FMU '{name}': {self.path} is not an FMU (not a zip archive)")
+        try:
+            self.md = read_model_description(str(self.path), validate=False)
+        except Exception as exc:  # fmpy raises various types for broken archives
+            raise ConfigurationError(f"FMU '{name}': cannot read modelDescription.xml of "
+                                     f"{self.path}: {exc}") from None
+        if self.md.fmiVersion != "2.0" or self.md.coSimulation is None:
+            raise ConfigurationError(f"FMU '{name}': {self.path} is not an FMI 2.0 "
+                                     f"co-simulation FMU")
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.feedthrough = any(u.dependencies for u in self.md.outputs)
+        self.messages: deque = deque(maxlen=200)
+        self.fmu = None
+        self._tmp = None
+
+    # ------------------------------------------------------------ lifecycle
+    def instantiate(self, start_time: float, stop_time: float, logging_on: bool = False):
+        self._tmp = tempfile.mkdtemp(prefix=f"spacerobot_{self.name}_")
+        extract(str(self.path), self._tmp)
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._tmp,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier,
+                             instanceName=self.name)
+
+        def _log(env, instance, status, category, message):
+            text = message.decode("utf-8", "replace") if message else ""
+            self.messages.append((int(status), text))
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(_log)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(_calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(_free)
+        self._callbacks = cb  # keep alive
+        self.call("instantiate", self.fmu.instantiate, callbacks=cb, loggingOn=logging_on)
+        self.call("setupExperiment", self.fmu.setupExperiment, startTime=start_time,
+                  stopTime=stop_time)
+
+    def initialize(self, t: float):
+        self.call("enterInitializationMode", self.fmu.enterInitializationMode, t=t)
+        self.apply_parameters(t)
+        self.call("exitInitializationMode", self.fmu.exitInitializationMode, t=t)
+
+    def apply_parameters(self, t: float = 0.0):
+        bad = [n for n in self.parameters if n not in self.vars]
+        if bad:
+            tunables = sorted(n for n, v in self.vars.items() if v.causality == "parameter")
+            raise ConfigurationError(f"FMU '{self.name}': unknown parameter(s) {', '.join(bad)}; "
+                                     f"parameters are: {', '.join(tunables)}")
+        for n, value in self.parameters.items():
+            v = self.vars[n]
+            if v.causality not in ("parameter", "input"):
+                raise ConfigurationError(f"FMU '{self.name}': {n} is an {v.causality}, not a "
+                                         f"parameter")
+            try:
+                if v.type == "Real":
+                    args = ("setReal", self.fmu.setReal, [v.valueReference], [float(value)])
+                elif v.type in ("Integer", "Enumeration"):
+                    args = ("setInteger", self.fmu.setInteger, [v.valueReference],
+                            [_as_int(value, n)])
+                elif v.type == "Boolean":
+                    args = ("setBoolean", self.fmu.setBoolean, [v.valueReference],
+                            [_as_bool(value, n)])
+                else:
+                    raise ConfigurationError(f"FMU '{self.name}': parameter {n} of type {v.type} "
+                                             f"is not supported")
+            except (TypeError, ValueError) as exc:
+                raise ConfigurationError(f"FMU '{self.name}': parameter {n}: {exc}") from None
+            self.call(f"{args[0]}({n})", *args[1:], t=t)
+
+    def terminate(self):
+        if self.fmu is None:
+            return
+        try:
+            self.fmu.terminate()
+        except Exception:
+            pass
+        try:
+            self.fmu.freeInstance()
+        except Exception:
+            pass
+        self.fmu = None
+        if self._tmp:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+
+    # ------------------------------------------------------------ calls
+    def call(self, what, fn, *args, t: float = float("nan"), **kw):
+        """Call an fmpy wrapper; turn any failure into SimulationFailure naming this FMU."""
+        try:
+            return fn(*args, **kw)
+        except Exception as exc:
+            raise SimulationFailure(self.name, t, what, self._detail(str(exc))) from None
+
+    def _detail(self, base: str) -> str:
+        errs = [m for s, m in self.messages if s >= 3] or [m for _, m in self.messages]
+        return base + (f" | FMU log: {errs[-1].strip()}" if errs else "")
+
+    def check(self, status: int, what: str, t: float):
+        if status > 1:
+            raise SimulationFailure(self.name, t, what, self._detail(
+                f"returned fmi2{_STATUS.get(status, status)}"))
+
+    # ------------------------------------------------------------ hot path
+    def bind(self, inputs: list[str], outputs: list[str]):
+        """Prepare ctypes buffers for the given inputs and outputs (Real only)."""
+        for n in inputs + outputs:
+            if self.vars[n].type != "Real":
+                raise ConfigurationError(f"FMU '{self.name}': {n} is {self.vars[n].type}; only "
+                                         f"Real signals can be connected or recorded")
+        self.in_names, self.out_names = list(inputs), list(outputs)
+        self.n_in, self.n_out = len(inputs), len(outputs)
+        self.in_vr = (ctypes.c_uint * max(1, self.n_in))(
+            *[self.vars[n].valueReference for n in inputs])
+        self.out_vr = (ctypes.c_uint * max(1, self.n_out))(
+            *[self.vars[n].valueReference for n in outputs])
+        self.in_buf = (ctypes.c_double * max(1, self.n_in))()
+        self.out_buf = (ctypes.c_double * max(1, self.n_out))()
+        self.inputs = np.ctypeslib.as_array(self.in_buf)[: self.n_in]
+        self.outputs = np.ctypeslib.as_array(self.out_buf)[: self.n_out]
+        f = self.fmu._functions
+        self._set_real, self._get_real, self._do_step = (f["fmi2SetReal"], f["fmi2GetReal"],
+                                                         f["fmi2DoStep"])
+        self._c = self.fmu.component
+
+    def push(self, t):
+        if self.n_in:
+            self.check(self._set_real(self._c, self.in_vr, self.n_in, self.in_buf), "setReal", t)
+
+    def pull(self, t):
+        if self.n_out:
+            self.check(self._get_real(self._c, self.out_vr, self.n_out, self.out_buf), "getReal", t)
+
+    def step(self, t, h):
+        try:
+            status = self._do_step(self._c, t, h, 1)
+        except Exception as exc:
+            raise SimulationFailure(self.name, t, "doStep", self._detail(str(exc))) from None
+        self.check(status, "doStep", t)
+
+
+def _as_int(value, name):
+    f = float(value)
+    if f != int(f):
+        raise ValueError(f"expected an integer, got {value!r}")
+    return int(f)
+
+
+def _as_bool(value, name):
+    if isinstance(value, str):
+        s = value.strip().lower()
+        if s in ("1", "true", "on", "yes"):
+            return True
+        if s in ("0", "false", "off", "no"):
+            return False
+        raise ValueError(f"expected a Boolean (true/false/on/off/1/0), got {value!r}")
+    return bool(value)
+
+
+_libc = ctypes.CDLL(None)
+_libc.calloc.restype = ctypes.c_void_p
+_libc.calloc.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
+_libc.free.argtypes = [ctypes.c_void_p]
+
+
+def _calloc(n, size):
+    return _libc.calloc(n, size)
+
+
+def _free(ptr):
+    _libc.free(ptr)
+
+
+def default_connections(slaves: list[Slave]) -> list[Connection]:
+    """Connect every output to every input of equal name in another FMU."""
+    cons = []
+    for a in slaves:
+        outs = {n for n, v in a.vars.items() if v.causality == "output"}
+        for b in slaves:
+            if b is a:
+                continue
+            for n, v in b.vars.items():
+                if v.causality == "input" and n in outs:
+                    cons.append(Connection(a.name, n, b.name, n))
+    return cons
+
+
+def check_connections(slaves: list[Slave], connections: list[Connection]):
+    """Raise ConfigurationError listing every bad connection (unknown, causality, type)."""
+    by_name = {s.name: s for s in slaves}
+    problems = []
+    seen_dst = {}
+    for c in connections:
+        errs = []
+        for role, fmu, var, want in (("source", c.src, c.src_var, "output"),
+                                     ("destination", c.dst, c.dst_var, "input")):
+            s = by_name.get(fmu)
+            if s is None:
+                errs.append(f"unknown {role} FMU '{fmu}'")
+                continue
+            v = s.vars.get(var)
+            if v is None:
+                errs.append(f"{role} variable '{var}' does not exist in FMU '{fmu}'")
+            elif v.causality != want:
+                errs.append(f"{role} {fmu}.{var} has causality {v.causality}, expected {want}")
+        if not errs:
+            ts, td = by_name[c.src].vars[c.src_var].type, by_name[c.dst].vars[c.dst_var].type
+            if ts != td:
+                errs.append(f"type mismatch {ts} -> {td}")
+            elif ts != "Real":
+                errs.append(f"only Real connections are supported, got {ts}")
+        key = (c.dst, c.dst_var)
+        if key in seen_dst:
+            errs.append(f"input already driven by {seen_dst[key]}")
+        seen_dst[key] = str(c)
+        if errs:
+            problems.append(f"  {c}: " + "; ".join(errs))
+    if problems:
+        raise ConfigurationError("invalid connection(s):\n" + "\n".join(problems))
+
+
+@dataclass
+class Result:
+    """Recorded signals (columns 'fmu.var'), status and metadata of one run."""
+
+    time: np.ndarray
+    data: dict
+    units: dict
+    complete: bool
+    error: str | None = None
+    diverged: dict | None = None
+    wall_time: float = 0.0
+    meta: dict = field(default_factory=dict)
+
+    def __getitem__(self, key):
+        return self.data[key]
+
+
+class Master:
+    """Fixed-step co-simulation of several FMUs."""
+
+    ALGORITHMS = ("gauss-seidel", "jacobi")
+
+    def __init__(self, slaves: list[Slave], connections: list[Connection] | None = None,
+                 algorithm: str = "gauss-seidel", base_step: float = 1e-3,
+                 order: list[str] | None = None):
+        if algorithm not in self.ALGORITHMS:
+            raise ConfigurationError(f"algorithm must be one of {self.ALGORITHMS}, got "
+                                     f"{algorithm!r}")
+        if not (base_step > 0 and np.isfinite(base_step)):
+            raise ConfigurationError(f"base step must be > 0 s, got {base_step!r}")
+        names = [s.name for s in slaves]
+        if len(set(names)) != len(names):
+            raise ConfigurationError(f"FMU instance names must be unique, got {names}")
+        self.slaves = slaves
+        self.by_name = {s.name: s for s in slaves}
+        self.connections = default_connections(slaves) if connections is None else list(connections)
+        check_connections(slaves, self.connections)
+        self.algorithm = algorithm
+        self.h = float(base_step)
+        if order is None:
+            order = [s.name for s in slaves if s.feedthrough] + \
+                    [s.name for s in slaves if not s.feedthrough]
+        if sorted(order) != sorted(names):
+            raise ConfigurationError(f"order must list each FMU once, got {order} for {names}")
+        self.order = [self.by_name[n] for n in order]
+
+    def run(self, stop_time: float, start_time: float = 0.0, output_interval: float | None = None,
+            record: list[str] | None = None, bounds: dict | None = None,
+            logging_on: bool = False) -> Result:
+        """Run from start_time to stop_time; never raises for failures inside FMUs.
+
+        ``record``: 'fmu.var' names of Real outputs/inputs to record (default: every output of
+        every FMU). ``bounds``: {'fmu.var': limit}; |value| > limit at a recorded point stops
+        the run as diverged.
+        """
+        h = self.h
+        n_total = (stop_time - start_time) / h
+        N = int(round(n_total))
+        if N < 1 or abs(N - n_total) > 1e-9 * max(1.0, n_total):
+            raise ConfigurationError(f"stop time - start time = {stop_time - start_time} s is not "
+                                     f"a positive multiple of the base step {h} s")
+        for s in self.slaves:
+            if N % s.step_multiple:
+                raise ConfigurationError(f"FMU '{s.name}': {N} base steps is not a multiple of its "
+                                         f"step multiple {s.step_multiple}")
+        every = 1 if output_interval is None else output_interval / h
+        if output_interval is not None and (round(every) < 1 or abs(round(every) - every) > 1e-9):
+            raise ConfigurationError(f"output interval {output_interval} s must be a multiple of "
+                                     f"the base step {h} s")
+        every = int(round(every))
+
+        if record is None:
+            record = [f"{s.name}.{n}" for s in self.slaves for n, v in s.vars.items()
+                      if v.causality == "output" and v.type == "Real"]
+        rec = []
+        for r in record:
+            fmu, _, var = r.partition(".")
+            s = self.by_name.get(fmu)
+            if s is None or var not in s.vars:
+                raise ConfigurationError(f"cannot record '{r}': no such FMU variable")
+            rec.append((s, var))
+        bounds = dict(bounds or {})
+        for b in bounds:
+            if b not in record:
+                raise ConfigurationError(f"bound on '{b}' which is not recorded")
+
+        t_wall = _time.perf_counter()
+        n_rec = N // every + 1
+        buf = np.full((n_rec, len(rec)), np.nan)
+        times = start_time + h * every * np.arange(n_rec)
+        k_rec = 0
+        error = None
+        diverged = None
+        t = start_time
+        try:
+            for s in self.slaves:
+                s.instantiate(start_time, stop_time, logging_on)
+            for s in self.slaves:
+                s.initialize(start_time)
+            rec_cols, bound_cols = self._bind(rec, record, bounds)
+            gs = self.algorithm == "gauss-seidel"
+            # after a step, a feedthrough FMU with inputs is read again after its next feed (GS)
+            pull_after_step = {s.name: not (gs and s.feedthrough and self._feeds[s.name])
+                               for s in self.slaves}
+            for s in self.slaves:
+                s.pull(t)
+            n = 0
+            while True:
+                t = start_time + n * h
+                due = [s for s in self.order if n % s.step_multiple == 0]
+                for s in due:
+                    # initial exchange: always consistent; later: GS refreshes, Jacobi delays
+                    self._feed(s, t, refresh=gs or n == 0)
+                if n % every == 0:
+                    row = buf[k_rec]
+                    for j, (src, idx) in enumerate(rec_cols):
+                        row[j] = src[idx]
+                    k_rec += 1
+                    if not np.all(np.isfinite(row)):
+                        bad = [record[j] for j in np.flatnonzero(~np.isfinite(row))]
+                        raise SimulationFailure(bad[0].split(".")[0], t, "getReal",
+                                                f"non-finite value of {', '.join(bad)}")
+                    for j, lim, name in bound_cols:
+                        if abs(row[j]) > lim:
+                            diverged = dict(time=t, variable=name, value=float(row[j]),
+                                            bound=lim)
+                            raise SimulationFailure(name.split(".")[0], t, "divergence check",
+                                                    f"|{name}| = {abs(row[j]):.4g} exceeds "
+                                                    f"the bound {lim:g}")
+                if n == N:
+                    break
+                for s in due:
+                    s.step(t, s.step_multiple * h)
+                for s in due:
+                    if pull_after_step[s.name]:
+                        s.pull(t + s.step_multiple * h)
+                n += 1
+        except SimulationFailure as exc:
+            error = str(exc)
+        finally:
+            for s in self.slaves:
+                s.terminate()
+        wall = _time.perf_counter() - t_wall
+        data = {r: buf[:k_rec, j].copy() for j, r in enumerate(record)}
+        units = {r: (s.vars[v].unit or "") for r, (s, v) in zip(record, rec)}
+        return Result(time=times[:k_rec], data=data, units=units, complete=error is None,
+                      error=error, diverged=diverged, wall_time=wall, meta=self.describe(
+                          stop_time=stop_time, start_time=start_time,
+                          output_interval=h * every))
+
+    # ------------------------------------------------------------ internals
+    def _bind(self, rec, record, bounds):
+        ins = {s.name: [] for s in self.slaves}
+        outs = {s.name: [] for s in self.slaves}
+        for c in self.connections:
+            ins[c.dst].append(c)
+            if c.src_var not in outs[c.src]:
+                outs[c.src].append(c.src_var)
+        for s, var in rec:
+            if s.vars[var].causality == "output" and var not in outs[s.name]:
+                outs[s.name].append(var)
+        for s in self.slaves:
+            s.bind([c.dst_var for c in ins[s.name]], outs[s.name])
+        # per destination: (source slave, source indices) groups, in input order
+        self._feeds = {}
+        for s in self.slaves:
+            groups = []
+            for c in ins[s.name]:
+                src = self.by_name[c.src]
+                groups.append((src, src.out_names.index(c.src_var)))
+            self._feeds[s.name] = groups
+        rec_cols = []
+        for s, var in rec:
+            if var in s.out_names:
+                rec_cols.append((s.outputs, s.out_names.index(var)))
+            elif var in s.in_names:
+                rec_cols.append((s.inputs, s.in_names.index(var)))
+            else:
+                raise ConfigurationError(f"cannot record {s.name}.{var}: record outputs or "
+                                         f"connected inputs")
+        return rec_cols, [(record.index(b), float(lim), b) for b, lim in bounds.items()]
+
+    def _feed(self, s: Slave, t: float, refresh: bool = True):
+        groups = self._feeds[s.name]
+        if not groups:
+            return
+        inputs = s.inputs
+        for i, (src, j) in enumerate(groups):
+            inputs[i] = src.outputs[j]
+        s.push(t)
+        if refresh and s.feedthrough:
+            s.pull(t)
+
+    def describe(self, **extra) -> dict:
+        return dict(
+            algorithm=self.algorithm, base_step=self.h,
+            fmus={s.name: dict(path=str(s.path), sha256=sha256(s.path),
+                               step=s.step_multiple * self.h, parameters=s.parameters)
+                  for s in self.slaves},
+            connections=[str(c) for c in self.connections],
+            order=[s.name for s in self.order], **extra)

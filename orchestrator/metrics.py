@@ -1,0 +1,74 @@
+"""Tracking and vibration metrics of a closed-loop result (post-processing only).
+
+Definitions (per joint i, e_i = qd_i - q_i, deflection d_i = theta_i - q_i):
+
+* ``settle_005`` / ``settle_001`` [s]: first time after which |e_i| stays below
+  0.05 / 0.01 rad until the end of the run (None: never settles).
+* ``overshoot`` [rad]: largest excursion of e_i past zero, opposite to the sign of
+  the initial error (0 when the error never changes sign).
+* ``rms_e`` / ``max_e`` [rad]: RMS and maximum of |e_i| over [t_from, T].
+* ``rms_defl`` [rad]: RMS of theta_i - q_i over [t_from, T]; ``settle_defl`` [s]:
+  first time after which |theta_i - q_i| stays below 0.01 rad.
+* ``max_tau`` [N m]: max |tau_i|.
+Global: ``base_drift`` [rad] = q0(T) - q0(0), ``max_base_dev`` [rad] = max |q0 - q0(0)|,
+``diverged`` and ``diverged_at`` [s], ``complete``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+T_FROM = 2.0
+
+
+def settling_time(t: np.ndarray, x: np.ndarray, tol: float):
+    """First time after which |x| <= tol until the end; None if |x| > tol at the end."""
+    bad = np.flatnonzero(np.abs(x) > tol)
+    if bad.size == 0:
+        return float(t[0])
+    if bad[-1] == len(t) - 1:
+        return None
+    return float(t[bad[-1] + 1])
+
+
+def overshoot(e: np.ndarray) -> float:
+    s0 = np.sign(e[0]) if e[0] != 0 else 1.0
+    return float(max(0.0, np.max(-s0 * e)))
+
+
+def joint_metrics(t, e, defl, tau, t_from=T_FROM) -> dict:
+    w = t >= t_from - 1e-12
+    if not w.any():
+        w = np.ones_like(t, bool)
+    return dict(
+        settle_005=settling_time(t, e, 0.05),
+        settle_001=settling_time(t, e, 0.01),
+        overshoot=overshoot(e),
+        rms_e=float(np.sqrt(np.mean(e[w] ** 2))),
+        max_e=float(np.max(np.abs(e[w]))),
+        rms_defl=float(np.sqrt(np.mean(defl[w] ** 2))),
+        settle_defl=settling_time(t, defl, 0.01),
+        max_tau=float(np.max(np.abs(tau))) if tau.size else math.nan,
+    )
+
+
+def compute(result, t_from=T_FROM) -> dict:
+    """Metrics of a Result recorded with the plant/controller loop's standard names."""
+    t = result.time
+    d = result.data
+    out = {"joints": {}}
+    for i in (1, 2):
+        e = d[f"controller.qd{i}"] - d[f"plant.q{i}"]
+        defl = d[f"plant.theta{i}"] - d[f"plant.q{i}"]
+        out["joints"][i] = joint_metrics(t, e, defl, d[f"controller.tau{i}"], t_from)
+    q0 = d["plant.q0"]
+    out["base_drift"] = float(q0[-1] - q0[0]) if q0.size else math.nan
+    out["max_base_dev"] = float(np.max(np.abs(q0 - q0[0]))) if q0.size else math.nan
+    out["complete"] = bool(result.complete)
+    out["diverged"] = bool(result.diverged) or not result.complete
+    out["diverged_at"] = (result.diverged or {}).get("time") if result.diverged else (
+        float(t[-1]) if (not result.complete and t.size) else None)
+    out["stop_time"] = float(t[-1]) if t.size else 0.0
+    out["error"] = result.error
+    return out
