@@ -44,6 +44,12 @@ class SpaceRobotPlant(Fmi2Slave):
         # outputs are contiguous in the table and in dyn.OUTPUT_NAMES order: one slice update
         assert out_vr == list(range(out_vr[0], out_vr[0] + len(out_vr))), "output order"
         self._out = slice(out_vr[0], out_vr[0] + len(out_vr))
+        # outputs that are state components: (vr, index in the state tuple)
+        direct = {"q1": 1, "q2": 2, "dq1": 4, "dq2": 5, "theta1": 6, "theta2": 7,
+                  "dtheta1": 8, "dtheta2": 9}
+        self._direct = [(self._vr[n], i) for n, i in direct.items()]
+        self._direct_vrs = frozenset(vr for vr, _ in self._direct)
+        self._stale = False
         self._initialized = False
         self._model = None
         self._y = None
@@ -92,6 +98,7 @@ class SpaceRobotPlant(Fmi2Slave):
 
     def _publish(self):
         self._vals[self._out] = dyn.output_values(self._y, self._rc, self._model)
+        self._stale = False
 
     def _set(self, i, x):
         name = self._names[i]
@@ -116,7 +123,16 @@ class SpaceRobotPlant(Fmi2Slave):
             self._set(vr, x)
 
     def get_real(self, vrs):
+        # outputs are computed on demand after a step; reading only state components
+        # (what a controller needs every step) skips the kinematics/momentum/energy outputs
         vals = self._vals
+        if self._stale:
+            if self._direct_vrs.issuperset(vrs):
+                y = self._y
+                for vr, i in self._direct:
+                    vals[vr] = y[i]
+            else:
+                self._publish()
         return [vals[vr] for vr in vrs]
 
     def enter_initialization_mode(self):
@@ -142,11 +158,13 @@ class SpaceRobotPlant(Fmi2Slave):
                         f"{current_time + step_size}] s; step rejected, state unchanged")
             return True
         self._y = y
-        self._publish()
+        self._stale = True
         return True
 
     # -------------------------------------------------------------- FMU state
     def _get_fmu_state(self):
+        if self._stale:
+            self._publish()
         return {"vals": list(self._vals), "y": list(self._y), "rc": list(self._rc),
                 "initialized": self._initialized}
 
