@@ -66,7 +66,11 @@ class ControllerParams:
     lam: float = 0.3
     gamma: float = 45.0
     n_hidden: int = 35
-    K1: float = 6.0
+    # DESIGN.md 3 suggests K1 = 6; on this discrete, free-floating loop that lets ||W||
+    # grow until the robust term's small-signal gain gamma ||W|| / delta destabilises the
+    # joint-2 mode where D22 ~ 4 kg m^2 (a limit cycle for 2 of 6 seeds); K1 = 3 meets the
+    # paper-reproduction targets for every seed tried (see README, "Deviations").
+    K1: float = 3.0
     K2: float = 0.1
     K3: float = 0.1
     delta: float = 1.0
