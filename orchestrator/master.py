@@ -190,22 +190,32 @@ class Slave:
                 f"returned fmi2{_STATUS.get(status, status)}"))
 
     # ------------------------------------------------------------ hot path
-    def bind(self, inputs: list[str], outputs: list[str]):
-        """Prepare ctypes buffers for the given inputs and outputs (Real only)."""
+    def bind(self, inputs: list[str], outputs: list[str], n_connected: int | None = None):
+        """Prepare ctypes buffers for the given inputs and outputs (Real only).
+
+        The first ``n_connected`` outputs (default: all) are read at every step
+        (:meth:`pull`); the others only when recording (:meth:`pull_extra`).
+        """
         for n in inputs + outputs:
             if self.vars[n].type != "Real":
                 raise ConfigurationError(f"FMU '{self.name}': {n} is {self.vars[n].type}; only "
                                          f"Real signals can be connected or recorded")
         self.in_names, self.out_names = list(inputs), list(outputs)
         self.n_in, self.n_out = len(inputs), len(outputs)
+        self.n_conn = self.n_out if n_connected is None else n_connected
         self.in_vr = (ctypes.c_uint * max(1, self.n_in))(
             *[self.vars[n].valueReference for n in inputs])
         self.out_vr = (ctypes.c_uint * max(1, self.n_out))(
             *[self.vars[n].valueReference for n in outputs])
         self.in_buf = (ctypes.c_double * max(1, self.n_in))()
         self.out_buf = (ctypes.c_double * max(1, self.n_out))()
-        self.inputs = np.ctypeslib.as_array(self.in_buf)[: self.n_in]
-        self.outputs = np.ctypeslib.as_array(self.out_buf)[: self.n_out]
+        # pointers into the same arrays, past the connected outputs (arrays stay referenced)
+        self._extra = (
+            ctypes.cast(ctypes.addressof(self.out_vr) + self.n_conn * ctypes.sizeof(ctypes.c_uint),
+                        ctypes.POINTER(ctypes.c_uint)),
+            ctypes.cast(ctypes.addressof(self.out_buf)
+                        + self.n_conn * ctypes.sizeof(ctypes.c_double),
+                        ctypes.POINTER(ctypes.c_double)))
         f = self.fmu._functions
         self._set_real, self._get_real, self._do_step = (f["fmi2SetReal"], f["fmi2GetReal"],
                                                          f["fmi2DoStep"])
@@ -216,8 +226,16 @@ class Slave:
             self.check(self._set_real(self._c, self.in_vr, self.n_in, self.in_buf), "setReal", t)
 
     def pull(self, t):
-        if self.n_out:
-            self.check(self._get_real(self._c, self.out_vr, self.n_out, self.out_buf), "getReal", t)
+        """Read the connected outputs."""
+        if self.n_conn:
+            self.check(self._get_real(self._c, self.out_vr, self.n_conn, self.out_buf),
+                       "getReal", t)
+
+    def pull_extra(self, t):
+        """Read the outputs that are only recorded."""
+        n = self.n_out - self.n_conn
+        if n:
+            self.check(self._get_real(self._c, self._extra[0], n, self._extra[1]), "getReal", t)
 
     def step(self, t, h):
         try:
@@ -413,6 +431,7 @@ class Master:
                                for s in self.slaves}
             for s in self.slaves:
                 s.pull(t)
+                s.pull_extra(t)
             n = 0
             while True:
                 t = start_time + n * h
@@ -421,6 +440,9 @@ class Master:
                     # initial exchange: always consistent; later: GS refreshes, Jacobi delays
                     self._feed(s, t, refresh=gs or n == 0)
                 if n % every == 0:
+                    if n:
+                        for s in self._extra:
+                            s.pull_extra(t)
                     row = buf[k_rec]
                     for j, (src, idx) in enumerate(rec_cols):
                         row[j] = src[idx]
@@ -465,25 +487,25 @@ class Master:
             ins[c.dst].append(c)
             if c.src_var not in outs[c.src]:
                 outs[c.src].append(c.src_var)
+        n_conn = {k: len(v) for k, v in outs.items()}
         for s, var in rec:
             if s.vars[var].causality == "output" and var not in outs[s.name]:
                 outs[s.name].append(var)
         for s in self.slaves:
-            s.bind([c.dst_var for c in ins[s.name]], outs[s.name])
-        # per destination: (source slave, source indices) groups, in input order
+            s.bind([c.dst_var for c in ins[s.name]], outs[s.name], n_conn[s.name])
+        # per destination: (source buffer, source index) per input, in input order
         self._feeds = {}
         for s in self.slaves:
-            groups = []
-            for c in ins[s.name]:
-                src = self.by_name[c.src]
-                groups.append((src, src.out_names.index(c.src_var)))
-            self._feeds[s.name] = groups
+            self._feeds[s.name] = [(self.by_name[c.src].out_buf,
+                                    self.by_name[c.src].out_names.index(c.src_var))
+                                   for c in ins[s.name]]
+        self._extra = [s for s in self.slaves if s.n_out > s.n_conn]
         rec_cols = []
         for s, var in rec:
             if var in s.out_names:
-                rec_cols.append((s.outputs, s.out_names.index(var)))
+                rec_cols.append((s.out_buf, s.out_names.index(var)))
             elif var in s.in_names:
-                rec_cols.append((s.inputs, s.in_names.index(var)))
+                rec_cols.append((s.in_buf, s.in_names.index(var)))
             else:
                 raise ConfigurationError(f"cannot record {s.name}.{var}: record outputs or "
                                          f"connected inputs")
@@ -493,9 +515,9 @@ class Master:
         groups = self._feeds[s.name]
         if not groups:
             return
-        inputs = s.inputs
+        buf = s.in_buf
         for i, (src, j) in enumerate(groups):
-            inputs[i] = src.outputs[j]
+            buf[i] = src[j]
         s.push(t)
         if refresh and s.feedthrough:
             s.pull(t)
