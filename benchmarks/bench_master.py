@@ -1,0 +1,48 @@
+"""Benchmark of the 20 s paper scenario (tau_f on, 1 ms): through the FMUs vs in-process.
+
+Usage: python benchmarks/bench_master.py [--build-dir build] [--repeats 5] [--stop-time 20]
+
+Runs alternately the fmpy master (Gauss-Seidel, both FMUs at 1 ms, recording every
+output at 10 ms) and the in-process runner of the same pure functions, and prints
+medians and their ratio, all from one invocation. Wall time covers instantiation,
+initialisation and the stepping loop (not the FMU build).
+"""
+import argparse
+import statistics
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from orchestrator.inprocess import run_inprocess  # noqa: E402
+from orchestrator.system import Scenario, run_scenario  # noqa: E402
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--build-dir", default=str(REPO / "build"))
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--stop-time", type=float, default=20.0)
+    a = ap.parse_args(argv)
+    from orchestrator.cli import ensure_built
+
+    ensure_built(Path(a.build_dir))
+    sc = Scenario(stop_time=a.stop_time)
+    fmu, inp = [], []
+    for _ in range(a.repeats):
+        r = run_scenario(sc, a.build_dir)
+        assert r.complete, r.error
+        fmu.append(r.wall_time)
+        inp.append(run_inprocess(sc).wall_time)
+    mf, mi = statistics.median(fmu), statistics.median(inp)
+    print(f"paper scenario, {a.stop_time:g} s at 1 ms, median of {a.repeats}:")
+    print(f"  through the FMUs (fmpy master) : {mf:6.3f} s   ({', '.join(f'{x:.3f}' for x in fmu)})")
+    print(f"  in-process pure functions      : {mi:6.3f} s   ({', '.join(f'{x:.3f}' for x in inp)})")
+    print(f"  ratio FMU / in-process         : {mf / mi:6.2f}")
+    print(f"  per 1 ms step: FMU {mf / a.stop_time * 1e3:.1f} us, in-process "
+          f"{mi / a.stop_time * 1e3:.1f} us")
+
+
+if __name__ == "__main__":
+    main()
