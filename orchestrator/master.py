@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import math
 import shutil
 import tempfile
 import time as _time
@@ -102,6 +103,7 @@ class Slave:
         self.feedthrough = any(u.dependencies for u in self.md.outputs)
         self.messages: deque = deque(maxlen=200)
         self.fmu = None
+        self.fatal = False
         self._tmp = None
 
     # ------------------------------------------------------------ lifecycle
@@ -160,6 +162,12 @@ class Slave:
     def terminate(self):
         if self.fmu is None:
             return
+        if self.fatal:
+            # After fmi2Fatal only fmi2FreeInstance is allowed, and pythonfmu 0.7.0 has
+            # already released the Python object: freeing it again corrupts the heap.
+            # The instance (and its library) are deliberately leaked instead.
+            self.fmu = None
+            return
         try:
             self.fmu.terminate()
         except Exception:
@@ -178,6 +186,8 @@ class Slave:
         try:
             return fn(*args, **kw)
         except Exception as exc:
+            if getattr(exc, "status", 0) >= 4:
+                self.fatal = True
             raise SimulationFailure(self.name, t, what, self._detail(str(exc))) from None
 
     def _detail(self, base: str) -> str:
@@ -186,6 +196,8 @@ class Slave:
 
     def check(self, status: int, what: str, t: float):
         if status > 1:
+            if status >= 4:
+                self.fatal = True
             raise SimulationFailure(self.name, t, what, self._detail(
                 f"returned fmi2{_STATUS.get(status, status)}"))
 
@@ -495,10 +507,12 @@ class Master:
             s.bind([c.dst_var for c in ins[s.name]], outs[s.name], n_conn[s.name])
         # per destination: (source buffer, source index) per input, in input order
         self._feeds = {}
+        self._sources = {}
         for s in self.slaves:
             self._feeds[s.name] = [(self.by_name[c.src].out_buf,
                                     self.by_name[c.src].out_names.index(c.src_var))
                                    for c in ins[s.name]]
+            self._sources[s.name] = ins[s.name]
         self._extra = [s for s in self.slaves if s.n_out > s.n_conn]
         rec_cols = []
         for s, var in rec:
@@ -518,7 +532,16 @@ class Master:
         buf = s.in_buf
         for i, (src, j) in enumerate(groups):
             buf[i] = src[j]
-        s.push(t)
+        try:
+            s.push(t)
+        except SimulationFailure:
+            # name the FMU that produced a non-finite value rather than its victim
+            for i, c in enumerate(self._sources[s.name]):
+                if not math.isfinite(buf[i]):
+                    raise SimulationFailure(c.src, t, "getReal", f"non-finite value of "
+                                            f"{c.src}.{c.src_var} ({buf[i]}), passed to "
+                                            f"{c.dst}.{c.dst_var}") from None
+            raise
         if refresh and s.feedthrough:
             s.pull(t)
 

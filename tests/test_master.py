@@ -1,0 +1,258 @@
+"""The fmpy master through the real FMUs: semantics, checks, failures, results."""
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator import metrics
+from orchestrator.inprocess import run_inprocess
+from orchestrator.master import (ConfigurationError, Connection, Master, Slave,
+                                 default_connections)
+from orchestrator.results import read_result, write_result
+from orchestrator.system import Scenario, build_master, run_scenario
+from spacerobot_build.build_fmus import build_fmu
+
+
+@pytest.fixture(scope="module")
+def build_dir(built_fmus):
+    d = built_fmus["plant"].parent
+    assert (d / "FlexJointController.fmu").exists()
+    return d
+
+
+def _maxdiff(a, b, keys=None):
+    keys = keys or list(b.data)
+    return max(float(np.max(np.abs(a[k] - b[k]))) for k in keys)
+
+
+# ------------------------------------------------------------------ semantics
+def test_gauss_seidel_equals_in_process_run(build_dir):
+    sc = Scenario(stop_time=2.0, output_interval=1e-3)
+    fmu = run_scenario(sc, build_dir)
+    ref = run_inprocess(sc)
+    assert fmu.complete, fmu.error
+    assert set(ref.data) <= set(fmu.data)
+    assert np.array_equal(fmu.time, ref.time)
+    assert _maxdiff(fmu, ref) <= 1e-9
+
+
+def test_jacobi_differs_by_order_h(build_dir):
+    """Jacobi's one-step delay: difference to the delay-free run ~ h (halves with h)."""
+    keys = ["plant.q1", "plant.q2", "plant.theta1", "plant.theta2"]
+    diffs = []
+    for h in (2e-3, 1e-3, 5e-4):
+        sc_j = Scenario(stop_time=2.0, base_step=h, output_interval=1e-2, algorithm="jacobi",
+                        parameters={"plant.max_substep": h})
+        sc_g = Scenario(stop_time=2.0, base_step=h, output_interval=1e-2,
+                        parameters={"plant.max_substep": h})
+        jac = run_scenario(sc_j, build_dir)
+        assert jac.complete, jac.error
+        diffs.append(_maxdiff(jac, run_inprocess(sc_g), keys))
+    assert diffs[0] > 1e-4                       # a real, visible delay effect
+    for a, b in zip(diffs, diffs[1:]):
+        assert 1.6 < a / b < 2.5, diffs
+
+
+def test_default_connections_are_by_equal_name(build_dir):
+    m = build_master(Scenario(), build_dir)
+    got = {str(c) for c in m.connections}
+    want = {f"plant.{n} -> controller.{n}" for n in ("q1", "q2", "dq1", "dq2", "dtheta1",
+                                                     "dtheta2")}
+    want |= {"controller.tau1 -> plant.tau1", "controller.tau2 -> plant.tau2"}
+    assert got == want
+    assert [s.name for s in m.order] == ["controller", "plant"]   # feedthrough first
+
+
+def test_multi_rate_controller_at_200_hz(build_dir):
+    sc = Scenario(stop_time=4.0, base_step=1e-3, controller_step=5e-3, output_interval=1e-3,
+                  parameters={"plant.max_substep": 5e-4})
+    r = run_scenario(sc, build_dir)
+    assert r.complete, r.error
+    tau = r["controller.tau1"]
+    # zero-order hold: the torque changes only at the controller's 5 ms points
+    changes = np.flatnonzero(np.diff(tau) != 0.0) + 1
+    assert changes.size > 100 and np.all(changes % 5 == 0)
+    m = metrics.compute(r)
+    assert m["joints"][1]["settle_005"] < 1.0 and m["joints"][2]["settle_005"] < 1.0
+
+
+def test_step_multiples_must_divide_the_run(build_dir):
+    with pytest.raises(ConfigurationError, match="multiple"):
+        Scenario(base_step=1e-3, controller_step=2.5e-3).multiple(2.5e-3, "controller")
+    m = build_master(Scenario(controller_step=3e-3), build_dir)
+    with pytest.raises(ConfigurationError, match="step multiple 3"):
+        m.run(1.0)
+    with pytest.raises(ConfigurationError, match="output interval"):
+        build_master(Scenario(), build_dir).run(1.0, output_interval=1.5e-3)
+
+
+# ------------------------------------------------------------------ checks
+def test_bad_connections_are_all_listed(build_dir):
+    plant = Slave("plant", build_dir / "SpaceRobotPlant.fmu")
+    ctrl = Slave("controller", build_dir / "FlexJointController.fmu")
+    bad = [
+        Connection("plant", "q1", "controller", "q1"),                 # fine
+        Connection("plant", "nope", "controller", "q2"),              # unknown variable
+        Connection("controller", "q1", "plant", "tau1"),              # input used as source
+        Connection("plant", "q2", "plant", "x0"),                     # output as destination
+        Connection("ghost", "y", "plant", "tau2"),                    # unknown FMU
+        Connection("controller", "n_hidden", "plant", "d1"),          # parameter, Integer
+    ]
+    with pytest.raises(ConfigurationError) as ei:
+        Master([plant, ctrl], connections=bad)
+    msg = str(ei.value)
+    assert "plant.q1 -> controller.q1" not in msg
+    for needle in ("'nope' does not exist", "controller.q1 has causality input",
+                   "plant.x0 has causality output", "unknown source FMU 'ghost'",
+                   "controller.n_hidden has causality parameter"):
+        assert needle in msg, msg
+
+
+def test_unknown_and_ambiguous_parameters(build_dir):
+    with pytest.raises(ConfigurationError, match="ambiguous.*plant.K1.*controller.K1"):
+        build_master(Scenario(parameters={"K1": 100.0}), build_dir)
+    with pytest.raises(ConfigurationError, match="unknown parameter 'bogus'"):
+        build_master(Scenario(parameters={"bogus": 1.0}), build_dir)
+    m = build_master(Scenario(parameters={"plant.bogus": 1.0}), build_dir)
+    r = None
+    with pytest.raises(ConfigurationError, match="unknown parameter.*bogus"):
+        r = m.run(0.1)
+    assert r is None
+
+
+def test_corrupt_or_non_fmu_file_is_refused(tmp_path):
+    txt = tmp_path / "notes.fmu"
+    txt.write_text("not a zip")
+    with pytest.raises(ConfigurationError, match="not an FMU"):
+        Slave("x", txt)
+    import zipfile
+
+    z = tmp_path / "empty.fmu"
+    with zipfile.ZipFile(z, "w") as f:
+        f.writestr("readme.txt", "hello")
+    with pytest.raises(ConfigurationError, match="modelDescription"):
+        Slave("x", z)
+    with pytest.raises(ConfigurationError, match="not found"):
+        Slave("x", tmp_path / "missing.fmu")
+
+
+# ------------------------------------------------------------------ failures
+FAULTY_INTERFACE = '''\
+"""Interface of a torque source that fails on purpose (master tests)."""
+MODEL_NAME = "FaultyTorque"
+MODEL_DESCRIPTION = "Constant torques that fail at fail_time in the way chosen by fail_mode"
+_R = dict(variability="continuous", type="Real", depends_on=())
+VARIABLES = [
+    dict(name="tau1", causality="output", unit="N.m", description="torque 1", **_R),
+    dict(name="tau2", causality="output", unit="N.m", description="torque 2", **_R),
+    dict(name="torque", causality="parameter", unit="N.m", description="torque value",
+         start=1.0, variability="fixed", type="Real"),
+    dict(name="fail_time", causality="parameter", unit="s", description="when to fail",
+         start=0.5, variability="fixed", type="Real"),
+    dict(name="fail_mode", causality="parameter", unit="1",
+         description="1 log error, 2 raise, 3 NaN output", start=1.0, variability="fixed",
+         type="Real"),
+]
+'''
+
+FAULTY_SLAVE = '''\
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+from pythonfmu.enums import Fmi2Status
+
+from fmu_faulty.interface import VARIABLES
+
+
+class FaultyTorque(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.torque, self.fail_time, self.fail_mode = 1.0, 0.5, 1.0
+        self.tau1 = self.tau2 = 1.0
+        for v in VARIABLES:
+            self.register_variable(Real(v["name"], causality=Fmi2Causality[v["causality"]],
+                                        variability=Fmi2Variability[v["variability"]],
+                                        description=v["description"]))
+
+    def exit_initialization_mode(self):
+        self.tau1 = self.tau2 = self.torque
+
+    def do_step(self, t, h):
+        if t + h > self.fail_time:
+            if self.fail_mode == 1:
+                self.log(f"injected failure at t = {t}", Fmi2Status.error)
+            elif self.fail_mode == 2:
+                raise RuntimeError("injected exception")
+            else:
+                self.tau1 = float("nan")
+        return True
+'''
+
+
+@pytest.fixture(scope="module")
+def faulty_fmu(tmp_path_factory):
+    root = tmp_path_factory.mktemp("faulty_src") / "fmu_faulty"
+    root.mkdir()
+    (root / "interface.py").write_text(FAULTY_INTERFACE)
+    (root / "FaultyTorque.py").write_text(FAULTY_SLAVE)
+    return build_fmu(root, tmp_path_factory.mktemp("faulty_fmu"))
+
+
+@pytest.mark.parametrize("mode,call,needle", [(1, "doStep", "injected failure"),
+                                              (2, "doStep", "injected exception"),
+                                              (3, "getReal", "non-finite value of src.tau1")])
+def test_failure_mid_run_keeps_results(build_dir, faulty_fmu, mode, call, needle, tmp_path):
+    plant = Slave("plant", build_dir / "SpaceRobotPlant.fmu")
+    src = Slave("src", faulty_fmu, parameters={"fail_mode": float(mode), "fail_time": 0.5})
+    m = Master([plant, src])
+    r = m.run(2.0, output_interval=0.01)
+    assert not r.complete
+    who = "src"
+    assert f"FMU '{who}' failed at t = " in r.error and call in r.error and needle in r.error, \
+        r.error
+    assert 0.45 <= r.time[-1] <= 0.51                 # everything up to the failure is kept
+    assert np.all(np.isfinite(r["plant.q1"][:-1]))
+    paths = write_result(r, tmp_path, "failed")
+    meta = json.loads(paths["json"].read_text())
+    assert meta["complete"] is False and needle in meta["error"]
+    back = read_result(paths["csv"])
+    assert not back.complete and len(back.time) == len(r.time)
+
+
+def test_divergence_is_detected_not_a_screen_of_nans(build_dir):
+    sc = Scenario(stop_time=20.0, parameters={"controller.enable_fast": False})
+    r = run_scenario(sc, build_dir)
+    assert not r.complete
+    assert r.diverged["variable"] in ("plant.q1", "plant.q2", "controller.tau1",
+                                      "controller.tau2")
+    assert 1.0 < r.diverged["time"] < 20.0
+    assert "exceeds the bound" in r.error
+    assert all(np.all(np.isfinite(v)) for v in r.data.values())
+    m = metrics.compute(r)
+    assert m["diverged"] and m["diverged_at"] == r.diverged["time"]
+
+
+# ------------------------------------------------------------------ results
+def test_results_csv_and_json_have_units_and_rerun_info(build_dir, tmp_path):
+    sc = Scenario(stop_time=0.5, parameters={"plant.m_payload": 2.0, "controller.Kv1": 30.0})
+    r = run_scenario(sc, build_dir)
+    paths = write_result(r, tmp_path, "run", extra={"scenario": sc.__dict__})
+    header = paths["csv"].read_text().splitlines()[0]
+    assert header.startswith("time [s],") and "plant.q1 [rad]" in header \
+        and "controller.tau1 [N.m]" in header
+    meta = json.loads(paths["json"].read_text())
+    assert len(meta["fmus"]["plant"]["sha256"]) == 64
+    assert meta["fmus"]["plant"]["parameters"] == {"m_payload": 2.0}
+    assert meta["fmus"]["controller"]["parameters"] == {"Kv1": 30.0}
+    assert meta["algorithm"] == "gauss-seidel" and meta["base_step"] == 1e-3
+    assert meta["versions"]["fmpy"] and meta["wall_time_s"] > 0 and meta["complete"]
+    back = read_result(paths["csv"])
+    for k in r.data:
+        assert np.array_equal(back[k], r[k]), k       # repr() round-trips floats exactly
+    assert back.units["plant.Lz"] == "kg.m2/s"
+
+
+def test_drift_free_time_grid(build_dir):
+    r = run_scenario(Scenario(stop_time=1.0, base_step=1e-3, output_interval=1e-3), build_dir)
+    assert np.array_equal(r.time, 1e-3 * np.arange(1001))
+    assert r.time[-1] == 1.0 and math.isclose(r.time[1], 1e-3)
