@@ -91,6 +91,7 @@ class SpaceRobotPlant(Fmi2Slave):
             self._error(f"{itf.MODEL_NAME}: initial angles must be finite")
             return False
         self._model = mdl
+        self._max_substep = h
         self._y = y
         self._rc = dyn.centre_of_mass(y, (self._param("x0_0"), self._param("y0_0")), mdl)
         self._publish()
@@ -151,9 +152,8 @@ class SpaceRobotPlant(Fmi2Slave):
             return True
         vals = self._vals
         tau1, tau2, d1, d2 = (vals[vr] for vr in self._in_vr)
-        y = dyn.advance(self._y, step_size, self._param("max_substep"), tau1, tau2, d1, d2,
-                        self._model)
-        if not all(math.isfinite(v) for v in y):
+        y = dyn.advance(self._y, step_size, self._max_substep, tau1, tau2, d1, d2, self._model)
+        if not math.isfinite(sum(y)):                  # NaN/Inf anywhere in the state
             self._error(f"{itf.MODEL_NAME}: state became non-finite in [{current_time}, "
                         f"{current_time + step_size}] s; step rejected, state unchanged")
             return True

@@ -151,18 +151,14 @@ def run_paper(build_dir, out: Path, stop_time=20.0, step=1e-3) -> Path:
     print(f"running {len(CASES)} cases through the FMUs ...")
     results, table = run_cases(build_dir, out, stop_time, step)
     titles = {k: t for k, t, _ in CASES}
-    plots.plot_joint_tracking(results["tauf_on"], out / "fig3_joints_tauf_on.png",
-                              "Fig 3: joint angles, tau_f on")
-    plots.plot_rotor_tracking(results["tauf_on"], out / "fig4_rotors_tauf_on.png",
-                              "Fig 4: rotor vs joint angles, tau_f on")
-    plots.plot_joint_tracking(results["tauf_off"], out / "fig5_joints_tauf_off.png",
-                              "Fig 5: joint angles, tau_f off (B = 0)")
-    plots.plot_rotor_tracking(results["tauf_off"], out / "fig6_rotors_tauf_off.png",
-                              "Fig 6: rotor vs joint angles, tau_f off (B = 0)")
-    plots.plot_joint_tracking(results["tauf_off_B5"], out / "fig5b_joints_tauf_off_B5.png",
-                              "joint angles, tau_f off, B = 5 N m s/rad")
-    plots.plot_rotor_tracking(results["tauf_off_B5"], out / "fig6b_rotors_tauf_off_B5.png",
-                              "rotor vs joint angles, tau_f off, B = 5 N m s/rad")
+    for key, fig, label in (("tauf_on", "3", "tau_f on"),
+                            ("tauf_off", "5", "tau_f off (B = 0)"),
+                            ("tauf_off_B5", "5b", "tau_f off, B = 5 N m s/rad")):
+        rot = fig.replace("5", "6").replace("3", "4")
+        plots.plot_joint_tracking(results[key], out / f"fig{fig}_joints_{key}.png",
+                                  f"Fig {fig}: joint angles, {label}")
+        plots.plot_rotor_tracking(results[key], out / f"fig{rot}_rotors_{key}.png",
+                                  f"Fig {rot}: rotor vs joint angles, {label}")
     stable = {titles[k]: r for k, r in results.items() if k != "tauf_off"}
     plots.plot_comparison(stable, out / "compare_error.png", "e",
                           "Tracking error e = qd - q (tau_f off with B = 0 left out: diverges)")

@@ -20,34 +20,31 @@ def _finish(fig, path):
     return path
 
 
-def plot_joint_tracking(result, path, title="Joint angle tracking"):
-    """Fig 3 / Fig 5: q_i and qd_i against time."""
+def _per_joint(result, path, title, ref, sig, ref_label, sig_label, ylabel, color):
+    """Two stacked axes (joint 1, joint 2): signal ``sig{i}`` against reference ``ref{i}``."""
     t, d = result.time, result.data
     fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
     for i, ax in zip((1, 2), axes):
-        ax.plot(t, d[f"controller.qd{i}"], "k--", lw=1.2, label=f"q{i}d (desired)")
-        ax.plot(t, d[f"plant.q{i}"], "C0", lw=1.2, label=f"q{i} (joint)")
-        ax.set_ylabel(f"q{i} [rad]")
+        ax.plot(t, d[f"{ref}{i}"], "k--", lw=1.2, label=ref_label.format(i=i))
+        ax.plot(t, d[f"{sig}{i}"], color, lw=1.1, label=sig_label.format(i=i))
+        ax.set_ylabel(ylabel.format(i=i))
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize=8)
     axes[-1].set_xlabel("time [s]")
     axes[0].set_title(title + ("" if result.complete else "  (run stopped: incomplete)"))
     return _finish(fig, path)
+
+
+def plot_joint_tracking(result, path, title="Joint angle tracking"):
+    """Fig 3 / Fig 5: q_i and qd_i against time."""
+    return _per_joint(result, path, title, "controller.qd", "plant.q", "q{i}d (desired)",
+                      "q{i} (joint)", "q{i} [rad]", "C0")
 
 
 def plot_rotor_tracking(result, path, title="Rotor angle tracking"):
     """Fig 4 / Fig 6: theta_i against q_i."""
-    t, d = result.time, result.data
-    fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
-    for i, ax in zip((1, 2), axes):
-        ax.plot(t, d[f"plant.q{i}"], "k--", lw=1.2, label=f"q{i} (joint)")
-        ax.plot(t, d[f"plant.theta{i}"], "C3", lw=1.0, label=f"theta{i} (rotor)")
-        ax.set_ylabel(f"angle {i} [rad]")
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-    axes[-1].set_xlabel("time [s]")
-    axes[0].set_title(title + ("" if result.complete else "  (run stopped: incomplete)"))
-    return _finish(fig, path)
+    return _per_joint(result, path, title, "plant.q", "plant.theta", "q{i} (joint)",
+                      "theta{i} (rotor)", "angle {i} [rad]", "C3")
 
 
 def plot_comparison(results: dict, path, signal="e", title="Tracking error e = qd - q"):
