@@ -73,6 +73,7 @@
 
 static struct {
     void *handle; /* NULL if loading failed; then `error` says why */
+    void (*finalize)(void); /* pythonfmu's finalizePythonInterpreter, if exported */
     char error[SHIM_PATH_MAX + 1024];
 #define SHIM_DECLARE_POINTER(name) fmi2##name##TYPE *name;
     SHIM_INNER_FUNCTIONS(SHIM_DECLARE_POINTER)
@@ -95,6 +96,13 @@ typedef struct {
     int error_logged;                      /* fmi2Error/fmi2Fatal logged in
                                               the current call */
 } ShimComponent;
+
+/* atexit handler, see the end of load_inner. */
+static void finalize_inner_at_exit(void)
+{
+    if (inner_lib.finalize != NULL)
+        inner_lib.finalize();
+}
 
 /* pthread_once routine: open the inner library and resolve its functions. */
 static void load_inner(void)
@@ -137,6 +145,22 @@ static void load_inner(void)
 #undef SHIM_RESOLVE
 
     inner_lib.handle = handle;
+
+    /* pythonfmu 0.7.0 exit-time use-after-free: its interpreter state is a global
+     * std::shared_ptr whose C++ static destructor runs at exit *before* the library's
+     * __attribute__((destructor)) finalizePythonInterpreter(), which then writes into the
+     * freed block (valgrind: invalid read in finalizePythonInterpreter; intermittent
+     * "corrupted double-linked list" aborts after all work was done). Calling
+     * finalizePythonInterpreter() from an atexit handler registered now, after the inner
+     * library's static constructors, runs it before that static destructor (exit handlers
+     * run in reverse order), so both later resets find the state already released. The
+     * shim pins itself (RTLD_NODELETE) so the handler's code stays mapped when a host
+     * unloads the FMU before exit; pythonfmu's library cannot be unloaded anyway (it has
+     * GNU_UNIQUE symbols). */
+    inner_lib.finalize = (void (*)(void))dlsym(handle, "finalizePythonInterpreter");
+    if (inner_lib.finalize != NULL && dlopen(info.dli_fname, RTLD_NOW | RTLD_NOLOAD |
+                                             RTLD_NODELETE) != NULL)
+        atexit(finalize_inner_at_exit);
 }
 
 static int host_wants_category(const ShimComponent *s, fmi2String category)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import compileall
 import contextlib
 import math
+import shutil
 import subprocess
 import sys
 import threading
@@ -546,3 +547,22 @@ def test_shim_exports_the_fmi2_co_simulation_api(probe_fmu, tmp_path):
         fmi2GetRealOutputDerivatives fmi2DoStep fmi2CancelStep fmi2GetStatus
         fmi2GetRealStatus fmi2GetIntegerStatus fmi2GetBooleanStatus fmi2GetStringStatus
         """.split())
+
+
+def test_no_use_after_free_at_process_exit(plant_fmu, tmp_path):
+    """pythonfmu 0.7.0 frees its interpreter state twice at exit (a static destructor,
+    then finalizePythonInterpreter writing into the freed block), which intermittently
+    aborted hosts with "corrupted double-linked list" after all work was done. The
+    status shim calls finalizePythonInterpreter from an atexit handler first; valgrind
+    must report no invalid access in it."""
+    valgrind = shutil.which("valgrind")
+    if valgrind is None:
+        pytest.skip("valgrind is not installed")
+    script = tmp_path / "run.py"
+    script.write_text("import sys\nfrom fmpy import simulate_fmu\n"
+                      "simulate_fmu(sys.argv[1], stop_time=0.01)\nprint('done')\n")
+    got = subprocess.run([valgrind, "--error-limit=no", sys.executable, str(script),
+                          str(plant_fmu)], capture_output=True, text=True, timeout=500)
+    assert got.returncode == 0 and "done" in got.stdout, got.stderr[-2000:]
+    assert "ERROR SUMMARY" in got.stderr                  # valgrind really ran
+    assert "finalizePythonInterpreter" not in got.stderr, got.stderr[-4000:]
