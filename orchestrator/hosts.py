@@ -1,0 +1,679 @@
+"""The closed loop in other FMI hosts: OSP libcosim, ecos, fmpy's SSP runner, C hosts.
+
+Every runner returns an :class:`orchestrator.master.Result` with the master's
+column names ('plant.q1', 'controller.tau1', ...), so :mod:`orchestrator.metrics`
+and :mod:`orchestrator.results` work on it unchanged.
+
+Semantics of the hosts, compared with ``Master(algorithm="jacobi")``
+(measured in ``tests/test_interop_hosts.py``; sources: libcosim
+``fixed_step_algorithm.cpp``, ecos ``simulation.cpp``/``fixed_step_algorithm.cpp``,
+fmpy ``ssp/simulation.py``):
+
+* libcosim (fixed-step algorithm): initialisation sets start values and
+  parameters in the instantiated state, then runs N = number of simulators
+  "iterations" in initialisation mode (set inputs, get outputs, transfer), exits
+  initialisation mode and transfers once more: the inputs at t0 are consistent,
+  exactly like our master's initial exchange. Each step: set inputs, doStep all
+  (in parallel worker threads), get outputs, transfer. So every connection has a
+  one-step delay -- our Jacobi. Time is integer nanoseconds; doStep gets
+  ``t_n = n*h_ns/1e9`` and ``h_n = t_{n+1} - t_n`` as doubles, which differ from
+  ``n*h`` / ``h`` by an ulp: results agree with ours to ~1e-13, not bitwise.
+* ecos: the same consistent initial exchange (N iterations in initialisation
+  mode, then exit, transfer, set, get), and per step: for each instance set
+  inputs, doStep, get outputs; then transfer, then set inputs and get outputs
+  once more. The plant therefore sees exactly our Jacobi inputs. Time is
+  accumulated (``t += h``) where our master passes ``t_n = n*h``; the controller
+  sets its clock to ``t + h`` after each doStep, so the desired trajectory is
+  evaluated an ulp apart and states agree to ~1e-14, not bitwise. What ecos *reports* for the
+  controller's feedthrough outputs (tau, e, s) is the value re-read after the new
+  inputs were set, i.e. tau(u_n) at t_n, while our Jacobi master records (and the
+  plant uses) tau(u_{n-1}) -- compare states, qd and w_norm, not tau.
+* fmpy's SSP runner: Jacobi too, but every connector starts at 0.0 (no initial
+  exchange: the first step runs the controller with q = dq = dtheta = 0 and the
+  plant with tau = 0); time is accumulated and the loop runs ``while time <
+  stop_time``, so a stop time that is a multiple of the step can give one step
+  more than expected; the row labelled t_n holds the values *after* the step,
+  i.e. at t_{n+1}; parameter sets from the SSD are not applied (only one passed
+  by the caller, names 'component.variable'), and Boolean parameters are set as
+  ``value != 0.0`` -- the string "false" becomes true. :func:`run_fmpy_ssp`
+  works around all but the missing initial exchange, which is a difference in
+  the result (see :func:`run_reference_jacobi`).
+"""
+from __future__ import annotations
+
+import math
+import os
+import shlex
+import shutil
+import stat
+import subprocess
+import sys
+import sysconfig
+import tempfile
+import time as _time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from orchestrator.master import ConfigurationError, Result, Slave, default_connections
+from orchestrator.system import CONTROLLER, PLANT
+
+TOOLS = ("libcosim", "ecos", "ecos-cli", "fmpy")
+RECORD = ("plant.q1", "plant.q2", "plant.dq1", "plant.dq2", "plant.theta1", "plant.theta2",
+          "plant.dtheta1", "plant.dtheta2", "plant.q0", "controller.tau1", "controller.tau2",
+          "controller.qd1", "controller.qd2", "controller.w_norm")
+
+
+class HostError(RuntimeError):
+    """A host tool failed or is not usable here (missing package, library, binary)."""
+
+
+# ====================================================================== helpers
+def _steps(stop_time: float, step: float) -> int:
+    if not (step > 0 and math.isfinite(step)):
+        raise ConfigurationError(f"step must be > 0 s, got {step!r}")
+    n = stop_time / step
+    N = int(round(n))
+    if N < 1 or abs(N - n) > 1e-9 * max(1.0, n):
+        raise ConfigurationError(f"stop time {stop_time} s is not a positive multiple of the "
+                                 f"step {step} s")
+    return N
+
+
+def _result(times, rows, record, tool, meta=None, error=None) -> Result:
+    a = np.array(rows, dtype=float).reshape(len(rows), len(record))
+    return Result(time=np.asarray(times, dtype=float), data={r: a[:, j].copy()
+                                                             for j, r in enumerate(record)},
+                  units={}, complete=error is None, error=error,
+                  meta=dict(tool=tool, **(meta or {})))
+
+
+def _check_file(path, what="SSP archive"):
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigurationError(f"{what} not found: {p}")
+    if not zipfile.is_zipfile(p):
+        raise ConfigurationError(f"{p} is not an {what} (not a zip archive)")
+    return p
+
+
+def _split(name: str) -> tuple[str, str]:
+    fmu, _, var = name.partition(".")
+    if not var:
+        raise ConfigurationError(f"record names are 'fmu.variable', got {name!r}")
+    return fmu, var
+
+
+def loop_slaves(fmus: dict, parameters: dict | None = None, suffix: str = "") -> list[Slave]:
+    """Plant and controller Slaves named 'plant'+suffix, 'controller'+suffix, with
+    parameters {'plant.NAME' | 'controller.NAME': value}."""
+    slaves = [Slave(PLANT + suffix, fmus[PLANT]), Slave(CONTROLLER + suffix, fmus[CONTROLLER])]
+    by = {PLANT: slaves[0], CONTROLLER: slaves[1]}
+    for key, value in (parameters or {}).items():
+        fmu, var = _split(key)
+        if fmu not in by:
+            raise ConfigurationError(f"parameter '{key}': use {PLANT}.NAME or {CONTROLLER}.NAME")
+        by[fmu].parameters[var] = value
+    return slaves
+
+
+def loop_connections(slaves: list[Slave]):
+    return default_connections(slaves)
+
+
+def ssd_base_step(ssp) -> float:
+    """The osp:FixedStepAlgorithm baseStepSize of an SSP archive's SystemStructure.ssd."""
+    from lxml import etree
+
+    from orchestrator.ssp import NS, OSP_ANNOTATION
+
+    with zipfile.ZipFile(_check_file(ssp)) as z:
+        root = etree.fromstring(z.read("SystemStructure.ssd"))
+    for a in root.iterfind("ssd:DefaultExperiment/ssd:Annotations/ssc:Annotation", NS):
+        if a.get("type") == OSP_ANNOTATION:
+            e = a.find("osp:Algorithm/osp:FixedStepAlgorithm", NS)
+            if e is not None and e.get("baseStepSize"):
+                return float(e.get("baseStepSize"))
+    raise ConfigurationError(f"{ssp}: no osp:FixedStepAlgorithm baseStepSize; give the step")
+
+
+# ====================================================================== libcosim
+def _libcosim():
+    try:
+        from libcosimpy.CosimExecution import CosimExecution
+        from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+        from libcosimpy.CosimObserver import CosimObserver
+        from libcosimpy.CosimSlave import CosimLocalSlave
+    except ImportError as exc:  # pragma: no cover - depends on the installation
+        raise HostError(f"libcosimpy is not installed ({exc}); pip install libcosimpy") from None
+    log_output_level(CosimLogLevel.WARNING)   # libcosim logs every FMI call at debug level
+    return CosimExecution, CosimObserver, CosimLocalSlave
+
+
+def run_libcosim(ssp=None, fmus: dict | None = None, stop_time: float = 3.0,
+                 step: float = 1e-3, parameters: dict | None = None,
+                 record=RECORD, instances: list[tuple] | None = None) -> Result:
+    """Run in OSP libcosim: from an SSP archive (``ssp``; parameters from its bound
+    parameter sets; ``step=None`` takes the SSD's osp:FixedStepAlgorithm) or built
+    through the API from FMU files (``fmus``; connections by equal name).
+
+    ``instances`` (API only): [(suffix, parameters), ...] runs several closed loops in
+    one execution, instance names 'plant'+suffix / 'controller'+suffix.
+    Rows are t_1 .. t_N (libcosim initialises in the first step, so there is no t0
+    sample): values read with a last-value observer after each step.
+    """
+    CosimExecution, CosimObserver, CosimLocalSlave = _libcosim()
+    keep = []                                   # CosimLocalSlave objects must outlive ex
+    all_slaves = []
+    if ssp is not None:
+        p = _check_file(ssp)
+        if p.suffix != ".ssp":
+            raise ConfigurationError(f"{p}: libcosim reads an SSP archive only if its name "
+                                     f"ends in .ssp")
+        try:
+            if step is None:
+                step = ssd_base_step(p)
+                ex = CosimExecution.from_ssp_file(str(p))
+            else:
+                ex = CosimExecution.from_ssp_file(str(p), step_size=int(round(step * 1e9)))
+        except AssertionError:                  # libcosimpy asserts a non-null execution
+            from libcosimpy._internal import get_last_error_message
+
+            raise HostError(f"libcosim cannot load {p}: {get_last_error_message()}") from None
+        N = _steps(stop_time, step)
+    else:
+        if fmus is None or step is None:
+            raise ConfigurationError("run_libcosim: give an SSP archive, or FMU files and a step")
+        N = _steps(stop_time, step)
+        ex = CosimExecution.from_step_size(step_size=int(round(step * 1e9)))
+        for suffix, params in instances or [("", parameters or {})]:
+            slaves = loop_slaves(fmus, params, suffix)
+            for s in slaves:
+                local = CosimLocalSlave(fmu_path=str(Path(s.path).resolve()), instance_name=s.name)
+                keep.append(local)
+                if ex.add_local_slave(local_slave=local) < 0:
+                    raise HostError(f"libcosim: cannot add {s.name} ({s.path})")
+            all_slaves.append(slaves)
+    idx = {s.name.decode(): s.index for s in ex.slave_infos()}
+    refs = {n: {v.name.decode(): (v.reference, v.type) for v in ex.slave_variables(i)}
+            for n, i in idx.items()}
+    if ssp is None:
+        for slaves in all_slaves:
+            for c in loop_connections(slaves):
+                if ex.connect_real_variables(idx[c.src], refs[c.src][c.src_var][0], idx[c.dst],
+                                             refs[c.dst][c.dst_var][0]) < 0:
+                    raise HostError(f"libcosim: cannot connect {c}")
+            for s in slaves:
+                for var, value in s.parameters.items():
+                    _libcosim_initial(ex, idx[s.name], s, var, value, refs[s.name])
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(observer=obs)
+    cols = []
+    for r in record:
+        fmu, var = _split(r)
+        if fmu not in idx or var not in refs[fmu]:
+            raise ConfigurationError(f"libcosim: cannot record {r}: no such variable")
+        cols.append((idx[fmu], refs[fmu][var][0]))
+    by_slave = {}
+    for j, (si, vr) in enumerate(cols):
+        by_slave.setdefault(si, []).append((j, vr))
+    rows, times, error = [], [], None
+    t_wall = _time.perf_counter()
+    for n in range(1, N + 1):
+        if not ex.step():
+            from libcosimpy._internal import get_last_error_message
+
+            error = f"libcosim: step {n} (t = {(n - 1) * step:.6g} s) failed: " \
+                    f"{get_last_error_message()}"
+            break
+        row = [0.0] * len(cols)
+        for si, items in by_slave.items():
+            vals = obs.last_real_values(slave_index=si, variable_references=[vr for _, vr in items])
+            for (j, _), v in zip(items, vals):
+                row[j] = v
+        rows.append(row)
+        times.append(n * step)
+    wall = _time.perf_counter() - t_wall
+    del ex, obs                                 # the execution first, then its slaves
+    del keep
+    res = _result(times, rows, list(record), "libcosim",
+                  dict(source="ssp" if ssp is not None else "api", step=step), error)
+    res.wall_time = wall
+    return res
+
+
+def _libcosim_initial(ex, index, slave, var, value, refs):
+    v = slave.vars.get(var)
+    if v is None:
+        raise ConfigurationError(f"{slave.name}: unknown parameter {var}")
+    vr = refs[var][0]
+    if v.type == "Real":
+        ok = ex.real_initial_value(index, vr, float(value))
+    elif v.type in ("Integer", "Enumeration"):
+        ok = ex.integer_initial_value(index, vr, int(value))
+    elif v.type == "Boolean":
+        ok = ex.boolean_initial_value(index, vr, _bool(value))
+    else:
+        raise ConfigurationError(f"{slave.name}.{var}: type {v.type} not supported")
+    if not ok:
+        raise HostError(f"libcosim: cannot set {slave.name}.{var} = {value!r}")
+
+
+def _bool(value) -> bool:
+    if isinstance(value, str):
+        return value.strip().lower() in ("1", "true", "on", "yes")
+    return bool(value)
+
+
+# ====================================================================== ecos
+def _ecospy():
+    try:
+        import ecospy
+        from ecospy import EcosLib, EcosSimulation, EcosSimulationStructure
+    except OSError as exc:  # libecosc.so needs libtbb.so.12 (Debian: libtbb12)
+        raise HostError(f"ecospy cannot load its library ({exc}); on Debian: apt-get install "
+                        f"libtbb12") from None
+    except ImportError as exc:  # pragma: no cover
+        raise HostError(f"ecospy is not installed ({exc}); pip install ecospy") from None
+    EcosLib.set_log_level("warn")
+    return ecospy, EcosSimulation, EcosSimulationStructure
+
+
+def run_ecos(ssp=None, fmus: dict | None = None, stop_time: float = 3.0, step: float = 1e-3,
+             parameters: dict | None = None, parameter_set: str | None = "paper",
+             record=RECORD) -> Result:
+    """Run in ecos (ecospy): from an SSP archive (parameter set ``parameter_set``: ecos
+    applies a set only when named) or built through the API from FMU files
+    (connections by equal name, ``parameters`` as a parameter set). Rows t_0 .. t_N."""
+    _, EcosSimulation, EcosSimulationStructure = _ecospy()
+    N = _steps(stop_time, step)
+    structure = None
+    if ssp is not None:
+        p = _check_file(ssp)
+        try:
+            sim = EcosSimulation(ssp_path=str(p), step_size=step)
+        except Exception as exc:  # ecospy raises bare Exception with ecos' message
+            raise HostError(f"ecos cannot load {p}: {exc}") from None
+        pset = parameter_set
+    else:
+        if fmus is None:
+            raise ConfigurationError("run_ecos: give an SSP archive or FMU files")
+        slaves = loop_slaves(fmus, parameters)
+        structure = EcosSimulationStructure()
+        for s in slaves:
+            structure.add_model(s.name, str(Path(s.path).resolve()))
+        for c in loop_connections(slaves):
+            structure.make_real_connection(f"{c.src}::{c.src_var}", f"{c.dst}::{c.dst_var}")
+        values = {}
+        for s in slaves:
+            for var, value in s.parameters.items():
+                v = s.vars[var]
+                values[f"{s.name}::{var}"] = (_bool(value) if v.type == "Boolean" else
+                                              int(value) if v.type == "Integer" else float(value))
+        pset = None
+        if values:
+            pset = "api"
+            structure.add_parameter_set(pset, values)
+        sim = EcosSimulation(structure=structure, step_size=step)
+    ids = [f"{f}::{v}" for f, v in map(_split, record)]
+    rows, times, error = [], [], None
+    t_wall = _time.perf_counter()
+    try:
+        if sim.init(parameter_set=pset) is False:
+            raise HostError(f"ecos: init failed: {_ecos_error()}")
+        for n in range(N + 1):
+            if n:
+                sim.step()
+            try:
+                rows.append([sim.get_real(i) for i in ids])
+            except Exception as exc:  # noqa: BLE001
+                raise ConfigurationError(f"ecos: cannot read {exc}") from None
+            times.append(n * step)
+        sim.terminate()
+    finally:
+        sim.free()
+        if structure is not None:
+            structure.free()
+    res = _result(times, rows, list(record), "ecos",
+                  dict(source="ssp" if ssp is not None else "api", step=step), error)
+    res.wall_time = _time.perf_counter() - t_wall
+    return res
+
+
+def _ecos_error():
+    from ecospy import EcosLib
+
+    return EcosLib.get_last_error()
+
+
+def ecos_binaries(dest) -> Path:
+    """Copy the ``ecos`` command-line tool shipped in the ecospy wheel (installed
+    without the execute bit) into ``dest`` and make it executable; returns its path.
+    site-packages is never modified."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("ecospy")   # no import: that would load libecosc.so
+    if spec is None or spec.origin is None:
+        raise HostError("ecospy is not installed; pip install ecospy")
+    src = Path(spec.origin).parent / "binaries"
+    exe = src / "ecos"
+    if not exe.is_file():
+        raise HostError(f"no ecos binary in {src}")
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in ("ecos", "proxyfmu"):
+        if (src / name).is_file():
+            shutil.copy2(src / name, dest / name)
+    for name in ("ecos", "proxyfmu"):
+        if (dest / name).is_file():
+            (dest / name).chmod((dest / name).stat().st_mode | stat.S_IXUSR | stat.S_IXGRP |
+                                stat.S_IXOTH)
+    return dest / "ecos"
+
+
+def run_ecos_cli(ssp, stop_time: float = 3.0, step: float = 1e-3, workdir=None,
+                 parameter_set: str | None = "paper", env: dict | None = None,
+                 record=RECORD, timeout: float = 600.0) -> Result:
+    """Run the SSP with the ``ecos`` command-line tool (a C++ host: needs the
+    environment of :func:`c_host_env`). ecos writes '<ssp stem>.csv' into its working
+    folder with 6 decimals, so values agree with other hosts to ~1e-6 only; rows
+    t_0 .. t_N. ecos reports FMU messages only at debug log level, and after a failed
+    instantiation it still exits 0, with a CSV that is empty or all zeros: ecos is run
+    with ``-l debug`` and any fmi2Fatal/fmi2Error message is raised as HostError."""
+    p = _check_file(ssp).resolve()
+    N = _steps(stop_time, step)
+    own = workdir is None
+    work = Path(tempfile.mkdtemp(prefix="spacerobot_ecos_")) if own else Path(workdir)
+    try:
+        exe = ecos_binaries(work / "bin")
+        run_dir = work / "run"
+        run_dir.mkdir(exist_ok=True)
+        cmd = [str(exe), "simulate", "--path", str(p), "--stopTime", repr(float(stop_time)),
+               "--stepSize", repr(float(step)), "--noParallel", "-l", "debug"]
+        if parameter_set:
+            cmd += ["--parameterSet", parameter_set]
+        full_env = dict(os.environ)
+        full_env.update(c_host_env() if env is None else env)
+        t_wall = _time.perf_counter()
+        proc = subprocess.run(cmd, cwd=run_dir, env=full_env, capture_output=True, text=True,
+                              timeout=timeout)
+        wall = _time.perf_counter() - t_wall
+        csv = run_dir / f"{p.stem}.csv"
+        log = (proc.stdout + proc.stderr).strip()
+        if proc.returncode != 0:
+            raise HostError(f"ecos exited with {proc.returncode}: {log[-2000:]}")
+        # FMU messages reach ecos' log only at debug level, and a failed instantiation
+        # does not stop it: look for them
+        fmu_errors = [ln.strip() for ln in log.splitlines()
+                      if "fmi2Fatal" in ln or "fmi2Error" in ln]
+        if fmu_errors:
+            raise HostError("an FMU failed in ecos (a C host needs LD_PRELOAD, PYTHONHOME and "
+                            "PYTHONPATH, see 'spacerobot env'): " + " | ".join(fmu_errors[:4]))
+        if not csv.is_file():
+            raise HostError(f"ecos wrote no {csv.name}: {log[-2000:]}")
+        times, cols = _read_ecos_csv(csv, record)
+        if len(times) == 0:
+            raise HostError("ecos ran but recorded no step (an FMU failed to instantiate: "
+                            "check LD_PRELOAD/PYTHONHOME/PYTHONPATH, see 'spacerobot env'); "
+                            f"log: {log[-2000:] or '(empty)'}")
+        rows = np.column_stack([cols[r] for r in record])
+        res = _result(times, rows, list(record), "ecos-cli", dict(source="ssp", step=step,
+                                                                  command=cmd))
+        res.wall_time = wall
+        if len(times) != N + 1:                 # t_0 .. t_N
+            res.complete = False
+            res.error = f"ecos recorded {len(times)} rows, expected {N + 1}"
+        return res
+    finally:
+        if own:
+            shutil.rmtree(work, ignore_errors=True)
+
+
+def _read_ecos_csv(path, record):
+    with open(path) as f:
+        header = [h.strip() for h in f.readline().split(",")]
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    where = {}
+    for j, h in enumerate(header):
+        where[h.split("[")[0].strip()] = j
+    cols = {}
+    for r in record:
+        fmu, var = _split(r)
+        key = f"{fmu}::{var}"
+        if key not in where:
+            raise HostError(f"ecos CSV has no column {key}")
+        cols[r] = data[:, where[key]] if data.size else np.array([])
+    times = data[:, where["time"]] if data.size else np.array([])
+    return times, cols
+
+
+# ====================================================================== fmpy SSP
+def fmpy_parameter_set(ssp):
+    """The SSP's component parameter sets as one fmpy ParameterSet, the form
+    ``fmpy.ssp.simulation.simulate_ssp(parameter_set=...)`` applies: names
+    'component.variable', Booleans as 1.0/0.0 (fmpy sets ``value != 0.0``)."""
+    from lxml import etree
+    from fmpy.ssp.ssd import ParameterSet, read_ssv
+
+    from orchestrator.ssp import NS
+
+    p = _check_file(ssp)
+    out = ParameterSet(name="all")
+    with zipfile.ZipFile(p) as z:
+        root = etree.fromstring(z.read("SystemStructure.ssd"))
+    for comp in root.iterfind("ssd:System/ssd:Elements/ssd:Component", NS):
+        for b in comp.iterfind("ssd:ParameterBindings/ssd:ParameterBinding", NS):
+            if not b.get("source"):
+                continue
+            ps = read_ssv(str(p), resource=b.get("source"))
+            for par in ps.parameters:
+                par.name = f"{comp.get('name')}.{par.name}"
+                if par.type == "Boolean":
+                    par.value = 1.0 if str(par.value).strip().lower() in ("1", "true") else 0.0
+                out.parameters.append(par)
+    return out
+
+
+def run_fmpy_ssp(ssp, stop_time: float = 3.0, step: float = 1e-3, apply_parameters=True,
+                 record=RECORD) -> Result:
+    """Run with fmpy's SSP runner (``simulate_ssp``), working around its quirks:
+    exactly N steps (stop passed as (N - 1/2) h), rows relabelled with the time the
+    values belong to (t_1 .. t_N), the SSP's parameter sets applied
+    (:func:`fmpy_parameter_set`). Not worked around: connectors start at 0.0."""
+    from fmpy.ssp.simulation import simulate_ssp
+
+    p = _check_file(ssp)
+    N = _steps(stop_time, step)
+    ps = fmpy_parameter_set(p) if apply_parameters else None
+    t_wall = _time.perf_counter()
+    r = simulate_ssp(str(p), start_time=0.0, stop_time=(N - 0.5) * step, step_size=step,
+                     parameter_set=ps)
+    wall = _time.perf_counter() - t_wall
+    if len(r) != N:
+        raise HostError(f"fmpy ran {len(r)} steps, expected {N}")
+    missing = [x for x in record if x not in r.dtype.names]
+    if missing:
+        raise ConfigurationError(f"fmpy result has no connector {', '.join(missing)}")
+    rows = np.column_stack([r[x] for x in record])
+    res = _result(step * np.arange(1, N + 1), rows, list(record), "fmpy-ssp",
+                  dict(source="ssp", step=step))
+    res.wall_time = wall
+    return res
+
+
+def run_reference_jacobi(fmus: dict, stop_time: float = 3.0, step: float = 1e-3,
+                         initial_exchange: bool = True, parameters: dict | None = None,
+                         record=RECORD) -> Result:
+    """A plain Jacobi loop over fmpy's FMU2Slave calls, to pin down host semantics.
+
+    Per step: set every connected input from the outputs read after the previous
+    step, doStep all FMUs, read all outputs. ``initial_exchange=True`` first passes
+    the outputs after initialisation along the connections once in feedthrough
+    order (plant -> controller -> plant: our master, libcosim, ecos);
+    ``False`` starts every connected input at 0.0 (fmpy's SSP runner). Rows t_0 .. t_N
+    as read after each step. Independent of :class:`orchestrator.master.Master`'s
+    internals; uses only :class:`Slave` for instantiation and parameters."""
+    N = _steps(stop_time, step)
+    slaves = loop_slaves(fmus, parameters)
+    by = {s.name: s for s in slaves}
+    cons = loop_connections(slaves)
+    vr = {(s.name, v): s.vars[v].valueReference for s in slaves for v in s.vars}
+    outs = {s.name: [c.src_var for c in cons if c.src == s.name] for s in slaves}
+    for r in record:
+        f, v = _split(r)
+        if v not in outs[f]:
+            outs[f].append(v)
+    last = {}
+
+    def read(s, t):
+        vals = s.call("getReal", s.fmu.getReal, [vr[(s.name, v)] for v in outs[s.name]], t=t)
+        last.update({(s.name, v): x for v, x in zip(outs[s.name], vals)})
+
+    def feed(s, t, zero=False):
+        mine = [c for c in cons if c.dst == s.name]
+        if mine:
+            s.call("setReal", s.fmu.setReal, [vr[(s.name, c.dst_var)] for c in mine],
+                   [0.0 if zero else last[(c.src, c.src_var)] for c in mine], t=t)
+
+    rows, times, error = [], [], None
+    t_wall = _time.perf_counter()
+    try:
+        for s in slaves:
+            s.instantiate(0.0, stop_time)
+        for s in slaves:
+            s.initialize(0.0)
+        for s in slaves:
+            read(s, 0.0)
+        order = [s for s in slaves if s.feedthrough] + [s for s in slaves if not s.feedthrough]
+        for s in order:
+            feed(s, 0.0, zero=not initial_exchange)
+            if initial_exchange and s.feedthrough:
+                read(s, 0.0)
+        rows.append([last[_split(r)] for r in record])
+        times.append(0.0)
+        for n in range(N):
+            t = n * step
+            if n:
+                for s in slaves:
+                    feed(s, t)
+            for s in slaves:
+                s.call("doStep", s.fmu.doStep, t, step, t=t)
+            for s in slaves:
+                read(s, t + step)
+            rows.append([last[_split(r)] for r in record])
+            times.append((n + 1) * step)
+    except Exception as exc:  # noqa: BLE001 - SimulationFailure or fmpy errors
+        error = str(exc)
+    finally:
+        for s in slaves:
+            s.terminate()
+    res = _result(times, rows, list(record), "reference-jacobi",
+                  dict(initial_exchange=initial_exchange, step=step), error)
+    res.wall_time = _time.perf_counter() - t_wall
+    return res
+
+
+# ====================================================================== C hosts
+def c_host_env() -> dict:
+    """What a non-Python FMI importer needs to run our (pythonfmu) FMUs:
+
+    * ``LD_PRELOAD``: the shared libpython (pythonfmu's library leaves the Python
+      C-API symbols undefined and does not link libpython);
+    * ``PYTHONHOME``: the prefix of that Python (its standard library);
+    * ``PYTHONPATH``: a site-packages with numpy (the FMUs bundle only their own code).
+    Raises HostError for a Python built without a shared libpython."""
+    libdir = sysconfig.get_config_var("LIBDIR") or ""
+    soname = sysconfig.get_config_var("INSTSONAME") or sysconfig.get_config_var("LDLIBRARY") or ""
+    lib = Path(libdir) / soname
+    if not sysconfig.get_config_var("Py_ENABLE_SHARED") or not lib.is_file():
+        raise HostError(f"this Python ({sys.executable}) has no shared libpython ({lib} not "
+                        f"found); C hosts need a Python built with --enable-shared")
+    site = sysconfig.get_paths()["purelib"]
+    paths = [site]
+    plat = sysconfig.get_paths()["platlib"]
+    if plat != site:
+        paths.append(plat)
+    import numpy
+
+    np_site = str(Path(numpy.__file__).resolve().parent.parent)
+    if np_site not in paths:
+        paths.append(np_site)
+    return {"LD_PRELOAD": str(lib), "PYTHONHOME": sys.base_prefix,
+            "PYTHONPATH": os.pathsep.join(paths)}
+
+
+def env_lines(env: dict | None = None) -> list[str]:
+    env = c_host_env() if env is None else env
+    return [f"export {k}={shlex.quote(v)}" for k, v in env.items()]
+
+
+# ====================================================================== CLI
+def run_tool(tool: str, ssp, stop_time: float, step: float) -> Result:
+    if tool == "libcosim":
+        return run_libcosim(ssp=ssp, stop_time=stop_time, step=step)
+    if tool == "ecos":
+        return run_ecos(ssp=ssp, stop_time=stop_time, step=step)
+    if tool == "ecos-cli":
+        return run_ecos_cli(ssp, stop_time=stop_time, step=step)
+    if tool == "fmpy":
+        return run_fmpy_ssp(ssp, stop_time=stop_time, step=step)
+    raise ConfigurationError(f"unknown tool {tool!r}; tools: {', '.join(TOOLS)}")
+
+
+def _cmd_env(args):
+    try:
+        lines = env_lines()
+    except HostError as exc:
+        print(f"spacerobot env: error: {exc}", file=sys.stderr)
+        return 2
+    print("# environment for C/C++ FMI importers (ecos CLI, libcosim's cosim, FMPy's "
+          "fmusim, ...) loading the spacerobot FMUs")
+    for line in lines:
+        print(line)
+    return 0
+
+
+def _cmd_run_ssp(args):
+    from orchestrator import metrics
+    from orchestrator.report import metrics_table
+    from orchestrator.results import write_result
+
+    try:
+        res = run_tool(args.tool, args.ssp, args.stop_time, args.step)
+    except HostError as exc:
+        print(f"spacerobot run-ssp: error: {exc}", file=sys.stderr)
+        return 2
+    # hosts give no units; take them from nothing (the CSV keeps the names)
+    m = metrics.compute(res)
+    name = args.name or f"ssp_{args.tool}"
+    paths = write_result(res, args.out, name, extra={"tool": args.tool, "ssp": str(args.ssp),
+                                                     "metrics": m})
+    print(f"{args.tool}: {len(res.time)} samples, {res.wall_time:.2f} s wall; wrote "
+          f"{paths['csv']}")
+    print(metrics_table({name: m}))
+    if not res.complete:
+        print(f"INCOMPLETE: {res.error}", file=sys.stderr)
+        return 3
+    return 0
+
+
+def register(subparsers):
+    p = subparsers.add_parser(
+        "env", help="print the shell lines a C host needs to load the FMUs",
+        description="Print 'export' lines (LD_PRELOAD of libpython, PYTHONHOME, PYTHONPATH "
+                    "with numpy) for running the spacerobot FMUs in a non-Python FMI importer, "
+                    "e.g.: eval \"$(spacerobot env)\"; ecos simulate --path loop.ssp ...")
+    p.set_defaults(fn=_cmd_env)
+
+    p = subparsers.add_parser(
+        "run-ssp", help="run an exported SSP in libcosim, ecos, the ecos CLI or fmpy",
+        description="Run an SSP archive written by 'spacerobot export-ssp' in another "
+                    "co-simulation tool and write the result like 'simulate' does.")
+    p.add_argument("ssp", help=".ssp archive")
+    p.add_argument("--tool", choices=TOOLS, default="libcosim")
+    p.add_argument("--stop-time", type=float, default=20.0, help="[s]")
+    p.add_argument("--step", type=float, default=1e-3, help="fixed step [s]")
+    p.add_argument("--out", default="results", help="output folder")
+    p.add_argument("--name", default=None, help="result file stem (default ssp_TOOL)")
+    p.set_defaults(fn=_cmd_run_ssp)
