@@ -24,6 +24,7 @@ Knows FMI and connections, not physics. Semantics (DESIGN.md section 5):
 """
 from __future__ import annotations
 
+import atexit
 import ctypes
 import hashlib
 import math
@@ -68,6 +69,32 @@ class Connection:
         return f"{self.src}.{self.src_var} -> {self.dst}.{self.dst_var}"
 
 
+_EXTRACTED: dict = {}     # sha256 -> folder: one extraction per FMU content and process
+
+
+def _extract_once(path, digest: str) -> str:
+    """Extract an FMU once per process and content.
+
+    The FMU's shared libraries are never really unloaded (pythonfmu's library has
+    GNU_UNIQUE symbols, so dlclose is a no-op): instantiating from a new folder each
+    run would map yet another copy of them (about 12 memory maps per run, until the
+    process hits the kernel's map limit). All instances of the same FMU content
+    share the folder and the loaded library. The folders go at process exit.
+    """
+    folder = _EXTRACTED.get(digest)
+    if folder is None or not Path(folder).is_dir():
+        folder = tempfile.mkdtemp(prefix="spacerobot_fmu_")
+        extract(str(path), folder)
+        _EXTRACTED[digest] = folder
+    return folder
+
+
+@atexit.register
+def _remove_extracted():
+    for folder in _EXTRACTED.values():
+        shutil.rmtree(folder, ignore_errors=True)
+
+
 def sha256(path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -79,7 +106,10 @@ def sha256(path) -> str:
 class Slave:
     """One FMU instance driven through fmpy's FMU2Slave (raw ctypes on the hot path)."""
 
-    def __init__(self, name: str, path, parameters: dict | None = None, step_multiple: int = 1):
+    def __init__(self, name: str, path, parameters: dict | None = None, step_multiple: int = 1,
+                 unzip_dir=None):
+        """``unzip_dir``: an already extracted copy of the FMU to instantiate from (kept);
+        default: one extraction per FMU content (sha256) and process, see _extract_once."""
         self.name = name
         self.path = Path(path)
         self.parameters = dict(parameters or {})
@@ -100,17 +130,17 @@ class Slave:
             raise ConfigurationError(f"FMU '{name}': {self.path} is not an FMI 2.0 "
                                      f"co-simulation FMU")
         self.vars = {v.name: v for v in self.md.modelVariables}
+        self.sha256 = sha256(self.path)
+        self.unzip_dir = None if unzip_dir is None else str(unzip_dir)
         self.feedthrough = any(u.dependencies for u in self.md.outputs)
         self.messages: deque = deque(maxlen=200)
         self.fmu = None
         self.fatal = False
-        self._tmp = None
 
     # ------------------------------------------------------------ lifecycle
     def instantiate(self, start_time: float, stop_time: float, logging_on: bool = False):
-        self._tmp = tempfile.mkdtemp(prefix=f"spacerobot_{self.name}_")
-        extract(str(self.path), self._tmp)
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._tmp,
+        folder = self.unzip_dir or _extract_once(self.path, self.sha256)
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=folder,
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
                              instanceName=self.name)
 
@@ -177,8 +207,6 @@ class Slave:
         except Exception:
             pass
         self.fmu = None
-        if self._tmp:
-            shutil.rmtree(self._tmp, ignore_errors=True)
 
     # ------------------------------------------------------------ calls
     def call(self, what, fn, *args, t: float = float("nan"), **kw):
@@ -548,7 +576,7 @@ class Master:
     def describe(self, **extra) -> dict:
         return dict(
             algorithm=self.algorithm, base_step=self.h,
-            fmus={s.name: dict(path=str(s.path), sha256=sha256(s.path),
+            fmus={s.name: dict(path=str(s.path), sha256=s.sha256,
                                step=s.step_multiple * self.h, parameters=s.parameters)
                   for s in self.slaves},
             connections=[str(c) for c in self.connections],
