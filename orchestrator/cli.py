@@ -11,7 +11,7 @@ from orchestrator.master import ConfigurationError
 
 REPO = Path(__file__).resolve().parent.parent
 # modules that add sub-commands: each defines register(subparsers)
-EXTRA_COMMANDS: tuple = ()
+EXTRA_COMMANDS: tuple = ("orchestrator.sweep", "orchestrator.ssp", "orchestrator.hosts")
 DEFAULT_BUILD = REPO / "build"
 
 

@@ -1,0 +1,265 @@
+"""What runs in a Dask worker process: the per-process FMU cache and one sweep case.
+
+The FMUs reach a worker as bytes inside :class:`FMUPlugin`, a Dask ``WorkerPlugin``
+registered on the scheduler: every worker, also one that joins or is restarted later,
+runs its ``setup`` once. It writes each FMU into the worker's local directory, checks
+its sha256, extracts it once and parses its modelDescription once
+(:func:`install_fmu`). A case then builds fresh FMU instances from that folder
+(:class:`CachedSlave`): re-instantiation, never re-extraction.
+
+Why the extracted folder matters beyond speed: ``orchestrator.master.Slave`` extracts the
+FMU into a new temporary folder per run, so each run loads another copy of the FMU's
+shared libraries (they are not unloaded: about 12 new memory maps per run, found by
+counting /proc/self/maps). Over thousands of cases a worker would reach the kernel's
+map limit. Loading from one folder per process reuses the loaded library.
+
+pythonfmu runs the slave class in the worker's interpreter and all its instances share
+``sys.modules`` (pythonfmu issue #228): a process that has run one build of a model
+keeps that build's Python code. A worker asked to run another build of the same model
+identifier refuses with a clear error (restart the workers) instead of silently running
+the old code.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import os
+import shutil
+import socket
+import tempfile
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+from fmpy import extract
+
+from orchestrator.master import ConfigurationError, Master, Slave, sha256 as file_sha256
+
+try:  # the plugin base class; the module also works without distributed (serial runs)
+    from distributed.diagnostics.plugin import WorkerPlugin
+except ImportError:  # pragma: no cover
+    WorkerPlugin = object
+
+CACHE_FOLDER = "spacerobot-fmu"
+
+_CACHE: dict = {}            # sha256 -> _Entry
+_RAN_MODELS: dict = {}       # modelIdentifier -> sha256 of the build this process has run
+_LOCK = threading.Lock()     # one case at a time per process (FMUs run Python: GIL)
+_CACHE_LOCK = threading.Lock()
+
+
+class CachedSlave(Slave):
+    """A Slave cloned from a parsed prototype; it instantiates from the cache folder
+    (``unzip_dir``, set on the prototype), which Slave never deletes."""
+
+    def clone(self, name: str, parameters: dict | None = None, step_multiple: int = 1):
+        if not isinstance(step_multiple, int) or step_multiple < 1:
+            raise ConfigurationError(f"FMU '{name}': step multiple must be an integer >= 1, "
+                                     f"got {step_multiple!r}")
+        # the prototype is never instantiated, so its state is Slave.__init__'s: copy all of
+        # it afresh (whatever attributes Slave has), sharing only the parsed description
+        memo = {id(self.md): self.md, id(self.vars): self.vars}
+        s = copy.deepcopy(self, memo)
+        s.name, s.parameters, s.step_multiple = name, dict(parameters or {}), step_multiple
+        s.messages = deque(maxlen=200)
+        return s
+
+
+@dataclass
+class _Entry:
+    sha256: str
+    path: Path
+    proto: CachedSlave
+
+    @property
+    def model(self) -> str:
+        return self.proto.md.coSimulation.modelIdentifier
+
+
+def install_fmu(sha256: str, filename: str, root, data: bytes | None = None,
+                source=None) -> _Entry:
+    """Put one FMU into this process's cache (idempotent): from ``data`` or a ``source`` path."""
+    with _CACHE_LOCK:
+        e = _CACHE.get(sha256)
+        if e is not None and e.path.is_file():
+            return e
+        folder = Path(root) / sha256[:16]
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / Path(filename).name
+        if data is not None:
+            tmp = path.with_suffix(".part")
+            tmp.write_bytes(data)
+            os.replace(tmp, path)
+        elif source is not None:
+            shutil.copyfile(source, path)
+        got = file_sha256(path)
+        if got != sha256:
+            raise ConfigurationError(f"FMU {filename}: sha256 {got} does not match {sha256}")
+        unzip = folder / "x"
+        if unzip.exists():
+            shutil.rmtree(unzip)
+        extract(str(path), str(unzip))
+        proto = CachedSlave("proto", path)
+        proto.unzip_dir = str(unzip)
+        e = _CACHE[sha256] = _Entry(sha256, path, proto)
+        return e
+
+
+def cached(sha256: str) -> _Entry:
+    e = _CACHE.get(sha256)
+    if e is None:
+        raise ConfigurationError(f"FMU sha256 {sha256[:16]} is not installed in this worker "
+                                 f"(pid {os.getpid()}); the sweep registers FMUPlugin on the "
+                                 f"cluster, which installs it")
+    return e
+
+
+def cached_shas() -> list[str]:
+    return sorted(_CACHE)
+
+
+def _local_root() -> Path:
+    """The cache folder: the Dask worker's local directory, else a process temp folder."""
+    try:
+        from distributed import get_worker
+
+        return Path(get_worker().local_directory) / CACHE_FOLDER
+    except (ImportError, ValueError):
+        global _TMP_ROOT
+        if _TMP_ROOT is None:
+            _TMP_ROOT = tempfile.mkdtemp(prefix="spacerobot_sweep_fmu_")
+            import atexit
+
+            atexit.register(shutil.rmtree, _TMP_ROOT, True)
+        return Path(_TMP_ROOT)
+
+
+_TMP_ROOT = None
+
+
+class FMUPlugin(WorkerPlugin):
+    """Carries the FMU bytes to every worker (also restarted ones) and installs them once."""
+
+    idempotent = True
+
+    def __init__(self, fmus: dict):
+        # fmus: role -> (sha256, file name, bytes)
+        self.fmus = dict(fmus)
+
+    def setup(self, worker):
+        root = Path(worker.local_directory) / CACHE_FOLDER
+        for sha, name, data in self.fmus.values():
+            install_fmu(sha, name, root, data=data)
+
+
+def worker_info() -> dict:
+    """Diagnostics of the calling process (for client.run)."""
+    return dict(pid=os.getpid(), cached=cached_shas(), ran=dict(_RAN_MODELS))
+
+
+# ---------------------------------------------------------------- one case
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def metric_columns(t_from=None) -> list[str]:
+    """Flattened names of orchestrator.metrics.compute, found by computing it on zeros."""
+    import numpy as np
+
+    from orchestrator import metrics
+    from orchestrator.master import Result
+
+    class _Zeros(dict):
+        def __missing__(self, key):
+            return np.zeros(3)
+
+    r = Result(time=np.array([0.0, 1.0, 2.0]), data=_Zeros(), units={}, complete=True)
+    m = metrics.compute(r, **({} if t_from is None else {"t_from": t_from}))
+    return [k for k in _flatten(m) if k != "error"]
+
+
+def status_of(result) -> str:
+    if result.complete:
+        return "ok"
+    return "diverged" if result.diverged else "failed"
+
+
+def run_case(parameters: dict, settings: dict, shas: dict) -> dict:
+    """Run one case; never raises for case failures. Returns the outcome columns.
+
+    ``parameters``: 'plant.NAME' / 'controller.NAME' -> value; ``settings``: the
+    Settings fields; ``shas``: role ('plant', 'controller') -> sha256 of the FMU.
+    Outcome: status (ok / diverged / failed / error), error, metrics (flattened
+    orchestrator.metrics.compute), wall_time [s] of the whole case, sim_wall_time [s]
+    of Master.run, worker ('host:pid').
+    """
+    t0 = time.perf_counter()
+    out = dict(status="error", error=None, metrics={}, sim_wall_time=math.nan,
+               worker=f"{socket.gethostname()}:{os.getpid()}")
+    with _LOCK:
+        try:
+            result = _simulate(parameters, settings, shas)
+            out["status"] = status_of(result)
+            out["error"] = result.error
+            out["sim_wall_time"] = result.wall_time
+            out["metrics"] = _metrics(result, settings.get("t_from"))
+        except ConfigurationError as exc:
+            out["error"] = f"ConfigurationError: {exc}"
+        except Exception as exc:  # a bug or an unexpected failure: recorded, not raised
+            out["error"] = f"{type(exc).__name__}: {exc}"
+    out["wall_time"] = time.perf_counter() - t0
+    return out
+
+
+def _metrics(result, t_from) -> dict:
+    from orchestrator import metrics
+
+    try:
+        m = metrics.compute(result, **({} if t_from is None else {"t_from": t_from}))
+    except Exception:           # e.g. a run that failed before its first sample
+        return {}
+    m.pop("error", None)
+    return _flatten(m)
+
+
+def _simulate(parameters: dict, settings: dict, shas: dict):
+    from orchestrator.system import CONTROLLER, PLANT, Scenario, resolve_parameter
+
+    entries = {role: cached(sha) for role, sha in shas.items()}
+    for e in entries.values():
+        prev = _RAN_MODELS.get(e.model)
+        if prev is not None and prev != e.sha256:
+            raise ConfigurationError(
+                f"this worker process (pid {os.getpid()}) already ran model {e.model} from "
+                f"another FMU build (sha256 {prev[:16]}); pythonfmu keeps a model's Python "
+                f"modules per process, so it would run the old code. Restart the workers "
+                f"(client.restart() or restart 'dask worker') to run build {e.sha256[:16]}")
+    sc = Scenario(name="case", stop_time=settings["stop_time"], base_step=settings["base_step"],
+                  plant_step=settings.get("plant_step"),
+                  controller_step=settings.get("controller_step"),
+                  algorithm=settings.get("algorithm", "gauss-seidel"),
+                  output_interval=settings.get("output_interval", 1e-2),
+                  parameters=dict(parameters))
+    plant = entries[PLANT].proto.clone(PLANT, step_multiple=sc.multiple(sc.plant_step, "plant"))
+    ctrl = entries[CONTROLLER].proto.clone(
+        CONTROLLER, step_multiple=sc.multiple(sc.controller_step, "controller"))
+    slaves = [plant, ctrl]
+    by_name = {s.name: s for s in slaves}
+    for key, value in sc.parameters.items():       # as orchestrator.system.build_master
+        fmu, var = resolve_parameter(key, slaves)
+        if fmu not in by_name:
+            raise ConfigurationError(f"parameter '{key}': no FMU named '{fmu}'")
+        by_name[fmu].parameters[var] = value
+    master = Master(slaves, algorithm=sc.algorithm, base_step=sc.base_step)
+    for e in entries.values():
+        _RAN_MODELS[e.model] = e.sha256
+    return master.run(sc.stop_time, output_interval=sc.output_interval, bounds=sc.bounds)

@@ -1,0 +1,410 @@
+"""Parameter sweeps on Dask (orchestrator.sweep): designs, case ids, table, resume, failures.
+
+Short cases (stop time 0.5 s, ~0.05 s of work each) on a LocalCluster of 2 worker
+processes with one thread each, shared by the module; the worker-kill test has its own.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import os
+import signal
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+pytest.importorskip("distributed")
+
+from distributed import Client  # noqa: E402
+
+from orchestrator.cli import main  # noqa: E402
+from orchestrator.master import ConfigurationError, Slave  # noqa: E402
+from orchestrator.sweep import NONDETERMINISTIC, TABLE, local_cluster, run_sweep  # noqa: E402
+from orchestrator.sweep_design import (Axis, Design, Dist, Settings, case_id, cases,  # noqa: E402
+                                       design_from_toml, draws, grid_values, random_dist,
+                                       resolve)
+from orchestrator.sweep_table import Table, read  # noqa: E402
+from orchestrator.sweep_worker import metric_columns, run_case  # noqa: E402
+
+STOP = 0.5
+FAST = Settings(stop_time=STOP, output_interval=1e-2)
+
+
+@pytest.fixture(scope="module")
+def client():
+    cluster = local_cluster(2)
+    c = Client(cluster)
+    yield c
+    c.close()
+    cluster.close()
+
+
+@pytest.fixture(scope="module")
+def slaves(built_fmus):
+    return [Slave(r, built_fmus[r]) for r in ("plant", "controller")]
+
+
+def table(path) -> list[dict]:
+    with open(Path(path) / TABLE, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+# ---------------------------------------------------------------- designs (no FMU runs)
+def test_grid_and_random_specs():
+    assert grid_values("a", "0:20:5") == [0.0, 5.0, 10.0, 15.0, 20.0]
+    assert grid_values("a", "1:100:3:log") == pytest.approx([1.0, 10.0, 100.0])
+    assert grid_values("a", "50,200,1000") == [50.0, 200.0, 1000.0]
+    assert grid_values("a", "on,off") == [True, False]
+    assert grid_values("a", {"start": 0, "stop": 1, "num": 3}) == [0.0, 0.5, 1.0]
+    assert grid_values("a", [1, 2]) == [1, 2]
+    d = random_dist("K", "50:1000:log")
+    assert (d.kind, d.args) == ("loguniform", (50.0, 1000.0))
+    assert random_dist("K", "normal:10:1").kind == "normal"
+    assert random_dist("K", {"choice": [True, False]}).args == (True, False)
+    assert random_dist("K", [0, 20]).kind == "uniform"
+    for bad in ("0:20", "0:20:2.5", "1:0:3:log", "0:1:3:log"):
+        if bad == "1:0:3:log":
+            continue                    # a decreasing log axis is allowed
+        with pytest.raises(ConfigurationError):
+            grid_values("a", bad)
+    for bad in ("5:1", "0:1:log", "normal:1:0", "x:y", "1:2:3"):
+        with pytest.raises(ConfigurationError):
+            random_dist("a", bad)
+
+
+def test_draws_are_seeded_and_mc_prefix_stable():
+    def d(n, seed=1, method="mc"):
+        return Design(random=[Dist("m", "uniform", (0, 20)), Dist("k", "loguniform", (50, 1e3))],
+                      samples=n, seed=seed, method=method).check()
+
+    assert draws(d(10)) == draws(d(10))
+    assert draws(d(10))[:5] == draws(d(5))          # more samples keep the first draws
+    assert draws(d(10, seed=2)) != draws(d(10))
+    lhs = draws(d(8, method="lhs"))
+    # Latin hypercube: one value in each eighth of the payload range
+    assert sorted(int(m // 2.5) for m, _ in lhs) == list(range(8))
+    assert all(0 <= m <= 20 and 50 <= k <= 1000 for m, k in draws(d(50)))
+
+
+def test_case_id_depends_on_parameters_and_settings_only():
+    p = {"plant.m_payload": 5.0, "controller.Kf1": 10.0}
+    assert case_id(p, Settings()) == case_id(dict(reversed(p.items())), Settings())
+    assert case_id(p, Settings()) != case_id(p, Settings(stop_time=10.0))
+    assert case_id(p, Settings()) != case_id({**p, "plant.m_payload": 6.0}, Settings())
+
+
+def test_resolve_names_and_types(slaves):
+    d = resolve(Design(grid=[Axis("m_payload", [0, 10]), Axis("enable_fast", ["on", "off"])],
+                       random=[Dist("plant.K1", "uniform", (50, 1000)),
+                               Dist("controller.n_hidden", "uniform", (10, 40))],
+                       samples=3, fixed={"controller.K1": 6}), slaves)
+    assert d.varied == ["plant.m_payload", "controller.enable_fast", "plant.K1",
+                        "controller.n_hidden"]
+    assert d.grid[1].values == [True, False]
+    assert d.fixed == {"controller.K1": 6.0}
+    cs, dup = cases(d)
+    assert len(cs) == 2 * 2 * 3 and dup == 0
+    assert all(isinstance(c.parameters["controller.n_hidden"], int) for c in cs)
+    # tied parameters: one axis sets both joint stiffnesses
+    t = resolve(Design(grid=[Axis("plant.K1, plant.K2", [50, 1000])]), slaves)
+    assert t.varied == ["plant.K1", "plant.K2"]
+    assert [c.parameters for c in cases(t)[0]] == [{"plant.K1": 50.0, "plant.K2": 50.0},
+                                                   {"plant.K1": 1000.0, "plant.K2": 1000.0}]
+    with pytest.raises(ConfigurationError, match="different types"):
+        resolve(Design(grid=[Axis("plant.K1,controller.n_hidden", [5])]), slaves)
+    with pytest.raises(ConfigurationError, match="ambiguous.*plant.K1 or controller.K1"):
+        resolve(Design(grid=[Axis("K1", [1])]), slaves)
+    with pytest.raises(ConfigurationError, match="unknown parameter 'nope'"):
+        resolve(Design(grid=[Axis("nope", [1])]), slaves)
+    with pytest.raises(ConfigurationError, match="q1 is an output"):
+        resolve(Design(grid=[Axis("plant.q1", [1])]), slaves)
+    with pytest.raises(ConfigurationError, match="Boolean"):
+        resolve(Design(random=[Dist("enable_nn", "uniform", (0, 1))], samples=2), slaves)
+    with pytest.raises(ConfigurationError, match="both varied and fixed"):
+        resolve(Design(grid=[Axis("m_payload", [1])], fixed={"plant.m_payload": 2}), slaves)
+    with pytest.raises(ConfigurationError, match="given twice"):
+        resolve(Design(grid=[Axis("m_payload", [1]), Axis("plant.m_payload", [2])]), slaves)
+
+
+def test_toml_design():
+    import tomllib
+
+    d, run = design_from_toml(tomllib.loads("""
+[sweep]
+samples = 4
+seed = 7
+stop_time = 1.0
+out = "here"
+[fixed]
+"controller.enable_fast" = true
+[grid]
+m_payload = [0, 10, 20]
+"plant.K1" = {start = 50, stop = 1000, num = 3, log = true}
+[random]
+"controller.Kf1" = {normal = [10, 1]}
+"""))
+    assert run == {"out": "here"}
+    assert [ax.name for ax in d.grid] == ["m_payload", "plant.K1"]
+    assert d.random[0].kind == "normal" and d.samples == 4 and d.seed == 7
+    assert d.settings.stop_time == 1.0
+    with pytest.raises(ConfigurationError, match="unknown key"):
+        design_from_toml({"sweep": {"stoptime": 1}})
+    with pytest.raises(ConfigurationError, match="unknown table"):
+        design_from_toml({"grids": {}})
+
+
+def test_metric_columns_flatten_compute():
+    cols = metric_columns()
+    assert "joints.1.rms_e" in cols and "joints.2.max_tau" in cols and "diverged" in cols
+    assert "error" not in cols
+
+
+def test_table_drops_a_cut_last_line(tmp_path):
+    p = tmp_path / TABLE
+    with Table(p, ["a", "b"]) as t:
+        t.append({"a": 1, "b": "x\ny"})
+    with open(p, "a") as f:
+        f.write("2,half")                   # a crash in the middle of a row
+    header, rows = read(p)
+    assert header == ["a", "b"] and rows == [{"a": "1", "b": "x | y"}]
+    with Table(p, ["a", "b"]) as t:
+        t.append({"a": 3, "b": 4.5})
+    assert read(p)[1] == [{"a": "1", "b": "x | y"}, {"a": "3", "b": "4.5"}]
+
+
+# ---------------------------------------------------------------- one case in this process
+def test_run_case_records_failures_instead_of_raising(built_fmus):
+    from orchestrator.sweep_worker import _local_root, file_sha256, install_fmu
+
+    shas = {r: file_sha256(p) for r, p in built_fmus.items()}
+    for r, p in built_fmus.items():
+        install_fmu(shas[r], p.name, _local_root(), source=p)
+    st = dict(stop_time=STOP, base_step=1e-3, output_interval=1e-2)
+    ok = run_case({"plant.m_payload": 2.0}, st, shas)
+    assert ok["status"] == "ok" and ok["error"] is None and ok["metrics"]["complete"] is True
+    # the controller rejects Lambda1 <= 0 at initialisation: an FMU failure
+    bad = run_case({"controller.Lambda1": -1.0}, st, shas)
+    assert bad["status"] == "failed" and "Lambda1" in bad["error"]
+    # huge gain: tau past the divergence bound
+    div = run_case({"controller.Kv1": 1e7}, st, shas)
+    assert div["status"] == "diverged" and "bound" in div["error"]
+    # a configuration the master refuses (ConfigurationError) is a row too
+    cfg = run_case({}, dict(st, plant_step=1.5e-3), shas)
+    assert cfg["status"] == "error" and cfg["error"].startswith("ConfigurationError")
+    cfg = run_case({"plant.nope": 1.0}, st, shas)
+    assert cfg["status"] == "error" and "nope" in cfg["error"]
+
+
+# ---------------------------------------------------------------- sweeps on Dask
+def test_grid_sweep_on_local_cluster(built_fmus, client, tmp_path):
+    d = Design(grid=[Axis("m_payload", [0, 20]), Axis("plant.K1,plant.K2", [50, 1000])],
+               fixed={"controller.enable_fast": "on"}, settings=FAST)
+    res = run_sweep(d, built_fmus, tmp_path, client=client, progress=False,
+                    plots=["joints.1.rms_e", "diverged"])
+    assert res.counts == {"ok": 4, "diverged": 0, "failed": 0, "error": 0} and res.ran == 4
+    rows = table(tmp_path)
+    assert [r["case"] for r in rows] == ["0", "1", "2", "3"]            # design order
+    assert [(float(r["plant.m_payload"]), float(r["plant.K1"])) for r in rows] == \
+        [(0, 50), (0, 1000), (20, 50), (20, 1000)]
+    assert all(r["controller.enable_fast"] == "True" for r in rows)
+    assert [r["plant.K2"] for r in rows] == [r["plant.K1"] for r in rows]
+    assert all(float(r["wall_time"]) > 0 and r["status"] == "ok" for r in rows)
+    # the payload matters: different tracking errors
+    assert len({r["joints.1.rms_e"] for r in rows}) == 4
+    assert all(p.exists() and p.stat().st_size > 1000 for p in res.plots)
+    assert len(res.plots) == 2
+    # resume: nothing left to run
+    again = run_sweep(d, built_fmus, tmp_path, client=client, progress=False, plots=[])
+    assert again.ran == 0 and again.skipped == 4 and len(table(tmp_path)) == 4
+
+
+def test_failing_cases_do_not_stop_the_sweep(built_fmus, client, tmp_path):
+    d = Design(grid=[Axis("controller.Kv1", [25, 1e7]), Axis("controller.Lambda1", [5, -1])],
+               settings=FAST)
+    stream = io.StringIO()
+    res = run_sweep(d, built_fmus, tmp_path, client=client, progress=stream, plots=[])
+    status = {(float(r["controller.Kv1"]), float(r["controller.Lambda1"])): r["status"]
+              for r in table(tmp_path)}
+    assert status == {(25, 5): "ok", (25, -1): "failed", (1e7, 5): "diverged",
+                      (1e7, -1): "failed"}
+    assert res.counts["ok"] == 1
+    bar = stream.getvalue()
+    assert "4/4, 3 not ok" in bar and "ETA" in bar
+    # --retry-failed reruns the cases that are not ok (and they fail the same way)
+    again = run_sweep(d, built_fmus, tmp_path, client=client, progress=False, plots=[],
+                      retry_failed=True)
+    assert again.ran == 3 and len(table(tmp_path)) == 4
+
+
+def test_same_design_and_seed_give_the_same_table(built_fmus, client, tmp_path):
+    d = Design(random=[Dist("m_payload", "uniform", (0, 20)),
+                       Dist("plant.K1", "loguniform", (50, 1000)),
+                       Dist("controller.Kf1", "normal", (10, 1))],
+               samples=5, seed=3, settings=FAST)
+    run_sweep(d, built_fmus, tmp_path / "a", client=client, progress=False, plots=[])
+    run_sweep(d, built_fmus, tmp_path / "b", workers=0, progress=False, plots=[])  # no Dask
+    a, b = table(tmp_path / "a"), table(tmp_path / "b")
+    assert len(a) == 5
+
+    def strip(rows):
+        return [{k: v for k, v in r.items() if k not in NONDETERMINISTIC} for r in rows]
+
+    assert strip(a) == strip(b)
+    assert {r["status"] for r in a} == {"ok"}
+    # another seed, other cases
+    d.seed = 4
+    run_sweep(d, built_fmus, tmp_path / "c", client=client, progress=False, plots=[])
+    assert {r["case_id"] for r in table(tmp_path / "c")}.isdisjoint(r["case_id"] for r in a)
+
+
+class Stop(Exception):
+    pass
+
+
+def test_interrupted_sweep_resumes_without_redoing_cases(built_fmus, client, tmp_path):
+    d = Design(grid=[Axis("m_payload", [0, 5, 10, 15, 20, 25])], settings=FAST)
+    seen = []
+
+    def stop_after_three(row):
+        seen.append(row["case_id"])
+        if len(seen) == 3:
+            raise Stop
+
+    with pytest.raises(Stop):
+        run_sweep(d, built_fmus, tmp_path, client=client, progress=False, plots=[],
+                  on_result=stop_after_three)
+    first = table(tmp_path)
+    assert [r["case_id"] for r in first] == seen
+    res = run_sweep(d, built_fmus, tmp_path, client=client, progress=False, plots=[])
+    assert res.skipped == 3 and res.ran == 3
+    rows = table(tmp_path)
+    assert len(rows) == 6 and len({r["case_id"] for r in rows}) == 6
+    assert {r["case_id"]: r["joints.1.rms_e"] for r in first}.items() <= \
+        {r["case_id"]: r["joints.1.rms_e"] for r in rows}.items()
+    # a table of another design is not appended to
+    with pytest.raises(ConfigurationError, match="other columns"):
+        run_sweep(Design(grid=[Axis("plant.K1", [50])], settings=FAST), built_fmus, tmp_path,
+                  client=client, progress=False, plots=[])
+
+
+def test_killed_worker_loses_no_finished_case(built_fmus, tmp_path, monkeypatch):
+    # own cluster: when the first row is on disk, the *other* worker process (busy with
+    # its first case) is killed with SIGKILL; its nanny starts a new one, the FMU plugin
+    # installs the FMUs there, and Dask reruns the case that was lost
+    import orchestrator.sweep as sweep
+
+    monkeypatch.setattr(sweep, "MIN_IN_FLIGHT", 3)      # a small window: cases are submitted
+    monkeypatch.setattr(sweep, "IN_FLIGHT_PER_THREAD", 1)   # while the worker is down, too
+    cluster = local_cluster(2)
+    c = Client(cluster)
+    try:
+        pids = set(c.run(os.getpid).values())
+        killed = []
+        d = Design(grid=[Axis("m_payload", [float(i) for i in range(16)])],
+                   settings=Settings(stop_time=1.0))
+
+        def kill_once(row):
+            if not killed:
+                busy = pids - {int(row["worker"].rsplit(":", 1)[1])}
+                killed.append(busy.pop())
+                os.kill(killed[0], signal.SIGKILL)
+
+        res = run_sweep(d, built_fmus, tmp_path, client=c, progress=False, plots=[],
+                        on_result=kill_once)
+        assert killed
+        with pytest.raises(ProcessLookupError):
+            os.kill(killed[0], 0)
+        rows = table(tmp_path)
+        assert len(rows) == 16 and len({r["case_id"] for r in rows}) == 16
+        assert res.counts["ok"] == 16 and res.ran == 16
+        assert [float(r["plant.m_payload"]) for r in rows] == [float(i) for i in range(16)]
+        assert killed[0] not in set(c.run(os.getpid).values())     # a new worker process
+    finally:
+        c.close()
+        cluster.close()
+
+
+def test_lost_case_is_an_error_row():
+    from distributed.scheduler import KilledWorker
+
+    from orchestrator.sweep import _lost, _row
+    from orchestrator.sweep_design import Case
+
+    row = _row(Case(3, "abc", {"plant.m_payload": 1.0}),
+               _lost(KilledWorker("spacerobot-case-abc", SimpleNamespace(address="tcp://w"), 3)),
+               {"plant": "p" * 64, "controller": "c" * 64})
+    assert row["status"] == "error" and row["error"].startswith("KilledWorker")
+    assert "worker process died" in row["error"] and row["plant.m_payload"] == 1.0
+
+
+def test_fmu_extraction_is_cached_per_process(built_fmus, tmp_path):
+    # orchestrator.master.Slave extracts per run and the shared libraries are never
+    # unloaded; the sweep's cache loads them once per process: no new maps per case
+    def maps():
+        with open("/proc/self/maps") as f:
+            return sum(".so" in line for line in f)
+
+    d = Design(grid=[Axis("m_payload", [0, 1])], settings=Settings(stop_time=0.05))
+    run_sweep(d, built_fmus, tmp_path / "a", workers=0, progress=False, plots=[])
+    before = maps()
+    d = Design(grid=[Axis("m_payload", [float(i) for i in range(2, 12)])],
+               settings=Settings(stop_time=0.05))
+    run_sweep(d, built_fmus, tmp_path / "b", workers=0, progress=False, plots=[])
+    assert maps() == before
+
+
+# ---------------------------------------------------------------- command line
+def test_cli_sweep_from_toml(built_fmus, tmp_path, capsys):
+    build_dir = built_fmus["plant"].parent
+    cfg = tmp_path / "study.toml"
+    cfg.write_text(f"""
+[sweep]
+stop_time = {STOP}
+workers = 1
+[grid]
+m_payload = [0, 20]
+[random]
+"controller.Kf1" = [8, 12]
+""")
+    out = tmp_path / "out"
+    rc = main(["sweep", str(cfg), "--samples", "2", "--seed", "5", "--out", str(out),
+               "--build-dir", str(build_dir), "--plot", "joints.2.rms_e", "--no-progress"])
+    assert rc == 0, capsys.readouterr().err
+    text = capsys.readouterr().out
+    assert "4 cases" in text and "4 ok" in text
+    rows = table(out)
+    assert len(rows) == 4 and list(rows[0])[2:4] == ["plant.m_payload", "controller.Kf1"]
+    assert (out / "plot_joints.2.rms_e.png").exists() and (out / "sweep.json").exists()
+    # same command again: resumes, runs nothing
+    rc = main(["sweep", str(cfg), "--samples", "2", "--seed", "5", "--out", str(out),
+               "--build-dir", str(build_dir), "--no-plots", "--no-progress"])
+    assert rc == 0 and "4 from an earlier run, 0 run" in capsys.readouterr().out
+
+
+def test_cli_errors(built_fmus, tmp_path, capsys):
+    build_dir = str(built_fmus["plant"].parent)
+    with pytest.raises(SystemExit) as e:
+        main(["sweep", "--help"])
+    assert e.value.code == 0 and "--scheduler" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as e:
+        main(["sweep", "--grid", "m_payload"])
+    assert e.value.code == 2 and "NAME=SPEC" in capsys.readouterr().err
+    for argv, msg in ((["--grid", "K1=1,2"], "ambiguous"),
+                      (["--random", "m_payload=0:1"], "samples"),
+                      (["--grid", "m_payload=1", "--plot", "nope"], "unknown plot metric"),
+                      (["--grid", "m_payload=1", "--stop-time", "0.0005"], "multiple"),
+                      ([str(tmp_path / "missing.toml")], "not found"),
+                      ([], "nothing to sweep")):
+        rc = main(["sweep", *argv, "--build-dir", build_dir, "--out", str(tmp_path / "o"),
+                   "--workers", "0"])
+        err = capsys.readouterr().err
+        assert rc == 2 and msg in err, (argv, err)
+
+
+def test_parquet_when_pyarrow_is_installed(built_fmus, tmp_path):
+    pq = pytest.importorskip("pyarrow.parquet")
+    d = Design(grid=[Axis("m_payload", [0, 1])], settings=Settings(stop_time=0.1))
+    res = run_sweep(d, built_fmus, tmp_path, workers=0, progress=False, plots=[], parquet=True)
+    t = pq.read_table(res.parquet)
+    assert t.num_rows == 2 and "joints.1.rms_e" in t.column_names
