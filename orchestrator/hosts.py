@@ -516,7 +516,6 @@ def run_reference_jacobi(fmus: dict, stop_time: float = 3.0, step: float = 1e-3,
     internals; uses only :class:`Slave` for instantiation and parameters."""
     N = _steps(stop_time, step)
     slaves = loop_slaves(fmus, parameters)
-    by = {s.name: s for s in slaves}
     cons = loop_connections(slaves)
     vr = {(s.name, v): s.vars[v].valueReference for s in slaves for v in s.vars}
     outs = {s.name: [c.src_var for c in cons if c.src == s.name] for s in slaves}

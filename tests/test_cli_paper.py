@@ -29,7 +29,12 @@ def paper_out(build_dir, tmp_path_factory):
 def test_every_command_has_help():
     r = subprocess.run([SPACEROBOT, "--help"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0
-    cmds = ["build", "simulate", "plot", "animate", "report", "validate", "paper"]
+    from orchestrator.cli import make_parser
+
+    sub = next(a for a in make_parser()._actions if a.dest == "command")
+    cmds = list(sub.choices)
+    assert {"build", "simulate", "plot", "animate", "report", "validate", "paper", "export-ssp",
+            "env", "sweep"} <= set(cmds)
     for c in cmds:
         assert c in r.stdout
         rc = subprocess.run([SPACEROBOT, c, "--help"], capture_output=True, text=True,

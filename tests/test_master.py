@@ -1,15 +1,13 @@
 """The fmpy master through the real FMUs: semantics, checks, failures, results."""
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from orchestrator import metrics
 from orchestrator.inprocess import run_inprocess
-from orchestrator.master import (ConfigurationError, Connection, Master, Slave,
-                                 default_connections)
+from orchestrator.master import ConfigurationError, Connection, Master, Slave
 from orchestrator.results import read_result, write_result
 from orchestrator.system import Scenario, build_master, run_scenario
 from spacerobot_build.build_fmus import build_fmu
