@@ -56,6 +56,13 @@ class SimulationFailure(RuntimeError):
         super().__init__(f"FMU '{fmu}' failed at t = {time:.6g} s in {call}: {detail}")
 
 
+class Divergence(SimulationFailure):
+    """A recorded signal left its bound: the run is stopped, no FMU failed."""
+
+    def __str__(self):
+        return f"diverged at t = {self.time:.6g} s: {self.detail}"
+
+
 @dataclass(frozen=True)
 class Connection:
     """One signal: output ``src.src_var`` feeds input ``dst.dst_var``."""
@@ -495,9 +502,9 @@ class Master:
                         if abs(row[j]) > lim:
                             diverged = dict(time=t, variable=name, value=float(row[j]),
                                             bound=lim)
-                            raise SimulationFailure(name.split(".")[0], t, "divergence check",
-                                                    f"|{name}| = {abs(row[j]):.4g} exceeds "
-                                                    f"the bound {lim:g}")
+                            raise Divergence(name.split(".")[0], t, "divergence check",
+                                             f"|{name}| = {abs(row[j]):.4g} exceeds the bound "
+                                             f"{lim:g}")
                 if n == N:
                     break
                 for s in due:

@@ -11,7 +11,8 @@ Definitions (per joint i, e_i = qd_i - q_i, deflection d_i = theta_i - q_i):
   first time after which |theta_i - q_i| stays below 0.01 rad.
 * ``max_tau`` [N m]: max |tau_i|.
 Global: ``base_drift`` [rad] = q0(T) - q0(0), ``max_base_dev`` [rad] = max |q0 - q0(0)|,
-``diverged`` and ``diverged_at`` [s], ``complete``.
+``diverged`` and ``diverged_at`` [s] (a signal left its bound), ``complete`` (False also
+when an FMU failed; ``error`` says why), ``stop_time`` [s] reached.
 """
 from __future__ import annotations
 
@@ -66,9 +67,8 @@ def compute(result, t_from=T_FROM) -> dict:
     out["base_drift"] = float(q0[-1] - q0[0]) if q0.size else math.nan
     out["max_base_dev"] = float(np.max(np.abs(q0 - q0[0]))) if q0.size else math.nan
     out["complete"] = bool(result.complete)
-    out["diverged"] = bool(result.diverged) or not result.complete
-    out["diverged_at"] = (result.diverged or {}).get("time") if result.diverged else (
-        float(t[-1]) if (not result.complete and t.size) else None)
+    out["diverged"] = bool(result.diverged)
+    out["diverged_at"] = result.diverged["time"] if result.diverged else None
     out["stop_time"] = float(t[-1]) if t.size else 0.0
     out["error"] = result.error
     return out

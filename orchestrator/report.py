@@ -27,7 +27,9 @@ def metrics_table(table: dict) -> str:
     head = ["case", "joint"] + [c for c, _ in COLUMNS] + ["base drift [rad]", "status"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for case, m in table.items():
-        status = "ok" if not m["diverged"] else f"stopped at {_f(m['diverged_at'])} s"
+        status = ("ok" if m["complete"] else
+                  f"diverged at {_f(m['diverged_at'])} s" if m["diverged"] else
+                  f"failed at {_f(m['stop_time'])} s")
         for i, jm in m["joints"].items():
             row = [case, str(i)] + [_f(jm[k]) for _, k in COLUMNS]
             row += [_f(m["base_drift"]), status]
