@@ -11,7 +11,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
-def _finish(fig, path):
+def save_figure(fig, path):
+    """tight_layout, save as PNG (creating the folder), close; returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
@@ -32,7 +33,7 @@ def _per_joint(result, path, title, ref, sig, ref_label, sig_label, ylabel, colo
         ax.legend(loc="best", fontsize=8)
     axes[-1].set_xlabel("time [s]")
     axes[0].set_title(title + ("" if result.complete else "  (run stopped: incomplete)"))
-    return _finish(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_joint_tracking(result, path, title="Joint angle tracking"):
@@ -63,7 +64,7 @@ def plot_comparison(results: dict, path, signal="e", title="Tracking error e = q
     axes[0].legend(fontsize=7, ncol=2, loc="upper right")
     axes[-1].set_xlabel("time [s]")
     axes[0].set_title(title)
-    return _finish(fig, path)
+    return save_figure(fig, path)
 
 
 def paper_figure(on, off_damped, path):
@@ -85,7 +86,7 @@ def paper_figure(on, off_damped, path):
             a.grid(alpha=0.3)
     axes[0, 0].set_ylabel("q, qd [rad]")
     axes[1, 0].set_ylabel("deflection [rad]")
-    return _finish(fig, path)
+    return save_figure(fig, path)
 
 
 def animate(result, path, geometry: dict, fps=20, duration=None):

@@ -19,6 +19,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from orchestrator.plots import save_figure  # noqa: E402
 from orchestrator.sweep_table import to_float  # noqa: E402
 
 
@@ -61,12 +62,7 @@ def plot_metric(rows: list[dict], metric: str, grid: list[str], random: list[str
         fig = _line(rows, metric, axes[0], title, lab)
     else:
         fig = _scatter(rows, metric, random or [], title, lab)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 # metrics that describe how a run ended: averaged over every case (a fraction), not ok ones too
