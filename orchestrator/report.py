@@ -18,7 +18,7 @@ COLUMNS = [
     ("max e [rad]", "max_e"),
     ("RMS θ-q [rad]", "rms_defl"),
     ("θ-q settle 0.01 [s]", "settle_defl"),
-    ("max |τ| [N m]", "max_tau"),
+    ("max abs(τ) [N m]", "max_tau"),
 ]
 
 
