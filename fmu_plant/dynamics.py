@@ -293,6 +293,12 @@ def make_model(p: PlantParams) -> Model:
                  J=tuple(J.tolist()), l=tuple(map(tuple, l.tolist())))
 
 
+def joint_torques(y, p: PlantParams) -> tuple[float, float]:
+    """Joint spring-damper torques z = K (theta - q) + B (theta_d - q_d) [N m] (eqs 1-2)."""
+    return (p.K1 * (y[6] - y[1]) + p.B1 * (y[8] - y[4]),
+            p.K2 * (y[7] - y[2]) + p.B2 * (y[9] - y[5]))
+
+
 def derivative(y, tau1, tau2, d1, d2, mdl: Model):
     """State derivative dy/dt (10-tuple) of eqs 1-2 for inputs held constant.
 
@@ -319,8 +325,7 @@ def derivative(y, tau1, tau2, d1, d2, mdl: Model):
     w0 = (p0 - v1 * (col1 + col2) - v2 * col2) / (mdl.G00 + B + C + col1 + col2)
     w1 = w0 + v1
     w2 = w1 + v2
-    z1 = p.K1 * (t1 - q1) + p.B1 * (dt1 - v1)
-    z2 = p.K2 * (t2 - q2) + p.B2 * (dt2 - v2)
+    z1, z2 = joint_torques(y, p)
     zl1 = z1 + d1
     zl2 = z2 + d2
     w0s = w0 * w0
@@ -450,7 +455,7 @@ def output_values(y, rc, mdl: Model) -> tuple:
     ke += 0.5 * (p.Jm1 * dt1 * dt1 + p.Jm2 * dt2 * dt2)
     energy = ke + 0.5 * (p.K1 * e1 * e1 + p.K2 * e2 * e2)
     return (q1, q2, v1, v2, t1, t2, dt1, dt2,
-            p.K1 * e1 + p.B1 * (dt1 - v1), p.K2 * e2 + p.B2 * (dt2 - v2),
+            *joint_torques(y, p),
             x0, y0, q0, dx0, dy0, w0, xk, yk, px, py, Lz, energy)
 
 
