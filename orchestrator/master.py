@@ -30,6 +30,7 @@ import hashlib
 import math
 import shutil
 import tempfile
+import threading
 import time as _time
 import zipfile
 from collections import deque
@@ -77,6 +78,7 @@ class Connection:
 
 
 _EXTRACTED: dict = {}     # sha256 -> folder: one extraction per FMU content and process
+_EXTRACT_LOCK = threading.Lock()
 
 
 def _extract_once(path, digest: str) -> str:
@@ -88,12 +90,13 @@ def _extract_once(path, digest: str) -> str:
     process hits the kernel's map limit). All instances of the same FMU content
     share the folder and the loaded library. The folders go at process exit.
     """
-    folder = _EXTRACTED.get(digest)
-    if folder is None or not Path(folder).is_dir():
-        folder = tempfile.mkdtemp(prefix="spacerobot_fmu_")
-        extract(str(path), folder)
-        _EXTRACTED[digest] = folder
-    return folder
+    with _EXTRACT_LOCK:
+        folder = _EXTRACTED.get(digest)
+        if folder is None or not Path(folder).is_dir():
+            folder = tempfile.mkdtemp(prefix="spacerobot_fmu_")
+            extract(str(path), folder)
+            _EXTRACTED[digest] = folder
+        return folder
 
 
 @atexit.register
