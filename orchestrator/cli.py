@@ -84,7 +84,11 @@ def cmd_simulate(args):
     build_dir = Path(args.build_dir)
     ensure_built(build_dir)
     sc = scenario_from_args(args)
-    res = run_scenario(sc, build_dir)
+    record = None
+    if args.record:
+        chosen = [n.strip() for item in args.record for n in item.split(",") if n.strip()]
+        record = list(dict.fromkeys(chosen + list(metrics.REQUIRED) + list(sc.bounds)))
+    res = run_scenario(sc, build_dir, record=record)
     m = metrics.compute(res)
     paths = write_result(res, args.out, sc.name, extra={"scenario": sc.__dict__, "metrics": m})
     print(f"wrote {paths['csv']} and {paths['json']} ({len(res.time)} samples, "
@@ -197,6 +201,9 @@ def make_parser() -> argparse.ArgumentParser:
                    help="largest internal RK4 step of the plant [s] (default 1e-3)")
     p.add_argument("--stop-time", type=float, default=20.0, help="[s]")
     p.add_argument("--output-interval", type=float, default=1e-2, help="recording interval [s]")
+    p.add_argument("--record", action="append", metavar="FMU.VAR[,...]",
+                   help="record only these signals (plus those the metrics and the divergence "
+                        "check need); default: every output of both FMUs")
     p.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), default="gauss-seidel")
     p.add_argument("--set", type=_assignment, action="append", metavar="NAME=VALUE",
                    help="set a parameter of either FMU; NAME or plant.NAME / controller.NAME "

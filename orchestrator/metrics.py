@@ -21,6 +21,9 @@ import math
 import numpy as np
 
 T_FROM = 2.0
+# the recorded signals compute() needs (always recorded by `spacerobot simulate --record`)
+REQUIRED = ("plant.q1", "plant.q2", "plant.theta1", "plant.theta2", "plant.q0",
+            "controller.qd1", "controller.qd2", "controller.tau1", "controller.tau2")
 
 
 def settling_time(t: np.ndarray, x: np.ndarray, tol: float):

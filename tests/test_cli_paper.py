@@ -110,6 +110,19 @@ def test_simulate_then_plot_animate_report(build_dir, tmp_path, capsys):
     assert "| demo | 1 |" in capsys.readouterr().out
 
 
+def test_simulate_records_chosen_signals(build_dir, tmp_path):
+    rc = main(["simulate", "--stop-time", "0.2", "--record", "plant.Lz,plant.xe",
+               "--record", "controller.w_norm", "--out", str(tmp_path), "--build-dir", build_dir])
+    assert rc == 0
+    header = (tmp_path / "run.csv").read_text().splitlines()[0]
+    cols = [h.split(" [")[0] for h in header.split(",")[1:]]
+    assert cols[:3] == ["plant.Lz", "plant.xe", "controller.w_norm"]
+    assert "plant.q1" in cols and "controller.tau1" in cols       # needed by the metrics
+    assert "plant.energy" not in cols and "controller.s1" not in cols
+    assert main(["simulate", "--stop-time", "0.2", "--record", "plant.nope", "--out",
+                 str(tmp_path), "--build-dir", build_dir]) == 2
+
+
 def test_simulate_reports_divergence_with_exit_code(build_dir, tmp_path, capsys):
     rc = main(["simulate", "--tau-f", "off", "--out", str(tmp_path), "--build-dir", build_dir])
     assert rc == 3
