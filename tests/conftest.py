@@ -1,9 +1,8 @@
 """Shared pytest fixtures: the project's FMUs, built once per test session.
 
 ``built_fmus`` gives ``{"plant": Path, "controller": Path}``; ``plant_fmu`` and
-``controller_fmu`` give one path each. A fixture skips, naming the missing
-file, while its package is incomplete, and errors with the build message if
-the package does not build; the tests of one FMU run without the other.
+``controller_fmu`` give one path each. A fixture fails with the build message
+if its package does not build; the tests of the other FMU still run.
 
 The build module is imported as ``spacerobot_build.build_fmus`` (the package
 ``spacerobot_build`` is the ``build/`` directory, see pyproject.toml); without
@@ -33,19 +32,9 @@ except ImportError:
 from spacerobot_build import build_fmus  # noqa: E402
 
 
-def _missing_source(package: str) -> str | None:
-    """Why ``package`` cannot be built yet, or None if its sources exist."""
-    if not (REPO_ROOT / package / "interface.py").is_file():
-        return f"{package}/interface.py does not exist yet"
-    script = build_fmus.slave_script(package)
-    if not script.is_file():
-        return f"{package}/{script.name} does not exist yet"
-    return None
-
-
 @pytest.fixture(scope="session")
 def _project_fmus(tmp_path_factory) -> dict[str, tuple[str, Path | str]]:
-    """Build each project FMU once: key -> ("built", path) | ("missing" | "failed", why).
+    """Build each project FMU once: key -> ("built", path) | ("failed", why).
 
     The packages are built one by one with ``build_fmu`` (which is all that
     ``build_all`` does), so that a broken package does not block the tests of
@@ -54,10 +43,6 @@ def _project_fmus(tmp_path_factory) -> dict[str, tuple[str, Path | str]]:
     out_dir = tmp_path_factory.mktemp("fmus")
     results = {}
     for key, package in build_fmus.PACKAGES.items():
-        reason = _missing_source(package)
-        if reason is not None:
-            results[key] = ("missing", reason)
-            continue
         try:
             results[key] = ("built", build_fmus.build_fmu(package, out_dir))
         except build_fmus.BuildError as exc:
@@ -66,10 +51,8 @@ def _project_fmus(tmp_path_factory) -> dict[str, tuple[str, Path | str]]:
 
 
 def _project_fmu(results, key: str) -> Path:
-    """The FMU of ``key``; skip while its sources are missing, fail if it did not build."""
+    """The FMU of ``key``; the test fails with the build message if it did not build."""
     status, value = results[key]
-    if status == "missing":
-        pytest.skip(value)
     if status == "failed":
         pytest.fail(value, pytrace=False)
     return value
