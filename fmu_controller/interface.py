@@ -11,7 +11,14 @@ dimensionless; None for Integer and Boolean variables, which FMI 2.0 gives no
 unit), ``description``, ``start`` (inputs and parameters), ``variability``
 ("continuous" for inputs and outputs, "fixed" for parameters), ``type``
 ("Real" | "Integer" | "Boolean"), and for outputs ``depends_on``: the inputs
-the output depends on directly at the same communication point.
+the output depends on directly at the same communication point. Parameters may
+carry bounds ``gt``, ``ge``, ``le`` (value must be >, >=, <= it).
+
+:data:`PARAMETERS` is the one table of the controller's parameters: name,
+default (``start``), unit, bounds and description are written here and nowhere
+else; :class:`fmu_controller.laws.ControllerParams`, the FMU's variables and
+modelDescription, the in-process runner, the stability analysis, the CLI and
+the SSP parameter set are derived from it.
 
 The controller has direct feedthrough (DESIGN.md 5): its torques at t_k are
 functions of the measurements at t_k. The dependencies below are structural
@@ -48,13 +55,15 @@ def _out(name, unit, description, depends_on=()):
                 variability="continuous", type="Real", depends_on=tuple(depends_on))
 
 
-def _par(name, unit, description, start, variability="fixed", type="Real"):
-    return dict(name=name, causality="parameter", unit=unit, description=description,
-                start=start, variability=variability, type=type)
+def _par(name, unit, description, start, variability="fixed", type="Real", **bounds):
+    var = dict(name=name, causality="parameter", unit=unit, description=description,
+               start=start, variability=variability, type=type)
+    var.update(bounds)                      # gt / ge / le: value must be > / >= / <= it
+    return var
 
 
-def _int(name, description, start):
-    return _par(name, None, description, start, type="Integer")
+def _int(name, description, start, **bounds):
+    return _par(name, None, description, start, type="Integer", **bounds)
 
 
 def _bool(name, description, start):
@@ -95,40 +104,40 @@ OUTPUTS = [
 ]
 
 PARAMETERS = [
-    _par("Kv1", "N.m.s/rad", "Sliding-surface feedback gain Kv, joint 1 (eq 19), >= 0", 25.0),
-    _par("Kv2", "N.m.s/rad", "Sliding-surface feedback gain Kv, joint 2 (eq 19), >= 0", 25.0),
-    _par("Lambda1", "1/s", "Sliding-surface slope Lambda, joint 1 (eq 11), > 0", 5.0),
-    _par("Lambda2", "1/s", "Sliding-surface slope Lambda, joint 2 (eq 11), > 0", 5.0),
-    _par("lam", "1", "Leakage (sigma-modification) factor lambda of the adaptation laws (eqs 26-28), >= 0",
-         0.3),
-    _par("gamma", "1", "Robust-term gain gamma (eq 25), >= 0", 45.0),
-    _int("n_hidden", "Number of hidden RBF nodes, >= 1", 35),
-    _par("K1", "1", "Weight adaptation gain K1 (eq 26), >= 0 (DESIGN.md suggests 6; see README)",
-         3.0),
-    _par("K2", "1", "Centre adaptation gain K2 (eq 27), >= 0", 0.1),
-    _par("K3", "1", "Width adaptation gain K3 (eq 28), >= 0", 0.1),
-    _par("delta", "rad/s", "Boundary-layer width delta of the robust term s / (||s|| + delta) (eq 25), > 0",
-         1.0),
-    _par("Kf1", "N.m.s/rad", "VDFC gain Kf, joint 1 (eq 6), >= 0", 10.0),
-    _par("Kf2", "N.m.s/rad", "VDFC gain Kf, joint 2 (eq 6), >= 0", 10.0),
-    _int("seed", "Seed of the random initial centres and widths (numpy default_rng), >= 0", 1),
+    _par("Kv1", "N.m.s/rad", "Sliding-surface feedback gain Kv, joint 1 (eq 19)", 25.0, ge=0.0),
+    _par("Kv2", "N.m.s/rad", "Sliding-surface feedback gain Kv, joint 2 (eq 19)", 25.0, ge=0.0),
+    _par("Lambda1", "1/s", "Sliding-surface slope Lambda, joint 1 (eq 11)", 5.0, gt=0.0),
+    _par("Lambda2", "1/s", "Sliding-surface slope Lambda, joint 2 (eq 11)", 5.0, gt=0.0),
+    _par("lam", "1", "Leakage (sigma-modification) factor lambda of the adaptation laws (eqs 26-28)",
+         0.3, ge=0.0),
+    _par("gamma", "1", "Robust-term gain gamma (eq 25)", 45.0, ge=0.0),
+    _int("n_hidden", "Number of hidden RBF nodes", 35, ge=1, le=100000),
+    _par("K1", "1", "Weight adaptation gain K1 (eq 26); 3, not the reference set's 6 "
+         "(docs/design.md, Decisions)", 3.0, ge=0.0),
+    _par("K2", "1", "Centre adaptation gain K2 (eq 27)", 0.1, ge=0.0),
+    _par("K3", "1", "Width adaptation gain K3 (eq 28)", 0.1, ge=0.0),
+    _par("delta", "rad/s", "Boundary-layer width delta of the robust term s / (||s|| + delta) (eq 25)",
+         1.0, gt=0.0),
+    _par("Kf1", "N.m.s/rad", "VDFC gain Kf, joint 1 (eq 6)", 10.0, ge=0.0),
+    _par("Kf2", "N.m.s/rad", "VDFC gain Kf, joint 2 (eq 6)", 10.0, ge=0.0),
+    _int("seed", "Seed of the random initial centres and widths (numpy default_rng)", 1, ge=0),
     _bool("enable_fast", "Fast-subsystem VDFC tau_f on (true) or off (false)", True),
     _bool("enable_nn", "RBF network and robust term on; false leaves the baseline tau_s = Kv s", True),
     _bool("adapt_centres", "Adapt the centres c online (eq 27)", True),
     _bool("adapt_widths", "Adapt the widths sigma online (eq 28)", True),
-    _par("tau_max", "N.m", "Motor torque limit |tau_i| <= tau_max; 0 = no limit", 0.0),
+    _par("tau_max", "N.m", "Motor torque limit |tau_i| <= tau_max; 0 = no limit", 0.0, ge=0.0),
     _int("trajectory", "Desired trajectory: 0 paper (section V), 1 constant set-point q_target, "
          "2 minimum-jerk point-to-point q_start -> q_target in move_time", 0),
     _par("q1_start", "rad", "Start angle of joint 1 for the point-to-point trajectory (2)", 0.2),
     _par("q2_start", "rad", "Start angle of joint 2 for the point-to-point trajectory (2)", 1.4),
     _par("q1_target", "rad", "Target angle of joint 1 for trajectories 1 and 2", 1.0),
     _par("q2_target", "rad", "Target angle of joint 2 for trajectories 1 and 2", 0.8),
-    _par("move_time", "s", "Duration of the point-to-point move (trajectory 2), > 0", 5.0),
-    _par("width_min", "1", "Smallest initial width as a fraction of its input's domain range, > 0", 0.5),
+    _par("move_time", "s", "Duration of the point-to-point move (trajectory 2)", 5.0, gt=0.0),
+    _par("width_min", "1", "Smallest initial width as a fraction of its input's domain range", 0.5, gt=0.0),
     _par("width_max", "1", "Largest initial width as a fraction of its input's domain range, >= width_min",
-         1.5),
-    _par("sigma_min", "1", "Lower bound (projection) of the adapted widths, in the units of their input, > 0",
-         1e-3),
+         1.5, gt=0.0),
+    _par("sigma_min", "1", "Lower bound (projection) of the adapted widths, in the units of their input",
+         1e-3, gt=0.0),
 ]
 
 VARIABLES = INPUTS + OUTPUTS + PARAMETERS

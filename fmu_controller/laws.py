@@ -34,108 +34,84 @@ term, no adaptation); ``enable_fast = False`` sets tau_f = 0.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import field, make_dataclass
 from typing import NamedTuple
 
 import numpy as np
 
+from . import interface as itf
 from . import rbf
 from .rbf import Network
 from .trajectory import TRAJECTORIES, desired
 
 
-@dataclass(frozen=True)
-class ControllerParams:
-    """Controller parameters; names are those of the FMU parameters. Defaults: paper / DESIGN.md 3.
+_PY_TYPES = {"Real": float, "Integer": int, "Boolean": bool}
 
-    Gains: Kv [N m s/rad] (eq 19), Lambda [1/s] (eq 11), lam [-] leakage (eqs 26-28),
-    gamma [-] robust gain (eq 25), K1, K2, K3 [-] adaptation gains (eqs 26-28),
-    delta [rad/s] boundary layer (eq 25), Kf [N m s/rad] VDFC gain (eq 6),
-    tau_max [N m] torque limit (0 = none).
-    Network: n_hidden nodes, seed of the random centres/widths, centres in
-    [x_lo, x_hi] (8 inputs, see :data:`rbf.INPUT_NAMES`), widths in
-    [width_min, width_max] x (x_hi - x_lo), widths projected onto >= sigma_min.
-    Trajectory: 0 paper, 1 constant set-point (q*_target), 2 minimum-jerk
-    point-to-point from q*_start to q*_target in move_time [s].
+
+def _validate(self) -> "ControllerParams":
+    """Raise ValueError naming the first invalid parameter; return self.
+
+    Each FMU parameter must have its table type (:data:`interface.PARAMETERS`)
+    and lie within its bounds; then the cross-parameter conditions are checked.
     """
+    for var in itf.PARAMETERS:
+        name, kind = var["name"], var["type"]
+        v = getattr(self, name)
+        if kind == "Boolean":
+            if not isinstance(v, (bool, np.bool_, int)):
+                raise ValueError(f"parameter {name} must be a Boolean, got {v!r}")
+            continue
+        if kind == "Integer":
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+                raise ValueError(f"parameter {name} must be an Integer, got {v!r}")
+        elif not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
+            raise ValueError(f"parameter {name} must be a finite number, got {v!r}")
+        if "gt" in var and not v > var["gt"]:
+            raise ValueError(f"parameter {name} must be > {var['gt']:g}, got {v!r}")
+        if "ge" in var and not v >= var["ge"]:
+            raise ValueError(f"parameter {name} must be >= {var['ge']:g}, got {v!r}")
+        if "le" in var and not v <= var["le"]:
+            raise ValueError(f"parameter {name} must be <= {var['le']:g}, got {v!r}")
+    for name in ("x_lo", "x_hi"):
+        v = getattr(self, name)
+        if len(v) != rbf.N_INPUTS or not all(math.isfinite(a) for a in v):
+            raise ValueError(f"parameter {name} must be {rbf.N_INPUTS} finite numbers, got {v!r}")
+    if self.trajectory not in TRAJECTORIES:
+        raise ValueError(f"parameter trajectory must be one of {sorted(TRAJECTORIES)}, "
+                         f"got {self.trajectory!r}")
+    if self.width_max < self.width_min:
+        raise ValueError(f"parameter width_max must be >= width_min = {self.width_min!r}, "
+                         f"got {self.width_max!r}")
+    for k, (lo, hi) in enumerate(zip(self.x_lo, self.x_hi)):
+        if not hi > lo:
+            raise ValueError(f"parameter x_hi must exceed x_lo for input {k} "
+                             f"({rbf.INPUT_NAMES[k]}), got [{lo!r}, {hi!r}]")
+    return self
 
-    Kv1: float = 25.0
-    Kv2: float = 25.0
-    Lambda1: float = 5.0
-    Lambda2: float = 5.0
-    lam: float = 0.3
-    gamma: float = 45.0
-    n_hidden: int = 35
-    # DESIGN.md 3 suggests K1 = 6; on this discrete, free-floating loop that lets ||W||
-    # grow until the robust term's small-signal gain gamma ||W|| / delta destabilises the
-    # joint-2 mode where D22 ~ 4 kg m^2 (a limit cycle for 2 of 6 seeds); K1 = 3 meets the
-    # paper-reproduction targets for every seed tried (see README, "Deviations").
-    K1: float = 3.0
-    K2: float = 0.1
-    K3: float = 0.1
-    delta: float = 1.0
-    Kf1: float = 10.0
-    Kf2: float = 10.0
-    seed: int = 1
-    enable_fast: bool = True
-    enable_nn: bool = True
-    adapt_centres: bool = True
-    adapt_widths: bool = True
-    tau_max: float = 0.0
-    trajectory: int = 0
-    q1_start: float = 0.2
-    q2_start: float = 1.4
-    q1_target: float = 1.0
-    q2_target: float = 0.8
-    move_time: float = 5.0
-    width_min: float = 0.5
-    width_max: float = 1.5
-    sigma_min: float = 1e-3
-    x_lo: tuple = rbf.X_LO
-    x_hi: tuple = rbf.X_HI
 
-    _NON_NEGATIVE = ("Kv1", "Kv2", "lam", "gamma", "K1", "K2", "K3", "Kf1", "Kf2", "tau_max")
-    _POSITIVE = ("Lambda1", "Lambda2", "delta", "move_time", "width_min", "width_max", "sigma_min")
-    _INTEGER = ("n_hidden", "seed", "trajectory")
-    _BOOLEAN = ("enable_fast", "enable_nn", "adapt_centres", "adapt_widths")
+ControllerParams = make_dataclass(
+    "ControllerParams",
+    [(var["name"], _PY_TYPES[var["type"]], field(default=var["start"]))
+     for var in itf.PARAMETERS]
+    + [("x_lo", tuple, field(default=rbf.X_LO)), ("x_hi", tuple, field(default=rbf.X_HI))],
+    frozen=True, namespace={"validate": _validate})
+ControllerParams.__module__ = __name__
+ControllerParams.__doc__ = """Controller parameters: one field per FMU parameter, plus the network's input domain.
 
-    def validate(self) -> "ControllerParams":
-        """Raise ValueError naming the first invalid parameter; return self."""
-        for f in fields(self):
-            name = f.name
-            v = getattr(self, name)
-            if name in self._BOOLEAN:
-                if not isinstance(v, (bool, np.bool_, int)):
-                    raise ValueError(f"parameter {name} must be a Boolean, got {v!r}")
-            elif name in self._INTEGER:
-                if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
-                    raise ValueError(f"parameter {name} must be an Integer, got {v!r}")
-            elif name in ("x_lo", "x_hi"):
-                if len(v) != rbf.N_INPUTS or not all(math.isfinite(a) for a in v):
-                    raise ValueError(f"parameter {name} must be {rbf.N_INPUTS} finite numbers, got {v!r}")
-            elif not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
-                raise ValueError(f"parameter {name} must be a finite number, got {v!r}")
-        for name in self._NON_NEGATIVE:
-            if getattr(self, name) < 0.0:
-                raise ValueError(f"parameter {name} must be >= 0, got {getattr(self, name)!r}")
-        for name in self._POSITIVE:
-            if getattr(self, name) <= 0.0:
-                raise ValueError(f"parameter {name} must be > 0, got {getattr(self, name)!r}")
-        if not 1 <= self.n_hidden <= 100000:
-            raise ValueError(f"parameter n_hidden must be in 1..100000, got {self.n_hidden!r}")
-        if self.seed < 0:
-            raise ValueError(f"parameter seed must be >= 0, got {self.seed!r}")
-        if self.trajectory not in TRAJECTORIES:
-            raise ValueError(f"parameter trajectory must be one of {sorted(TRAJECTORIES)}, "
-                             f"got {self.trajectory!r}")
-        if self.width_max < self.width_min:
-            raise ValueError(f"parameter width_max must be >= width_min = {self.width_min!r}, "
-                             f"got {self.width_max!r}")
-        for k, (lo, hi) in enumerate(zip(self.x_lo, self.x_hi)):
-            if not hi > lo:
-                raise ValueError(f"parameter x_hi must exceed x_lo for input {k} "
-                                 f"({rbf.INPUT_NAMES[k]}), got [{lo!r}, {hi!r}]")
-        return self
+Fields, defaults and bounds come from the one table :data:`fmu_controller.interface.PARAMETERS`.
+Gains: Kv [N m s/rad] (eq 19), Lambda [1/s] (eq 11), lam [-] leakage (eqs 26-28),
+gamma [-] robust gain (eq 25), K1, K2, K3 [-] adaptation gains (eqs 26-28),
+delta [rad/s] boundary layer (eq 25), Kf [N m s/rad] VDFC gain (eq 6),
+tau_max [N m] torque limit (0 = none).
+Network: n_hidden nodes, seed of the random centres/widths, centres in
+[x_lo, x_hi] (8 inputs, see :data:`rbf.INPUT_NAMES`; not an FMU parameter),
+widths in [width_min, width_max] x (x_hi - x_lo), widths projected onto >= sigma_min.
+Trajectory: 0 paper, 1 constant set-point (q*_target), 2 minimum-jerk
+point-to-point from q*_start to q*_target in move_time [s].
+K1 defaults to 3, not the reference set's 6: with 6, ||W|| grows until the
+robust term's small-signal gain gamma ||W|| / delta destabilises the joint-2
+mode (docs/design.md, Decisions).
+"""
 
 
 def initial_network(p: ControllerParams) -> Network:

@@ -23,7 +23,7 @@ from pythonfmu.default_experiment import DefaultExperiment
 from fmu_plant import dynamics as dyn
 from fmu_plant import interface as itf
 
-_PARAM_FIELDS = tuple(f for f in dyn.PlantParams.__dataclass_fields__ if not f.startswith("_"))
+_PARAM_FIELDS = tuple(v["name"] for v in itf.PARAMETERS)
 
 
 class SpaceRobotPlant(Fmi2Slave):
@@ -80,20 +80,12 @@ class SpaceRobotPlant(Fmi2Slave):
         except ValueError as exc:
             self._error(f"{itf.MODEL_NAME}: {exc}")
             return False
-        h = self._param("max_substep")
-        if not (math.isfinite(h) and h > 0.0):
-            self._error(f"{itf.MODEL_NAME}: parameter max_substep must be > 0 s, got {h!r}")
-            return False
-        y = dyn.initial_state(q=(self._param("q1_0"), self._param("q2_0")),
-                              theta=(self._param("theta1_0"), self._param("theta2_0")),
-                              q0=self._param("q0_0"))
-        if not all(math.isfinite(v) for v in y):
-            self._error(f"{itf.MODEL_NAME}: initial angles must be finite")
-            return False
+        # every value is finite and within its table bounds (PlantParams.validate)
+        y = dyn.initial_state(q=(p.q1_0, p.q2_0), theta=(p.theta1_0, p.theta2_0), q0=p.q0_0)
         self._model = mdl
-        self._max_substep = h
+        self._max_substep = p.max_substep
         self._y = y
-        self._rc = dyn.centre_of_mass(y, (self._param("x0_0"), self._param("y0_0")), mdl)
+        self._rc = dyn.centre_of_mass(y, (p.x0_0, p.y0_0), mdl)
         self._publish()
         return True
 

@@ -52,58 +52,51 @@ scalars for speed; a test checks it against :func:`chain_inertia` /
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, make_dataclass
 
 import numpy as np
+
+from . import interface as itf
 
 N_STATE = 10
 STATE_NAMES = ("q0", "q1", "q2", "p0", "dq1", "dq2", "theta1", "theta2", "dtheta1", "dtheta2")
 
 
-@dataclass(frozen=True)
-class PlantParams:
-    """Physical parameters (SI units), defaults from the paper's section V.
+def _validate(self) -> "PlantParams":
+    """Raise ValueError naming the first invalid parameter; return self.
 
-    Masses [kg], inertias about the own centre of mass [kg m^2], lengths [m],
-    stiffness [N m/rad], damping [N m s/rad], rotor inertia Jm (= J_theta) [kg m^2].
+    Every parameter must be a finite number within the bounds of its entry in
+    :data:`fmu_plant.interface.PARAMETERS`.
     """
+    for var in itf.PARAMETERS:
+        name = var["name"]
+        v = getattr(self, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f"parameter {name} must be a finite number, got {v!r}")
+        if "gt" in var and not v > var["gt"]:
+            raise ValueError(f"parameter {name} must be > {var['gt']:g}, got {v!r}")
+        if "ge" in var and not v >= var["ge"]:
+            raise ValueError(f"parameter {name} must be >= {var['ge']:g}, got {v!r}")
+    return self
 
-    m0: float = 100.0
-    J0: float = 20.0
-    m1: float = 1.5
-    m2: float = 1.5
-    J1: float = 2.5
-    J2: float = 2.5
-    b0: float = 0.5
-    L1: float = 4.5
-    L2: float = 4.5
-    a1: float = 2.0
-    a2: float = 2.5
-    m_payload: float = 0.0
-    K1: float = 200.0
-    K2: float = 200.0
-    B1: float = 0.0
-    B2: float = 0.0
-    Jm1: float = 0.5
-    Jm2: float = 0.5
 
-    _POSITIVE = ("m0", "J0", "m1", "m2", "J1", "J2", "b0", "L1", "L2", "a1", "a2",
-                 "K1", "K2", "Jm1", "Jm2")
-    _NON_NEGATIVE = ("m_payload", "B1", "B2")
+PlantParams = make_dataclass(
+    "PlantParams",
+    [(var["name"], float, field(default=var["start"])) for var in itf.PARAMETERS],
+    frozen=True, namespace={"validate": _validate})
+PlantParams.__module__ = __name__
+PlantParams.__doc__ = """All parameters of the plant (SI units), one field per FMU parameter.
 
-    def validate(self) -> "PlantParams":
-        """Raise ValueError naming the first invalid parameter; return self."""
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f"parameter {f.name} must be a finite number, got {v!r}")
-        for name in self._POSITIVE:
-            if getattr(self, name) <= 0.0:
-                raise ValueError(f"parameter {name} must be > 0, got {getattr(self, name)!r}")
-        for name in self._NON_NEGATIVE:
-            if getattr(self, name) < 0.0:
-                raise ValueError(f"parameter {name} must be >= 0, got {getattr(self, name)!r}")
-        return self
+Fields, defaults (the paper's section V) and bounds come from the one table
+:data:`fmu_plant.interface.PARAMETERS`: masses [kg], inertias about the own
+centre of mass [kg m^2], lengths [m], stiffness [N m/rad], damping
+[N m s/rad], rotor inertia Jm (= J_theta) [kg m^2], initial angles [rad] and
+positions [m], and the largest RK4 sub-step ``max_substep`` [s]. The physics
+functions read the physical fields; the initial-state and step fields are
+read by whoever sets up a run (the FMU slave, the in-process runner).
+"""
+# names of the parameters that must be > 0 (used by tests that perturb them)
+PlantParams._POSITIVE = tuple(v["name"] for v in itf.PARAMETERS if "gt" in v)
 
 
 def lever_arms(p: PlantParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -11,7 +11,14 @@ string known to the build step; "1" for dimensionless), ``description``,
 outputs, "fixed" or "tunable" for parameters), ``type`` ("Real" | "Integer" |
 "Boolean"), and for outputs ``depends_on``: the inputs the output depends on
 directly at the same communication point (empty: none; the plant has no direct
-feedthrough, its outputs are functions of its state only).
+feedthrough, its outputs are functions of its state only). Parameters may carry
+bounds ``gt`` (value must be > it) or ``ge`` (>= it).
+
+:data:`PARAMETERS` is the one table of the plant's parameters: name, default
+(``start``), unit, bounds and description are written here and nowhere else.
+:class:`fmu_plant.dynamics.PlantParams` (its fields, defaults and checks), the
+FMU's variables and modelDescription, the in-process runner, the stability
+analysis, the CLI and the SSP parameter set are all derived from it.
 """
 
 MODEL_NAME = "SpaceRobotPlant"
@@ -31,9 +38,11 @@ def _out(name, unit, description):
                 variability="continuous", type="Real", depends_on=())
 
 
-def _par(name, unit, description, start, variability="fixed"):
-    return dict(name=name, causality="parameter", unit=unit, description=description,
-                start=start, variability=variability, type="Real")
+def _par(name, unit, description, start, variability="fixed", *, gt=None, ge=None):
+    var = dict(name=name, causality="parameter", unit=unit, description=description,
+               start=start, variability=variability, type="Real")
+    var.update({k: b for k, b in (("gt", gt), ("ge", ge)) if b is not None})
+    return var
 
 
 INPUTS = [
@@ -69,24 +78,24 @@ OUTPUTS = [
 ]
 
 PARAMETERS = [
-    _par("m0", "kg", "Base mass", 100.0),
-    _par("J0", "kg.m2", "Base moment of inertia about its centre of mass", 20.0),
-    _par("m1", "kg", "Link 1 mass", 1.5),
-    _par("m2", "kg", "Link 2 mass", 1.5),
-    _par("J1", "kg.m2", "Link 1 moment of inertia about its centre of mass", 2.5),
-    _par("J2", "kg.m2", "Link 2 moment of inertia about its centre of mass", 2.5),
-    _par("b0", "m", "Distance from base centre of mass to joint 1 (along the base x axis)", 0.5),
-    _par("L1", "m", "Link 1 length (joint 1 to joint 2)", 4.5),
-    _par("L2", "m", "Link 2 length (joint 2 to tip)", 4.5),
-    _par("a1", "m", "Distance from joint 1 to the centre of mass of link 1", 2.0),
-    _par("a2", "m", "Distance from joint 2 to the centre of mass of link 2", 2.5),
-    _par("m_payload", "kg", "Point-mass payload at the tip of link 2", 0.0),
-    _par("K1", "N.m/rad", "Joint 1 stiffness", 200.0),
-    _par("K2", "N.m/rad", "Joint 2 stiffness", 200.0),
-    _par("B1", "N.m.s/rad", "Joint 1 damping (spring-damper in parallel with K1)", 0.0),
-    _par("B2", "N.m.s/rad", "Joint 2 damping (spring-damper in parallel with K2)", 0.0),
-    _par("Jm1", "kg.m2", "Rotor 1 inertia (Jtheta)", 0.5),
-    _par("Jm2", "kg.m2", "Rotor 2 inertia (Jtheta)", 0.5),
+    _par("m0", "kg", "Base mass", 100.0, gt=0.0),
+    _par("J0", "kg.m2", "Base moment of inertia about its centre of mass", 20.0, gt=0.0),
+    _par("m1", "kg", "Link 1 mass", 1.5, gt=0.0),
+    _par("m2", "kg", "Link 2 mass", 1.5, gt=0.0),
+    _par("J1", "kg.m2", "Link 1 moment of inertia about its centre of mass", 2.5, gt=0.0),
+    _par("J2", "kg.m2", "Link 2 moment of inertia about its centre of mass", 2.5, gt=0.0),
+    _par("b0", "m", "Distance from base centre of mass to joint 1 (along the base x axis)", 0.5, gt=0.0),
+    _par("L1", "m", "Link 1 length (joint 1 to joint 2)", 4.5, gt=0.0),
+    _par("L2", "m", "Link 2 length (joint 2 to tip)", 4.5, gt=0.0),
+    _par("a1", "m", "Distance from joint 1 to the centre of mass of link 1", 2.0, gt=0.0),
+    _par("a2", "m", "Distance from joint 2 to the centre of mass of link 2", 2.5, gt=0.0),
+    _par("m_payload", "kg", "Point-mass payload at the tip of link 2", 0.0, ge=0.0),
+    _par("K1", "N.m/rad", "Joint 1 stiffness", 200.0, gt=0.0),
+    _par("K2", "N.m/rad", "Joint 2 stiffness", 200.0, gt=0.0),
+    _par("B1", "N.m.s/rad", "Joint 1 damping (spring-damper in parallel with K1)", 0.0, ge=0.0),
+    _par("B2", "N.m.s/rad", "Joint 2 damping (spring-damper in parallel with K2)", 0.0, ge=0.0),
+    _par("Jm1", "kg.m2", "Rotor 1 inertia (Jtheta)", 0.5, gt=0.0),
+    _par("Jm2", "kg.m2", "Rotor 2 inertia (Jtheta)", 0.5, gt=0.0),
     _par("q1_0", "rad", "Initial joint 1 angle", 0.2),
     _par("q2_0", "rad", "Initial joint 2 angle", 1.4),
     _par("theta1_0", "rad", "Initial rotor 1 angle", 0.2),
@@ -94,7 +103,7 @@ PARAMETERS = [
     _par("q0_0", "rad", "Initial base attitude", 0.0),
     _par("x0_0", "m", "Initial base centre-of-mass x position", 0.0),
     _par("y0_0", "m", "Initial base centre-of-mass y position", 0.0),
-    _par("max_substep", "s", "Largest internal RK4 sub-step", 1e-3),
+    _par("max_substep", "s", "Largest internal RK4 sub-step", 1e-3, gt=0.0),
 ]
 
 VARIABLES = INPUTS + OUTPUTS + PARAMETERS
