@@ -15,8 +15,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from orchestrator.inprocess import run_inprocess  # noqa: E402
-from orchestrator.system import Scenario, run_scenario  # noqa: E402
+from orchestrator.analysis.inprocess import run_inprocess  # noqa: E402
+from orchestrator.cosim.system import Scenario, run_scenario  # noqa: E402
 
 
 def main(argv=None):
@@ -25,7 +25,7 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--stop-time", type=float, default=20.0)
     a = ap.parse_args(argv)
-    from orchestrator.cli import ensure_built
+    from orchestrator.fmus import ensure_built
 
     ensure_built(Path(a.build_dir))
     sc = Scenario(stop_time=a.stop_time)

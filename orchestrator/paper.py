@@ -2,18 +2,18 @@
 from __future__ import annotations
 
 import json
-from dataclasses import replace
 from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
-from fmu_controller.laws import ControllerParams
-from fmu_plant.dynamics import PlantParams
-from orchestrator import metrics, plots, stability
-from orchestrator.report import metrics_table
-from orchestrator.results import package_versions, write_result
-from orchestrator.system import Scenario, run_scenario
+from orchestrator.analysis import metrics
+from orchestrator.analysis.inprocess import parameters_of
+from orchestrator.output import plots
+from orchestrator.analysis import stability
+from orchestrator.output.report import metrics_table
+from orchestrator.output.results import package_versions, write_result
+from orchestrator.cosim.system import Scenario, run_scenario
 
 # (key, title, parameters)
 CASES = [
@@ -25,7 +25,7 @@ CASES = [
     ("nn_off", "NN off: Kv s + tau_f baseline", {"controller.enable_nn": False}),
     ("frozen_c_sigma", "centres and widths frozen (weights adapt)",
      {"controller.adapt_centres": False, "controller.adapt_widths": False}),
-    ("design_K1_6", "DESIGN.md's K1 = 6 (our default is 3)", {"controller.K1": 6.0}),
+    ("design_K1_6", "K1 = 6 of the reference set (our default is 3)", {"controller.K1": 6.0}),
 ]
 
 # the issue's acceptance targets for the tau_f-on case
@@ -34,13 +34,6 @@ TARGETS = [
     ("rotors follow joints into 0.01 rad", "settle_defl", 3.0, "s"),
     ("RMS e over [2 s, T]", "rms_e", 0.01, "rad"),
 ]
-
-
-def _params_for(case_params: dict):
-    """PlantParams / ControllerParams of a case, for the stability analysis."""
-    pkw = {k.split(".", 1)[1]: v for k, v in case_params.items() if k.startswith("plant.")}
-    ckw = {k.split(".", 1)[1]: v for k, v in case_params.items() if k.startswith("controller.")}
-    return replace(PlantParams(), **pkw), replace(ControllerParams(), **ckw)
 
 
 def run_cases(build_dir, out: Path, stop_time=20.0, step=1e-3, cases=CASES):
@@ -64,7 +57,7 @@ def _fmt_poly(a):
 def stability_section(cases=CASES) -> tuple[str, dict]:
     lines = ["## Linearised stability (why tau_f off fails on the paper's model)", "",
              "Per joint, decoupled, linearised at the desired trajectory with the network at "
-             "W = 0 (DESIGN.md section 3): "
+             "W = 0 (docs/design.md, section 3): "
              "`D Jm s^4 + (D Kf + (D+Jm) B) s^3 + ((D+Jm) K + B Kv) s^2 + Kv (K + B Lambda) s "
              "+ K Kv Lambda`, D = diagonal of the paper's D(q0, q) (eq 2, zero momentum). "
              "'Frozen-time' = eigenvalues of the full coupled nonlinear closed loop "
@@ -73,7 +66,7 @@ def stability_section(cases=CASES) -> tuple[str, dict]:
     for key, title, params in cases:
         if key not in ("tauf_on", "tauf_off", "tauf_off_B5"):
             continue
-        pp, cp = _params_for(params)
+        pp, cp = parameters_of(params)
         a = stability.analyse(pp, cp)
         verdicts[key] = a["stable"]
         p0 = a["points"][0]

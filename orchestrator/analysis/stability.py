@@ -1,7 +1,7 @@
 """Linearised stability of the closed loop (why the paper's tau_f-off case cannot work).
 
 Composes the plant's and the controller's pure functions; it writes no new
-physics beyond the per-joint characteristic polynomial of DESIGN.md section 3.
+physics beyond the per-joint characteristic polynomial of docs/design.md, section 3.
 
 1. Per joint, decoupled and linearised about a configuration (link inertia D =
    diagonal entry of the paper's D(q0, q), eq 2), with tau = -Kv (s + Lambda) q

@@ -35,11 +35,11 @@ import uuid
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from orchestrator.master import ConfigurationError
-from orchestrator.sweep_design import (METHODS, Design, Settings, Axis, cases as design_cases,
+from orchestrator.errors import ConfigurationError
+from orchestrator.sweep.design import (METHODS, Design, Settings, Axis, cases as design_cases,
                                        design_from_toml, grid_values, random_dist, resolve)
-from orchestrator.sweep_table import Table, read, rewrite, write_parquet
-from orchestrator.sweep_worker import (FMUPlugin, file_sha256, install_fmu, metric_columns,
+from orchestrator.sweep.table import Table, read, rewrite, write_parquet
+from orchestrator.sweep.worker import (FMUPlugin, file_sha256, install_fmu, metric_columns,
                                        run_case, _local_root)
 
 TABLE = "sweep.csv"
@@ -145,7 +145,7 @@ def columns_of(design: Design) -> tuple[list[str], list[str], list[str]]:
 
 def prepare(design: Design, fmus: dict):
     """(resolved design, cases, duplicates, shas) after reading both FMUs' descriptions."""
-    from orchestrator.master import Slave
+    from orchestrator.cosim.master import Slave
 
     missing = [r for r in ROLES if r not in fmus]
     if missing:
@@ -164,7 +164,7 @@ def check_settings(st: Settings):
     The same checks as orchestrator.system.Scenario.multiple and Master.run (which would
     otherwise record the same ConfigurationError on every row).
     """
-    from orchestrator.system import Scenario
+    from orchestrator.cosim.system import Scenario
 
     sc = Scenario(stop_time=st.stop_time, base_step=st.base_step, plant_step=st.plant_step,
                   controller_step=st.controller_step)
@@ -287,7 +287,7 @@ def run_sweep(design: Design, fmus: dict, out, *, scheduler: str | None = None,
         if res.parquet is None:
             warn("Parquet not written: pyarrow is not installed (pip install pyarrow)")
     if plots and mine:
-        from orchestrator.sweep_plots import plot_metric
+        from orchestrator.sweep.plots import plot_metric
 
         grid = [ax.names[0] for ax in rd.grid]        # tied parameters: the first one
         rnd = [d.names[0] for d in rd.random]
@@ -321,7 +321,7 @@ def _diff(a, b):
 
 
 def _write_meta(path, rd: Design, fmus, shas, cols, n, dup, res: SweepResult | None):
-    from orchestrator.results import package_versions
+    from orchestrator.output.results import package_versions
 
     meta = dict(design=rd.to_dict(), types=rd.types, columns=cols, cases=n, duplicates=dup,
                 fmus={r: dict(path=str(fmus[r]), sha256=shas[r]) for r in ROLES},
@@ -496,7 +496,7 @@ def _check_builds(client, shas, fmus, restart_workers):
     """Refuse (or restart) workers whose process already ran another build of our models."""
     from fmpy import read_model_description
 
-    from orchestrator.sweep_worker import worker_info
+    from orchestrator.sweep.worker import worker_info
 
     models = {read_model_description(str(fmus[r]), validate=False).coSimulation
               .modelIdentifier: shas[r] for r in ROLES}
@@ -561,7 +561,7 @@ def _random_arg(text):
 
 
 def _set_arg(text):
-    from orchestrator.sweep_design import parse_scalar
+    from orchestrator.sweep.design import parse_scalar
 
     name, value = _kv(text, "--set")
     return name, parse_scalar(value)
@@ -710,7 +710,7 @@ def design_from_args(args) -> tuple[Design, dict]:
 
 
 def cmd_sweep(args):
-    from orchestrator.cli import DEFAULT_BUILD, ensure_built
+    from orchestrator.fmus import DEFAULT_BUILD, ensure_built
 
     design, run = design_from_args(args)
     if not design.grid and not design.random:
@@ -721,7 +721,7 @@ def cmd_sweep(args):
     if args.build_dir is None and run.get("build_dir") is None:
         paths = ensure_built(build_dir)
     else:
-        from orchestrator.system import fmu_paths
+        from orchestrator.cosim.system import fmu_paths
 
         paths = fmu_paths(build_dir)
     fmus = {r: paths[r] for r in ROLES}

@@ -7,12 +7,11 @@ import json
 import sys
 from pathlib import Path
 
-from orchestrator.master import ConfigurationError
+from orchestrator.errors import ConfigurationError
+from orchestrator.fmus import DEFAULT_BUILD, ensure_built
 
-REPO = Path(__file__).resolve().parent.parent
 # modules that add sub-commands: each defines register(subparsers)
-EXTRA_COMMANDS: tuple = ("orchestrator.sweep", "orchestrator.ssp", "orchestrator.hosts")
-DEFAULT_BUILD = REPO / "build"
+EXTRA_COMMANDS: tuple = ("orchestrator.sweep.run", "orchestrator.interop.ssp", "orchestrator.interop.hosts")
 
 
 def _on_off(value: str) -> bool:
@@ -35,21 +34,6 @@ def _assignment(text: str):
         return name.strip(), value        # Booleans like on/off/true are resolved by the master
 
 
-def ensure_built(build_dir: Path, force: bool = False) -> dict:
-    """Build both FMUs unless present and newer than their sources."""
-    from orchestrator.system import fmu_paths
-
-    paths = fmu_paths(build_dir)
-    sources = [p for pkg in ("fmu_plant", "fmu_controller") for p in (REPO / pkg).rglob("*.py")]
-    newest = max((p.stat().st_mtime for p in sources), default=0.0)
-    stale = force or any(not p.exists() or p.stat().st_mtime < newest for p in paths.values())
-    if stale:
-        from spacerobot_build.build_fmus import build_all
-
-        build_all(build_dir)
-    return paths
-
-
 def cmd_build(args):
     from spacerobot_build.build_fmus import build_all
 
@@ -59,7 +43,7 @@ def cmd_build(args):
 
 
 def scenario_from_args(args):
-    from orchestrator.system import Scenario
+    from orchestrator.cosim.system import Scenario
 
     params = {}
     if args.tau_f is not None:
@@ -77,9 +61,9 @@ def scenario_from_args(args):
 
 
 def cmd_simulate(args):
-    from orchestrator import metrics
-    from orchestrator.results import write_result
-    from orchestrator.system import run_scenario
+    from orchestrator.analysis import metrics
+    from orchestrator.output.results import write_result
+    from orchestrator.cosim.system import run_scenario
 
     build_dir = Path(args.build_dir)
     ensure_built(build_dir)
@@ -93,7 +77,7 @@ def cmd_simulate(args):
     paths = write_result(res, args.out, sc.name, extra={"scenario": sc.__dict__, "metrics": m})
     print(f"wrote {paths['csv']} and {paths['json']} ({len(res.time)} samples, "
           f"{res.wall_time:.2f} s wall)")
-    from orchestrator.report import metrics_table
+    from orchestrator.output.report import metrics_table
 
     print(metrics_table({sc.name: m}))
     if not res.complete:
@@ -103,13 +87,13 @@ def cmd_simulate(args):
 
 
 def _load(path):
-    from orchestrator.results import read_result
+    from orchestrator.output.results import read_result
 
     return read_result(path)
 
 
 def cmd_plot(args):
-    from orchestrator import plots
+    from orchestrator.output import plots
 
     res = _load(args.result)
     out = Path(args.out or (Path(args.result) if Path(args.result).is_dir()
@@ -122,7 +106,7 @@ def cmd_plot(args):
 
 
 def cmd_animate(args):
-    from orchestrator import plots
+    from orchestrator.output import plots
 
     res = _load(args.result)
     geo = {"b0": 0.5, "L1": 4.5, "L2": 4.5}
@@ -135,8 +119,8 @@ def cmd_animate(args):
 
 
 def cmd_report(args):
-    from orchestrator import metrics
-    from orchestrator.report import metrics_table
+    from orchestrator.analysis import metrics
+    from orchestrator.output.report import metrics_table
 
     table = {}
     for r in args.results:
@@ -151,7 +135,7 @@ def cmd_report(args):
 def cmd_validate(args):
     from fmpy.validation import validate_fmu
 
-    from orchestrator.system import fmu_paths
+    from orchestrator.cosim.system import fmu_paths
 
     bad = 0
     for name, p in fmu_paths(args.build_dir).items():

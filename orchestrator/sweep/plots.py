@@ -19,8 +19,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from orchestrator.plots import save_figure  # noqa: E402
-from orchestrator.sweep_table import to_float  # noqa: E402
+from orchestrator.output.plots import save_figure  # noqa: E402
+from orchestrator.sweep.table import to_float  # noqa: E402
 
 
 def _label(v: str) -> str:

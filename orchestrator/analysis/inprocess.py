@@ -15,7 +15,6 @@ accumulated), so the two runs agree bit for bit. It returns a
 from __future__ import annotations
 
 import time as _time
-from dataclasses import fields
 
 import numpy as np
 
@@ -23,37 +22,30 @@ from fmu_controller import interface as ctrl_itf
 from fmu_controller import laws
 from fmu_plant import dynamics as dyn
 from fmu_plant import interface as plant_itf
-from orchestrator.master import ConfigurationError, Result
+from orchestrator import values
+from orchestrator.cosim.master import Result
+from orchestrator.cosim.system import CONTROLLER, PLANT, route_parameters
+from orchestrator.errors import ConfigurationError
 
-_PLANT_FIELDS = {f.name for f in fields(dyn.PlantParams) if not f.name.startswith("_")}
-_CTRL_FIELDS = {f.name for f in fields(laws.ControllerParams)}
-
-
-def _split(parameters: dict):
-    plant = {v["name"]: v["start"] for v in plant_itf.PARAMETERS}
-    ctrl = {}
-    for key, value in parameters.items():
-        fmu, _, name = key.partition(".")
-        if fmu == "plant" and name in plant:
-            plant[name] = float(value)
-        elif fmu == "controller" and name in _CTRL_FIELDS:
-            ctrl[name] = value
-        else:
-            raise ConfigurationError(f"in-process run: unknown parameter '{key}'")
-    return plant, ctrl
+# the same parameter names and FMI types the FMUs declare: their one table each
+CATALOGUE = {PLANT: {v["name"]: (v["causality"], v["type"]) for v in plant_itf.VARIABLES},
+             CONTROLLER: {v["name"]: (v["causality"], v["type"]) for v in ctrl_itf.VARIABLES}}
+# the controller's measurements, in its input order, as indices into the plant state
+_MEASURED = tuple(dyn.STATE_NAMES.index(v["name"]) for v in ctrl_itf.INPUTS)
 
 
-def _ctrl_params(values: dict) -> laws.ControllerParams:
-    kinds = {v["name"]: v["type"] for v in ctrl_itf.PARAMETERS}
-    conv = {}
-    for k, v in values.items():
-        if kinds.get(k) == "Boolean":
-            conv[k] = v if isinstance(v, bool) else (str(v).lower() in ("1", "1.0", "true", "on"))
-        elif kinds.get(k) == "Integer":
-            conv[k] = int(float(v))
-        else:
-            conv[k] = float(v)
-    return laws.ControllerParams(**conv).validate()
+def parameters_of(parameters: dict) -> tuple[dyn.PlantParams, laws.ControllerParams]:
+    """PlantParams and ControllerParams of a scenario's parameter overrides.
+
+    Routed and typed as for the FMUs (:func:`orchestrator.cosim.system.route_parameters`);
+    an invalid value is a ConfigurationError naming the parameter.
+    """
+    routed = route_parameters(parameters, CATALOGUE)
+    try:
+        return (dyn.PlantParams(**routed[PLANT]).validate(),
+                laws.ControllerParams(**routed[CONTROLLER]).validate())
+    except ValueError as exc:
+        raise ConfigurationError(f"in-process run: {exc}") from None
 
 
 def run_inprocess(scenario) -> Result:
@@ -61,17 +53,15 @@ def run_inprocess(scenario) -> Result:
     if scenario.multiple(scenario.plant_step, "plant") != 1 or \
             scenario.multiple(scenario.controller_step, "controller") != 1:
         raise ConfigurationError("the in-process runner supports equal plant/controller steps only")
-    pv, cv = _split(scenario.parameters)
-    mdl = dyn.make_model(dyn.PlantParams(**{k: pv[k] for k in _PLANT_FIELDS}))
-    cp = _ctrl_params(cv)
+    pp, cp = parameters_of(scenario.parameters)
+    mdl = dyn.make_model(pp)
     h = scenario.base_step
-    N = int(round(scenario.stop_time / h))
-    every = int(round(scenario.output_interval / h))
-    y = dyn.initial_state(q=(pv["q1_0"], pv["q2_0"]), theta=(pv["theta1_0"], pv["theta2_0"]),
-                          q0=pv["q0_0"])
-    rc = dyn.centre_of_mass(y, (pv["x0_0"], pv["y0_0"]), mdl)
+    N = values.step_multiple(scenario.stop_time, h, "stop time")
+    every = values.step_multiple(scenario.output_interval, h, "output interval")
+    y = dyn.initial_state(q=(pp.q1_0, pp.q2_0), theta=(pp.theta1_0, pp.theta2_0), q0=pp.q0_0)
+    rc = dyn.centre_of_mass(y, (pp.x0_0, pp.y0_0), mdl)
     net = laws.initial_network(cp)
-    max_sub = pv["max_substep"]
+    max_sub = pp.max_substep
     names = [f"plant.{n}" for n in dyn.OUTPUT_NAMES] + \
             [f"controller.{n}" for n in laws.OUTPUT_NAMES]
     buf = np.empty((N // every + 1, len(names)))
@@ -81,7 +71,7 @@ def run_inprocess(scenario) -> Result:
     for n in range(N + 1):
         t = n * h
         # plant outputs at t_n are functions of the state only; the measurements are a subset
-        meas = (y[1], y[2], y[4], y[5], y[8], y[9])
+        meas = tuple(y[i] for i in _MEASURED)
         out, sample = laws.evaluate(t_ctrl, meas, net, cp)
         if n % every == 0:
             buf[k, : len(dyn.OUTPUT_NAMES)] = dyn.output_values(y, rc, mdl)

@@ -35,7 +35,8 @@ from pathlib import Path
 
 from fmpy import extract
 
-from orchestrator.master import ConfigurationError, Master, Slave, sha256 as file_sha256
+from orchestrator.cosim.master import Master, Slave, sha256 as file_sha256
+from orchestrator.errors import ConfigurationError
 
 try:  # the plugin base class; the module also works without distributed (serial runs)
     from distributed.diagnostics.plugin import WorkerPlugin
@@ -175,8 +176,8 @@ def metric_columns(t_from=None) -> list[str]:
     """Flattened names of orchestrator.metrics.compute, found by computing it on zeros."""
     import numpy as np
 
-    from orchestrator import metrics
-    from orchestrator.master import Result
+    from orchestrator.analysis import metrics
+    from orchestrator.cosim.master import Result
 
     class _Zeros(dict):
         def __missing__(self, key):
@@ -221,7 +222,7 @@ def run_case(parameters: dict, settings: dict, shas: dict) -> dict:
 
 
 def _metrics(result, t_from) -> dict:
-    from orchestrator import metrics
+    from orchestrator.analysis import metrics
 
     try:
         m = metrics.compute(result, **({} if t_from is None else {"t_from": t_from}))
@@ -232,7 +233,8 @@ def _metrics(result, t_from) -> dict:
 
 
 def _simulate(parameters: dict, settings: dict, shas: dict):
-    from orchestrator.system import CONTROLLER, PLANT, Scenario, resolve_parameter
+    from orchestrator.cosim.system import (CONTROLLER, PLANT, Scenario, variable_catalogue,
+                                           route_parameters)
 
     entries = {role: cached(sha) for role, sha in shas.items()}
     for e in entries.values():
@@ -253,12 +255,9 @@ def _simulate(parameters: dict, settings: dict, shas: dict):
     ctrl = entries[CONTROLLER].proto.clone(
         CONTROLLER, step_multiple=sc.multiple(sc.controller_step, "controller"))
     slaves = [plant, ctrl]
-    by_name = {s.name: s for s in slaves}
-    for key, value in sc.parameters.items():       # as orchestrator.system.build_master
-        fmu, var = resolve_parameter(key, slaves)
-        if fmu not in by_name:
-            raise ConfigurationError(f"parameter '{key}': no FMU named '{fmu}'")
-        by_name[fmu].parameters[var] = value
+    routed = route_parameters(sc.parameters, variable_catalogue(slaves))
+    for s in slaves:                                # as orchestrator.cosim.system.build_master
+        s.parameters.update(routed[s.name])
     master = Master(slaves, algorithm=sc.algorithm, base_step=sc.base_step)
     for e in entries.values():
         _RAN_MODELS[e.model] = e.sha256

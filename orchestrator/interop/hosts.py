@@ -1,8 +1,8 @@
 """The closed loop in other FMI hosts: OSP libcosim, ecos, fmpy's SSP runner, C hosts.
 
 Every runner returns an :class:`orchestrator.master.Result` with the master's
-column names ('plant.q1', 'controller.tau1', ...), so :mod:`orchestrator.metrics`
-and :mod:`orchestrator.results` work on it unchanged.
+column names ('plant.q1', 'controller.tau1', ...), so :mod:`orchestrator.analysis.metrics`
+and :mod:`orchestrator.output.results` work on it unchanged.
 
 Semantics of the hosts, compared with ``Master(algorithm="jacobi")``
 (measured in ``tests/test_interop_hosts.py``; sources: libcosim
@@ -56,8 +56,9 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.master import ConfigurationError, Result, Slave, default_connections
-from orchestrator.system import CONTROLLER, PLANT
+from orchestrator.cosim.master import Result, Slave, default_connections
+from orchestrator.errors import ConfigurationError
+from orchestrator.cosim.system import CONTROLLER, PLANT
 
 TOOLS = ("libcosim", "ecos", "ecos-cli", "fmpy")
 RECORD = ("plant.q1", "plant.q2", "plant.dq1", "plant.dq2", "plant.theta1", "plant.theta2",
@@ -126,7 +127,7 @@ def ssd_base_step(ssp) -> float:
     """The osp:FixedStepAlgorithm baseStepSize of an SSP archive's SystemStructure.ssd."""
     from lxml import etree
 
-    from orchestrator.ssp import NS, OSP_ANNOTATION
+    from orchestrator.interop.ssp import NS, OSP_ANNOTATION
 
     with zipfile.ZipFile(_check_file(ssp)) as z:
         root = etree.fromstring(z.read("SystemStructure.ssd"))
@@ -456,7 +457,7 @@ def fmpy_parameter_set(ssp):
     from lxml import etree
     from fmpy.ssp.ssd import ParameterSet, read_ssv
 
-    from orchestrator.ssp import NS
+    from orchestrator.interop.ssp import NS
 
     p = _check_file(ssp)
     out = ParameterSet(name="all")
@@ -634,9 +635,9 @@ def _cmd_env(args):
 
 
 def _cmd_run_ssp(args):
-    from orchestrator import metrics
-    from orchestrator.report import metrics_table
-    from orchestrator.results import write_result
+    from orchestrator.analysis import metrics
+    from orchestrator.output.report import metrics_table
+    from orchestrator.output.results import write_result
 
     try:
         res = run_tool(args.tool, args.ssp, args.stop_time, args.step)

@@ -14,7 +14,7 @@ A design has
 * ``settings``: the simulation settings of every case (stop time, steps, algorithm, ...).
 
 Parameter names are 'plant.NAME', 'controller.NAME' or a NAME that is a parameter of one
-FMU only (:func:`orchestrator.system.resolve_parameter`); :func:`resolve` turns them into
+FMU only (:func:`orchestrator.cosim.system.resolve_parameter`); :func:`resolve` turns them into
 'fmu.NAME' and checks each value against the FMU variable's type.
 
 The case id is a stable hash of what decides the simulation: the case's parameter values
@@ -33,7 +33,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from orchestrator.master import ConfigurationError
+from orchestrator.errors import ConfigurationError
 
 CASE_ID_VERSION = 1
 METHODS = ("mc", "lhs")
@@ -358,23 +358,13 @@ def design_from_toml(data: dict) -> tuple[Design, dict]:
 # ---------------------------------------------------------------- resolution against FMUs
 def resolve(design: Design, slaves) -> Design:
     """The design with 'fmu.NAME' names and values checked against the FMUs' variables."""
-    from orchestrator.system import resolve_parameter
+    from orchestrator.cosim.system import variable_catalogue, resolve_parameter
 
-    by_name = {s.name: s for s in slaves}
+    catalogue = variable_catalogue(slaves)
 
     def name_of(n):
-        fmu, var = resolve_parameter(n, slaves)
-        s = by_name.get(fmu)
-        if s is None:
-            raise ConfigurationError(f"parameter '{n}': no FMU named '{fmu}' (use "
-                                     f"{' or '.join(x + '.' for x in by_name)})")
-        v = s.vars.get(var)
-        if v is None or v.causality != "parameter":
-            params = sorted(k for k, x in s.vars.items() if x.causality == "parameter")
-            what = "not a variable" if v is None else f"an {v.causality}, not a parameter"
-            raise ConfigurationError(f"parameter '{n}': {var} is {what} of {fmu}; its "
-                                     f"parameters are: {', '.join(params)}")
-        return f"{fmu}.{var}", v.type
+        fmu, var = resolve_parameter(n, catalogue)
+        return f"{fmu}.{var}", catalogue[fmu][var][1]
 
     types = {}
 

@@ -48,8 +48,11 @@ import zipfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-from orchestrator.master import ConfigurationError, Slave, default_connections
-from orchestrator.system import CONTROLLER, PLANT, fmu_paths
+from orchestrator.cosim.master import Slave, default_connections
+from orchestrator.errors import ConfigurationError
+from orchestrator import values
+from orchestrator.cosim.system import (CONTROLLER, PLANT, fmu_paths, variable_catalogue,
+                                       route_parameters)
 
 SSD_NAME = "SystemStructure.ssd"
 PARAMETER_SET = "paper"
@@ -76,39 +79,27 @@ def _a(**attrs) -> str:
 
 def _format_value(var, value, key) -> tuple[str, str]:
     """(ssv element name, literal) for a parameter value of an FMU variable."""
-    t = var.type
+    t = "Integer" if var.type == "Enumeration" else var.type
+    if t not in values.FMI_TYPES:
+        raise ExportError(f"parameter {key}: type {t} cannot be written to an SSV file")
     try:
-        if t == "Real":
-            x = float(value)
-            if not math.isfinite(x):
-                raise ValueError(f"must be finite, got {value!r}")
-            return "Real", repr(x)
-        if t in ("Integer", "Enumeration"):
-            f = float(value)
-            if not math.isfinite(f) or f != int(f):
-                raise ValueError(f"expected an integer, got {value!r}")
-            return "Integer", str(int(f))
-        if t == "Boolean":
-            if isinstance(value, str):
-                s = value.strip().lower()
-                if s in ("1", "true", "on", "yes"):
-                    return "Boolean", "true"
-                if s in ("0", "false", "off", "no"):
-                    return "Boolean", "false"
-                raise ValueError(f"expected true/false/on/off/1/0, got {value!r}")
-            return "Boolean", "true" if bool(value) else "false"
-        if t == "String":
-            return "String", str(value)
-    except (TypeError, ValueError) as exc:
-        raise ExportError(f"parameter {key}: {exc}") from None
-    raise ExportError(f"parameter {key}: type {t} cannot be written to an SSV file")
+        x = values.coerce(value, t, key)
+    except ConfigurationError as exc:
+        raise ExportError(str(exc)) from None
+    if t == "Real":
+        if not math.isfinite(x):
+            raise ExportError(f"parameter {key}: must be finite, got {value!r}")
+        return "Real", repr(x)
+    if t == "Boolean":
+        return "Boolean", "true" if x else "false"
+    return t, str(x)
 
 
 def _start_value(var):
     if var.start is None:
         return None
     if var.type == "Boolean":
-        return str(var.start).strip().lower() in ("1", "true")
+        return values.to_bool(var.start, var.name)
     return var.start
 
 
@@ -234,8 +225,6 @@ def export_ssp(out, build_dir, stop_time: float = 20.0, step: float = 1e-3,
     Raises :class:`ExportError` (a ConfigurationError) for every bad input, and
     never leaves a partial archive behind.
     """
-    from orchestrator.system import resolve_parameter
-
     out = Path(out)
     if out.suffix != ".ssp":
         raise ExportError(f"the archive name must end in .ssp (libcosim reads an archive only "
@@ -249,33 +238,29 @@ def export_ssp(out, build_dir, stop_time: float = 20.0, step: float = 1e-3,
         raise ExportError(f"stop time {stop_time} s is not a multiple of the step {step} s")
     paths = dict(fmus or fmu_paths(build_dir))
     slaves = [Slave(PLANT, paths[PLANT]), Slave(CONTROLLER, paths[CONTROLLER])]
-    by_name = {s.name: s for s in slaves}
     connections = default_connections(slaves)
     units = _units(slaves)
 
-    values = {s.name: {} for s in slaves}
+    starts = {s.name: {} for s in slaves}
     for s in slaves:
         for v in s.md.modelVariables:
             if v.causality == "parameter":
                 start = _start_value(v)
                 if start is not None:
-                    values[s.name][v.name] = start
-    for key, value in (parameters or {}).items():
-        fmu, var = resolve_parameter(key, slaves)
-        if fmu not in by_name:
-            raise ExportError(f"parameter '{key}': no FMU named '{fmu}' (use {PLANT}. or "
-                              f"{CONTROLLER}.)")
-        v = by_name[fmu].vars.get(var)
-        if v is None or v.causality != "parameter":
-            raise ExportError(f"parameter '{key}': {fmu} has no parameter {var}")
-        values[fmu][var] = value
+                    starts[s.name][v.name] = start
+    try:
+        routed = route_parameters(parameters or {}, variable_catalogue(slaves))
+    except ConfigurationError as exc:
+        raise ExportError(str(exc)) from None
+    for fmu, assigned in routed.items():
+        starts[fmu].update(assigned)
 
     sources = {s.name: f"resources/{s.path.name}" for s in slaves}
     ssv_sources = {s.name: f"resources/{s.name}.ssv" for s in slaves}
     ssvs = {}
     for s in slaves:
         rows = []
-        for var, value in values[s.name].items():
+        for var, value in starts[s.name].items():
             v = s.vars[var]
             typ, lit = _format_value(v, value, f"{s.name}.{var}")
             rows.append((var, typ, lit, v.unit))
@@ -401,7 +386,7 @@ def _schema_problems(root, xsd: Path, what: str) -> list[str]:
 
 # ---------------------------------------------------------------- CLI
 def _cmd_export(args):
-    from orchestrator.cli import ensure_built
+    from orchestrator.fmus import ensure_built
 
     build_dir = Path(args.build_dir)
     ensure_built(build_dir)
@@ -434,7 +419,7 @@ def _cmd_validate(args):
 
 
 def register(subparsers):
-    from orchestrator.cli import DEFAULT_BUILD, _assignment, _on_off
+    from orchestrator.cli.main import DEFAULT_BUILD, _assignment, _on_off
 
     p = subparsers.add_parser(
         "export-ssp", help="write the closed loop as an SSP 1.0 archive (libcosim, ecos, fmpy)",

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.master import Result
+from orchestrator.cosim.master import Result
 
 PACKAGES = ("spacerobot", "fmpy", "pythonfmu", "numpy", "matplotlib")
 

@@ -1,6 +1,6 @@
 """fmpy-based co-simulation master for FMI 2.0 co-simulation FMUs.
 
-Knows FMI and connections, not physics. Semantics (DESIGN.md section 5):
+Knows FMI and connections, not physics. Semantics (docs/design.md, section 5):
 
 * Time grid ``t_n = t0 + n * h`` (never accumulated); each FMU has a
   communication step ``m_i * h`` (an integer multiple of the base step h) and
@@ -42,26 +42,10 @@ from fmpy import extract, read_model_description
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE,
                        fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE)
 
+from orchestrator import values
+from orchestrator.errors import ConfigurationError, Divergence, SimulationFailure
+
 _STATUS = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
-
-
-class ConfigurationError(ValueError):
-    """A bad FMU file, parameter, connection or step configuration (nothing was run)."""
-
-
-class SimulationFailure(RuntimeError):
-    """An FMU failed during the run; carries where and when."""
-
-    def __init__(self, fmu: str, time: float, call: str, detail: str):
-        self.fmu, self.time, self.call, self.detail = fmu, time, call, detail
-        super().__init__(f"FMU '{fmu}' failed at t = {time:.6g} s in {call}: {detail}")
-
-
-class Divergence(SimulationFailure):
-    """A recorded signal left its bound: the run is stopped, no FMU failed."""
-
-    def __str__(self):
-        return f"diverged at t = {self.time:.6g} s: {self.detail}"
 
 
 @dataclass(frozen=True)
@@ -183,20 +167,15 @@ class Slave:
             if v.causality not in ("parameter", "input"):
                 raise ConfigurationError(f"FMU '{self.name}': {n} is an {v.causality}, not a "
                                          f"parameter")
+            setter = _SETTERS.get(v.type)
+            if setter is None:
+                raise ConfigurationError(f"FMU '{self.name}': parameter {n} of type {v.type} "
+                                         f"is not supported")
             try:
-                if v.type == "Real":
-                    args = ("setReal", self.fmu.setReal, [v.valueReference], [float(value)])
-                elif v.type in ("Integer", "Enumeration"):
-                    args = ("setInteger", self.fmu.setInteger, [v.valueReference],
-                            [_as_int(value, n)])
-                elif v.type == "Boolean":
-                    args = ("setBoolean", self.fmu.setBoolean, [v.valueReference],
-                            [_as_bool(value, n)])
-                else:
-                    raise ConfigurationError(f"FMU '{self.name}': parameter {n} of type {v.type} "
-                                             f"is not supported")
-            except (TypeError, ValueError) as exc:
-                raise ConfigurationError(f"FMU '{self.name}': parameter {n}: {exc}") from None
+                value = values.coerce(value, "Integer" if v.type == "Enumeration" else v.type, n)
+            except ConfigurationError as exc:
+                raise ConfigurationError(f"FMU '{self.name}': {exc}") from None
+            args = (setter, getattr(self.fmu, setter), [v.valueReference], [value])
             self.call(f"{args[0]}({n})", *args[1:], t=t)
 
     def terminate(self):
@@ -295,22 +274,9 @@ class Slave:
         self.check(status, "doStep", t)
 
 
-def _as_int(value, name):
-    f = float(value)
-    if f != int(f):
-        raise ValueError(f"expected an integer, got {value!r}")
-    return int(f)
-
-
-def _as_bool(value, name):
-    if isinstance(value, str):
-        s = value.strip().lower()
-        if s in ("1", "true", "on", "yes"):
-            return True
-        if s in ("0", "false", "off", "no"):
-            return False
-        raise ValueError(f"expected a Boolean (true/false/on/off/1/0), got {value!r}")
-    return bool(value)
+# FMI type -> the fmpy setter that writes it
+_SETTERS = {"Real": "setReal", "Integer": "setInteger", "Enumeration": "setInteger",
+            "Boolean": "setBoolean"}
 
 
 _libc = ctypes.CDLL(None)

@@ -1,0 +1,122 @@
+"""The closed loop as a system description: which FMUs, their steps, parameters, connections.
+
+Only FMI-level facts live here (instance names, files, parameter names, step
+multiples). The scenario switches map to controller parameters by name.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from orchestrator.cosim.master import Master, Slave
+from orchestrator import values
+from orchestrator.errors import ConfigurationError
+
+PLANT = "plant"
+CONTROLLER = "controller"
+PLANT_FILE = "SpaceRobotPlant.fmu"
+CONTROLLER_FILE = "FlexJointController.fmu"
+
+# |value| past these stops a run as diverged (rad, N m)
+DEFAULT_BOUNDS = {"plant.q1": 50.0, "plant.q2": 50.0, "controller.tau1": 1e5,
+                  "controller.tau2": 1e5}
+
+
+@dataclass
+class Scenario:
+    """One closed-loop run: steps, algorithm, switches and parameter overrides.
+
+    ``parameters`` maps 'plant.NAME' / 'controller.NAME' to values.
+    ``plant_step`` and ``controller_step`` must be integer multiples of ``base_step``
+    (default: both equal to it).
+    """
+
+    name: str = "run"
+    stop_time: float = 20.0
+    base_step: float = 1e-3
+    plant_step: float | None = None
+    controller_step: float | None = None
+    algorithm: str = "gauss-seidel"
+    output_interval: float = 1e-2
+    parameters: dict = field(default_factory=dict)
+    bounds: dict = field(default_factory=lambda: dict(DEFAULT_BOUNDS))
+
+    def multiple(self, step: float | None, who: str) -> int:
+        """``step`` as an integer multiple of the base step (1 for None)."""
+        return values.step_multiple(step, self.base_step, f"{who} step")
+
+
+def fmu_paths(build_dir) -> dict:
+    d = Path(build_dir)
+    return {PLANT: d / PLANT_FILE, CONTROLLER: d / CONTROLLER_FILE}
+
+
+def variable_catalogue(slaves: list[Slave]) -> dict[str, dict[str, tuple[str, str]]]:
+    """{FMU instance: {variable: (causality, FMI type)}} from the FMUs' modelDescriptions."""
+    return {s.name: {n: (v.causality, v.type) for n, v in s.vars.items()} for s in slaves}
+
+
+def resolve_parameter(name: str, catalogue: dict) -> tuple[str, str]:
+    """'fmu.NAME', or a NAME that is a parameter of exactly one FMU -> (fmu, NAME).
+
+    ``catalogue`` is ``{FMU instance: {variable: (causality, FMI type)}}`` (see
+    :func:`variable_catalogue`). Raises ConfigurationError naming the parameter
+    if the FMU or the parameter is unknown, the variable is not a parameter, or
+    the bare name is ambiguous.
+    """
+    fmu, dot, var = name.partition(".")
+    if not dot:
+        owners = [f for f, names in catalogue.items() if names.get(name, ("",))[0] == "parameter"]
+        if len(owners) > 1:
+            raise ConfigurationError(f"parameter '{name}' is ambiguous: write "
+                                     + " or ".join(f"{o}.{name}" for o in owners))
+        if not owners:
+            raise ConfigurationError(f"unknown parameter '{name}': not a parameter of "
+                                     f"{', '.join(catalogue)}")
+        fmu, var = owners[0], name
+    elif fmu not in catalogue:
+        raise ConfigurationError(f"parameter '{name}': no FMU named '{fmu}' "
+                                 f"(use {' or '.join(f'{f}.' for f in catalogue)})")
+    causality = catalogue[fmu].get(var, (None,))[0]
+    if causality != "parameter":
+        params = sorted(n for n, (c, _) in catalogue[fmu].items() if c == "parameter")
+        what = "no such variable" if causality is None else f"{var} is an {causality}"
+        raise ConfigurationError(f"unknown parameter '{name}': {fmu} has no parameter {var} "
+                                 f"({what}); its parameters are: {', '.join(params)}")
+    return fmu, var
+
+
+def route_parameters(parameters: dict, catalogue: dict) -> dict[str, dict]:
+    """Send each parameter to its FMU, typed: {'plant.K1': '250', 'enable_fast': 'off'}
+    -> {'plant': {'K1': 250.0}, 'controller': {'enable_fast': False}}.
+
+    The one routing function of the project: the master, the in-process runner,
+    the sweeps, the SSP export and the other tools' runners all use it, so a
+    name and a value mean the same everywhere (values coerced by
+    :func:`orchestrator.values.coerce`). ``catalogue``: see :func:`resolve_parameter`.
+    """
+    routed: dict[str, dict] = {fmu: {} for fmu in catalogue}
+    for key, value in parameters.items():
+        fmu, var = resolve_parameter(key, catalogue)
+        routed[fmu][var] = values.coerce(value, catalogue[fmu][var][1], f"{fmu}.{var}")
+    return routed
+
+
+def build_master(scenario: Scenario, build_dir) -> Master:
+    """Slaves + default (equal-name) connections for the plant/controller loop."""
+    paths = fmu_paths(build_dir)
+    plant = Slave(PLANT, paths[PLANT], step_multiple=scenario.multiple(scenario.plant_step,
+                                                                          "plant"))
+    ctrl = Slave(CONTROLLER, paths[CONTROLLER],
+                 step_multiple=scenario.multiple(scenario.controller_step, "controller"))
+    slaves = [plant, ctrl]
+    routed = route_parameters(scenario.parameters, variable_catalogue(slaves))
+    for s in slaves:
+        s.parameters.update(routed[s.name])
+    return Master(slaves, algorithm=scenario.algorithm, base_step=scenario.base_step)
+
+
+def run_scenario(scenario: Scenario, build_dir, record=None):
+    master = build_master(scenario, build_dir)
+    return master.run(scenario.stop_time, output_interval=scenario.output_interval,
+                      record=record, bounds=scenario.bounds)

@@ -1,0 +1,28 @@
+"""The orchestrator's exception types, in one module (docs/design.md, section 6).
+
+* :class:`ConfigurationError`: bad input found before anything runs (a value,
+  a path, an FMU that is not usable). The CLI prints it on one line, exit 2.
+* :class:`SimulationFailure`: an FMU failed during a run; :class:`Divergence`:
+  the run's own results left their bounds. The CLI reports both as an
+  incomplete run, exit 3, with the results computed so far kept.
+"""
+from __future__ import annotations
+
+
+class ConfigurationError(ValueError):
+    """A bad FMU file, parameter, connection or step configuration (nothing was run)."""
+
+
+class SimulationFailure(RuntimeError):
+    """An FMU failed during the run; carries where and when."""
+
+    def __init__(self, fmu: str, time: float, call: str, detail: str):
+        self.fmu, self.time, self.call, self.detail = fmu, time, call, detail
+        super().__init__(f"FMU '{fmu}' failed at t = {time:.6g} s in {call}: {detail}")
+
+
+class Divergence(SimulationFailure):
+    """A recorded signal left its bound: the run is stopped, no FMU failed."""
+
+    def __str__(self):
+        return f"diverged at t = {self.time:.6g} s: {self.detail}"

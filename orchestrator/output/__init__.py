@@ -1,0 +1,1 @@
+"""Results on disk (CSV + JSON), metrics tables and figures."""
