@@ -1,0 +1,117 @@
+"""The import graph is one-way (docs/design.md, section 1).
+
+Read from the sources with ``ast`` (every ``import`` and ``from ... import``,
+including the ones inside functions):
+- the FMU packages import nothing of ``orchestrator`` and the controller
+  nothing of the plant;
+- no module outside ``orchestrator.cli`` imports the CLI;
+- the project's modules import each other without cycles;
+- ``import orchestrator.cli.main`` (what ``spacerobot --help`` runs) loads no
+  Dask, matplotlib or libcosim.
+"""
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+PACKAGES = ("fmu_plant", "fmu_controller", "orchestrator")
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(REPO).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _imports(path: Path) -> set[str]:
+    """Project modules imported anywhere in ``path`` (absolute names)."""
+    tree = ast.parse(path.read_text(), str(path))
+    here = _module_name(path)
+    package = here if path.name == "__init__.py" else here.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            names = [mod] + [f"{mod}.{a.name}" for a in node.names]
+        else:
+            continue
+        found.update(n for n in names if n.split(".")[0] in PACKAGES)
+    return found
+
+
+def _graph() -> dict[str, set[str]]:
+    modules = {_module_name(p): p for pkg in PACKAGES for p in (REPO / pkg).rglob("*.py")}
+    graph = {}
+    for name, path in modules.items():
+        targets = set()
+        for imp in _imports(path):
+            # 'orchestrator.cosim.master.Slave' -> the longest prefix that is a module
+            while imp and imp not in modules:
+                imp = imp.rpartition(".")[0]
+            if imp and imp != name:
+                targets.add(imp)
+        graph[name] = targets
+    return graph
+
+
+def _without_package_inits(graph):
+    """Drop edges to package __init__ modules that only hold a docstring."""
+    return {m: {t for t in ts if t not in PACKAGES or t == "orchestrator.cli"}
+            for m, ts in graph.items()}
+
+
+def test_fmu_packages_import_no_orchestrator_and_controller_no_plant():
+    graph = _graph()
+    for mod, targets in graph.items():
+        if mod.startswith("fmu_"):
+            assert not any(t.startswith("orchestrator") for t in targets), (mod, targets)
+        if mod.startswith("fmu_controller"):
+            assert not any(t.startswith("fmu_plant") for t in targets), (mod, targets)
+
+
+def test_nothing_below_the_cli_imports_it():
+    for mod, targets in _graph().items():
+        if not mod.startswith("orchestrator.cli"):
+            assert not any(t.startswith("orchestrator.cli") for t in targets), (mod, targets)
+
+
+def test_no_import_cycles():
+    graph = _without_package_inits(_graph())
+    state: dict[str, int] = {}
+    cycle: list[str] = []
+
+    def visit(node, stack):
+        state[node] = 1
+        for nxt in sorted(graph.get(node, ())):
+            if state.get(nxt) == 1:
+                cycle.extend(stack[stack.index(nxt):] + [nxt])
+                return True
+            if state.get(nxt) is None and visit(nxt, stack + [nxt]):
+                return True
+        state[node] = 2
+        return False
+
+    for node in sorted(graph):
+        if state.get(node) is None and visit(node, [node]):
+            break
+    assert not cycle, " -> ".join(cycle)
+    assert len(graph) > 30                          # the graph was really read
+
+
+def test_cli_import_loads_no_heavy_dependency():
+    code = ("import sys, orchestrator.cli.main as m; m.make_parser(); "
+            "print(','.join(sorted(k for k in ('dask', 'distributed', 'matplotlib', "
+            "'libcosimpy', 'ecospy') if k in sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=REPO, check=True).stdout.strip()
+    assert out == ""
