@@ -1,4 +1,4 @@
-"""Build the ``SpaceRobotPlant`` and ``FlexJointController`` FMUs (DESIGN.md section 4).
+"""Build the ``SpaceRobotPlant`` and ``FlexJointController`` FMUs (docs/design.md, section 4).
 
 Usage::
 

@@ -3,7 +3,7 @@
 Only maps FMI variables (table in :mod:`fmu_controller.interface`) to the pure
 functions of :mod:`fmu_controller.laws`; no control equation is written here.
 
-Semantics (DESIGN.md 5, a sampled-data controller):
+Semantics (docs/design.md, section 5, a sampled-data controller):
 
 * Direct feedthrough without delay: the outputs read with fmi2GetReal are
   computed from the inputs most recently set, the current time and the current

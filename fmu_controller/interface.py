@@ -1,4 +1,4 @@
-"""FMI interface table of the ``FlexJointController`` FMU (DESIGN.md section 4).
+"""FMI interface table of the ``FlexJointController`` FMU (docs/design.md, section 4).
 
 Pure data, no FMI import, in the format of ``fmu_plant/interface.py``: the
 pythonfmu slave class registers its variables from this table (in this order)
@@ -20,7 +20,7 @@ else; :class:`fmu_controller.laws.ControllerParams`, the FMU's variables and
 modelDescription, the in-process runner, the stability analysis, the CLI and
 the SSP parameter set are derived from it.
 
-The controller has direct feedthrough (DESIGN.md 5): its torques at t_k are
+The controller has direct feedthrough (docs/design.md, section 5): its torques at t_k are
 functions of the measurements at t_k. The dependencies below are structural
 (they hold for every parameter value; a switch such as enable_nn = False can
 only remove dependencies): the network input x = [q, dq, qr_d, qr_dd] couples
@@ -31,7 +31,7 @@ w_norm (a state: W is advanced in doStep) depend on no input.
 Network input (8 inputs, unscaled): x = [q1, q2, dq1, dq2, qr_d1, qr_d2,
 qr_dd1, qr_dd2]; centres are drawn uniformly in q1 in [0, pi], q2 in
 [-pi/2, pi/2], dq in +-0.4, qr_d in +-1, qr_dd in +-2, widths uniformly in
-[width_min, width_max] x the range of their input (DESIGN.md 3).
+[width_min, width_max] x the range of their input (docs/design.md, section 3).
 """
 
 MODEL_NAME = "FlexJointController"

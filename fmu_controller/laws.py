@@ -8,7 +8,7 @@ Conventions: joint 2-vectors (q, dq, e, s, tau, ...) are tuples of two floats
 arrays); network quantities are numpy arrays (see :mod:`fmu_controller.rbf`).
 Units: angles [rad], rates [rad/s], accelerations [rad/s^2], torques [N m].
 
-Control law (DESIGN.md 3)::
+Control law (docs/design.md, section 3)::
 
     e     = q_d - q                                   (10)
     s     = e_d + Lambda e                            (11)

@@ -11,7 +11,7 @@ Shapes and symbols (N hidden nodes, m = 8 inputs, 2 outputs):
 * ``sigma``  (N, m) widths sigma_jk > 0, one per node and input.
 * ``W``      (N, 2) output weights [N m], ``tau_NN = W' phi`` (eq 20).
 * ``phi``    (N,)   Gaussian hidden layer
-  ``phi_j = exp(-sum_k (x_k - c_jk)^2 / (2 sigma_jk^2))`` (DESIGN.md 3).
+  ``phi_j = exp(-sum_k (x_k - c_jk)^2 / (2 sigma_jk^2))`` (docs/design.md, section 3).
 * ``Z``      (N, m) normalised distances ``(x_k - c_jk) / sigma_jk``.
 
 The paper's H and Q (eq 22) are ``(N m, N)`` matrices whose column j is
@@ -25,7 +25,7 @@ form::
 
 and :func:`H_matrix` / :func:`Q_matrix` expand them to the paper's layout.
 
-Adaptation laws (eqs 26-28 with the typos corrected as in DESIGN.md 3: they are
+Adaptation laws (eqs 26-28 with the typos corrected as in docs/design.md, section 3: they are
 the time derivatives of the estimates, with sigma-modification leakage)::
 
     W_d     = K1 (phi s' - lam ||s|| W)          (26)
@@ -48,7 +48,7 @@ INPUT_NAMES = ("q1", "q2", "dq1", "dq2", "qr_d1", "qr_d2", "qr_dd1", "qr_dd2")
 
 X_LO = (0.0, -0.5 * np.pi, -0.4, -0.4, -1.0, -1.0, -2.0, -2.0)
 X_HI = (np.pi, 0.5 * np.pi, 0.4, 0.4, 1.0, 1.0, 2.0, 2.0)
-"""Default input domain (DESIGN.md 3): centres are drawn uniformly in [X_LO, X_HI];
+"""Default input domain (docs/design.md, section 3): centres are drawn uniformly in [X_LO, X_HI];
 widths uniformly in [width_min, width_max] x (X_HI - X_LO) per input."""
 
 
@@ -160,7 +160,7 @@ def leaky_euler(X: np.ndarray, F: np.ndarray, K: float, leak: float, h: float) -
 def adaptation_rates(net: Network, phi_: np.ndarray, Z: np.ndarray, s: np.ndarray, s_norm: float,
                      K1: float, K2: float, K3: float, lam: float,
                      adapt_centres: bool = True, adapt_widths: bool = True):
-    """Time derivatives (W_d, c_d, sigma_d) of the estimates, eqs 26-28 (corrected, DESIGN.md 3).
+    """Time derivatives (W_d, c_d, sigma_d) of the estimates, eqs 26-28 (corrected, docs/design.md, section 3).
 
     ``s`` (2,) is the sliding variable [rad/s], ``s_norm`` = ||s||; phi_ and Z come
     from :func:`gaussian` at the current x, c, sigma. A disabled law returns None.

@@ -1,7 +1,7 @@
 """pythonfmu slave class of the ``SpaceRobotPlant`` FMU (thin FMI mapping only).
 
 The physics lives in :mod:`fmu_plant.dynamics`; the variable table in
-:mod:`fmu_plant.interface`. Semantics (DESIGN.md section 5):
+:mod:`fmu_plant.interface`. Semantics (docs/design.md, section 5):
 
 * ``do_step(t, h)`` holds the inputs constant over [t, t+h] and integrates
   with ``ceil(h / max_substep)`` equal RK4 sub-steps, so any communication

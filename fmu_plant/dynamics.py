@@ -1,7 +1,7 @@
 """Free-floating planar space robot with two flexible joints (Zhou eqs 1-2, 4, 8).
 
 Pure functions of (state, inputs, parameters); no FMI import. Conventions are
-those of ``DESIGN.md`` section 2.
+those of ``docs/design.md``, section 2.
 
 Model
 -----
@@ -405,7 +405,7 @@ OUTPUT_NAMES = ("q1", "q2", "dq1", "dq2", "theta1", "theta2", "dtheta1", "dtheta
 
 
 def output_values(y, rc, mdl: Model) -> tuple:
-    """All outputs (DESIGN.md 4) in the order of OUTPUT_NAMES, for state y and fixed CoM rc [m].
+    """All outputs (docs/design.md, section 4) in the order of OUTPUT_NAMES, for state y and fixed CoM rc [m].
 
     Base position/velocity follow from the CoM at rest: r0 = rc - sum_i g_i e(phi_i).
     Momentum, angular momentum (about the origin) and kinetic energy are recomputed

@@ -1,4 +1,4 @@
-"""FMI interface table of the ``SpaceRobotPlant`` FMU (DESIGN.md section 4).
+"""FMI interface table of the ``SpaceRobotPlant`` FMU (docs/design.md, section 4).
 
 Pure data, no FMI import: the pythonfmu slave class registers its variables from
 this table and the build step (``build/build_fmus.py``) reads the same table to

@@ -327,7 +327,7 @@ def test_build_all_and_cli(probe_dir, tmp_path, monkeypatch):
 @pytest.mark.parametrize("fmu_fixture, package", [("plant_fmu", "fmu_plant"),
                                                   ("controller_fmu", "fmu_controller")])
 def test_project_fmu_hygiene(request, fmu_fixture, package):
-    """The real FMUs meet DESIGN.md section 4."""
+    """The real FMUs meet docs/design.md, section 4."""
     fmu = request.getfixturevalue(fmu_fixture)
     assert validate_fmu(str(fmu)) == []
     table = build_fmus.load_interface(package).VARIABLES

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.cli import main
-from orchestrator import stability
+from orchestrator.cli.main import main
+from orchestrator.analysis import stability
 from fmu_controller.laws import ControllerParams
 from fmu_plant.dynamics import PlantParams
 
@@ -29,7 +29,7 @@ def paper_out(build_dir, tmp_path_factory):
 def test_every_command_has_help():
     r = subprocess.run([SPACEROBOT, "--help"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0
-    from orchestrator.cli import make_parser
+    from orchestrator.cli.main import make_parser
 
     sub = next(a for a in make_parser()._actions if a.dest == "command")
     cmds = list(sub.choices)

@@ -337,7 +337,7 @@ def test_invalid_parameters_are_named(name, value):
 def test_defaults_are_paper_values():
     p = laws.ControllerParams().validate()
     assert (p.Kv1, p.Kv2, p.Lambda1, p.Lambda2, p.lam, p.gamma, p.n_hidden) == (25, 25, 5, 5, 0.3, 45, 35)
-    # K1 = 3, not DESIGN.md's 6: deliberate, measured deviation (README "Deviations")
+    # K1 = 3, not the reference set's 6: deliberate, measured (docs/design.md, section 8)
     assert (p.K1, p.K2, p.K3, p.delta, p.Kf1, p.Kf2) == (3, 0.1, 0.1, 1, 10, 10)
     assert p.enable_fast and p.enable_nn and p.adapt_centres and p.adapt_widths and p.tau_max == 0
 

@@ -6,8 +6,9 @@ import zipfile
 
 import pytest
 
-from orchestrator import cli
-from orchestrator.master import ConfigurationError, Slave
+from orchestrator.cli import main as cli
+from orchestrator.cosim.master import Slave
+from orchestrator.errors import ConfigurationError
 
 
 def _corrupt_files(tmp_path, good):

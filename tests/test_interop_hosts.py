@@ -18,8 +18,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator import cli, hosts, ssp
-from orchestrator.master import ConfigurationError, Master
+from orchestrator.cli import main as cli
+from orchestrator.interop import hosts
+from orchestrator.interop import ssp
+from orchestrator.cosim.master import Master
+from orchestrator.errors import ConfigurationError
 
 
 T = 3.0          # s; tracking is checked over [2 s, T]

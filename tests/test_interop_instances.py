@@ -10,8 +10,9 @@ import threading
 import numpy as np
 import pytest
 
-from orchestrator import hosts
-from orchestrator.master import ConfigurationError, Master
+from orchestrator.interop import hosts
+from orchestrator.cosim.master import Master
+from orchestrator.errors import ConfigurationError
 
 
 T = 1.0

@@ -1,4 +1,4 @@
-"""SSP 1.0 export (orchestrator.ssp): archive layout, schema validity, what libcosim,
+"""SSP 1.0 export (orchestrator.interop.ssp): archive layout, schema validity, what libcosim,
 ecos and fmpy need from the file, parameter sets, bad input, CLI."""
 from __future__ import annotations
 
@@ -9,8 +9,11 @@ import zipfile
 import pytest
 from lxml import etree
 
-from orchestrator import cli, hosts, ssp
-from orchestrator.master import ConfigurationError, Slave
+from orchestrator.cli import main as cli
+from orchestrator.interop import hosts
+from orchestrator.interop import ssp
+from orchestrator.cosim.master import Slave
+from orchestrator.errors import ConfigurationError
 
 
 NS = ssp.NS
@@ -151,7 +154,7 @@ def test_parameter_sets_hold_the_paper_settings(archive, built_fmus):
             else:
                 assert int(lit) == int(v.start)
     ctrl = _values(_ssv(archive, "controller"))
-    # a few of the paper's numbers (DESIGN.md 3)
+    # a few of the paper's numbers (docs/design.md, section 3)
     assert ctrl["Kv1"] == ("Real", "25.0") and ctrl["gamma"] == ("Real", "45.0")
     assert ctrl["n_hidden"] == ("Integer", "35") and ctrl["enable_fast"] == ("Boolean", "true")
     assert _values(_ssv(archive, "plant"))["K1"] == ("Real", "200.0")

@@ -5,11 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from orchestrator import metrics
-from orchestrator.inprocess import run_inprocess
-from orchestrator.master import ConfigurationError, Connection, Master, Slave
-from orchestrator.results import read_result, write_result
-from orchestrator.system import Scenario, build_master, run_scenario
+from orchestrator.analysis import metrics
+from orchestrator.analysis.inprocess import run_inprocess
+from orchestrator.cosim.master import Connection, Master, Slave
+from orchestrator.errors import ConfigurationError
+from orchestrator.output.results import read_result, write_result
+from orchestrator.cosim.system import Scenario, build_master, run_scenario
 from spacerobot_build.build_fmus import build_fmu
 
 
@@ -113,11 +114,9 @@ def test_unknown_and_ambiguous_parameters(build_dir):
         build_master(Scenario(parameters={"K1": 100.0}), build_dir)
     with pytest.raises(ConfigurationError, match="unknown parameter 'bogus'"):
         build_master(Scenario(parameters={"bogus": 1.0}), build_dir)
-    m = build_master(Scenario(parameters={"plant.bogus": 1.0}), build_dir)
-    r = None
-    with pytest.raises(ConfigurationError, match="unknown parameter.*bogus"):
-        r = m.run(0.1)
-    assert r is None
+    # refused when the system is built, before anything runs
+    with pytest.raises(ConfigurationError, match="unknown parameter 'plant.bogus'"):
+        build_master(Scenario(parameters={"plant.bogus": 1.0}), build_dir)
 
 
 def test_corrupt_or_non_fmu_file_is_refused(tmp_path):

@@ -1,6 +1,6 @@
 """Physics of the plant as pure functions: independent derivation and invariants.
 
-DESIGN.md section 2: the full free-floating model (eqs 1-2), its reduction,
+docs/design.md, section 2: the full free-floating model (eqs 1-2), its reduction,
 the paper's D(q0, q) and M = D + J_theta (eq 8), momentum and energy invariants,
 RK4 order.
 """

@@ -1,4 +1,4 @@
-"""Parameter sweeps on Dask (orchestrator.sweep): designs, case ids, table, resume, failures.
+"""Parameter sweeps on Dask (orchestrator.sweep.run): designs, case ids, table, resume, failures.
 
 Short cases (stop time 0.5 s, ~0.05 s of work each) on a LocalCluster of 2 worker
 processes with one thread each, shared by the module; the worker-kill test has its own.
@@ -18,14 +18,15 @@ pytest.importorskip("distributed")
 
 from distributed import Client  # noqa: E402
 
-from orchestrator.cli import main  # noqa: E402
-from orchestrator.master import ConfigurationError, Slave  # noqa: E402
-from orchestrator.sweep import NONDETERMINISTIC, TABLE, local_cluster, run_sweep  # noqa: E402
-from orchestrator.sweep_design import (Axis, Design, Dist, Settings, case_id, cases,  # noqa: E402
+from orchestrator.cli.main import main  # noqa: E402
+from orchestrator.cosim.master import Slave  # noqa: E402
+from orchestrator.errors import ConfigurationError  # noqa: E402
+from orchestrator.sweep.run import NONDETERMINISTIC, TABLE, local_cluster, run_sweep  # noqa: E402
+from orchestrator.sweep.design import (Axis, Design, Dist, Settings, case_id, cases,  # noqa: E402
                                        design_from_toml, draws, grid_values, random_dist,
                                        resolve)
-from orchestrator.sweep_table import Table, read  # noqa: E402
-from orchestrator.sweep_worker import metric_columns, run_case  # noqa: E402
+from orchestrator.sweep.table import Table, read  # noqa: E402
+from orchestrator.sweep.worker import metric_columns, run_case  # noqa: E402
 
 STOP = 0.5
 FAST = Settings(stop_time=STOP, output_interval=1e-2)
@@ -175,7 +176,7 @@ def test_table_drops_a_cut_last_line(tmp_path):
 
 # ---------------------------------------------------------------- one case in this process
 def test_run_case_records_failures_instead_of_raising(built_fmus):
-    from orchestrator.sweep_worker import _local_root, file_sha256, install_fmu
+    from orchestrator.sweep.worker import _local_root, file_sha256, install_fmu
 
     shas = {r: file_sha256(p) for r, p in built_fmus.items()}
     for r, p in built_fmus.items():
@@ -292,7 +293,7 @@ def test_killed_worker_loses_no_finished_case(built_fmus, tmp_path, monkeypatch)
     # own cluster: when the first row is on disk, the *other* worker process (busy with
     # its first case) is killed with SIGKILL; its nanny starts a new one, the FMU plugin
     # installs the FMUs there, and Dask reruns the case that was lost
-    import orchestrator.sweep as sweep
+    import orchestrator.sweep.run as sweep
 
     monkeypatch.setattr(sweep, "MIN_IN_FLIGHT", 3)      # a small window: cases are submitted
     monkeypatch.setattr(sweep, "IN_FLIGHT_PER_THREAD", 1)   # while the worker is down, too
@@ -328,8 +329,8 @@ def test_killed_worker_loses_no_finished_case(built_fmus, tmp_path, monkeypatch)
 def test_lost_case_is_an_error_row():
     from distributed.scheduler import KilledWorker
 
-    from orchestrator.sweep import _lost, _row
-    from orchestrator.sweep_design import Case
+    from orchestrator.sweep.run import _lost, _row
+    from orchestrator.sweep.design import Case
 
     row = _row(Case(3, "abc", {"plant.m_payload": 1.0}),
                _lost(KilledWorker("spacerobot-case-abc", SimpleNamespace(address="tcp://w"), 3)),
