@@ -11,9 +11,17 @@ The physics lives in :mod:`fmu_plant.dynamics`; the variable table in
   status shim returns as fmi2Error. A rejected call leaves the state unchanged:
   a NaN/Inf input keeps the previous input value; a step that would produce a
   non-finite state is not committed.
+* Bounded work: ``max_substep`` must be at least ``interface.MIN_SUBSTEP`` and a
+  doStep needing more than ``interface.MAX_SUBSTEPS`` sub-steps is refused.
+* Communication points: doStep(t, h) is refused unless t continues the previous
+  step (``interface.TIME_RTOL``); after terminate, doStep and every setter are
+  refused (only getters, getFMUstate/setFMUstate, reset and free remain).
 * FMU state get/set/serialize stores the integrator state, the held inputs,
-  all variable values and the CoM; restoring continues bit-identically.
+  all variable values, the CoM and the time; restoring continues bit-identically.
+  A state that is not one of this model's (corrupt, truncated, foreign) is
+  refused with an error and the instance keeps its own state.
 """
+import json
 import math
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
@@ -22,10 +30,14 @@ from pythonfmu.default_experiment import DefaultExperiment
 
 from fmu_plant import dynamics as dyn
 from fmu_plant import interface as itf
+from fmu_plant.pythonfmu_compat import drop_duplicate_paths, first_definition
 
 _PARAM_FIELDS = tuple(f for f in dyn.PlantParams.__dataclass_fields__ if not f.startswith("_"))
+_STATE_FORMAT = f"{itf.MODEL_NAME}-state-2"
+_STATE_SIZES = {"vals": len(itf.VARIABLES), "y": 10, "rc": 2}
 
 
+@first_definition
 class SpaceRobotPlant(Fmi2Slave):
     author = "spacerobot"
     description = itf.MODEL_DESCRIPTION
@@ -33,6 +45,7 @@ class SpaceRobotPlant(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        drop_duplicate_paths()
         self.modelName = itf.MODEL_NAME
         self._names = [v["name"] for v in itf.VARIABLES]
         self._vr = {n: i for i, n in enumerate(self._names)}
@@ -51,6 +64,8 @@ class SpaceRobotPlant(Fmi2Slave):
         self._direct_vrs = frozenset(vr for vr, _ in self._direct)
         self._stale = False
         self._initialized = False
+        self._terminated = False
+        self._time = 0.0                      # expected next communication point
         self._model = None
         self._y = None
         self._rc = (0.0, 0.0)
@@ -81,8 +96,9 @@ class SpaceRobotPlant(Fmi2Slave):
             self._error(f"{itf.MODEL_NAME}: {exc}")
             return False
         h = self._param("max_substep")
-        if not (math.isfinite(h) and h > 0.0):
-            self._error(f"{itf.MODEL_NAME}: parameter max_substep must be > 0 s, got {h!r}")
+        if not (math.isfinite(h) and h >= itf.MIN_SUBSTEP):
+            self._error(f"{itf.MODEL_NAME}: parameter max_substep must be >= "
+                        f"{itf.MIN_SUBSTEP:g} s, got {h!r}")
             return False
         y = dyn.initial_state(q=(self._param("q1_0"), self._param("q2_0")),
                               theta=(self._param("theta1_0"), self._param("theta2_0")),
@@ -106,6 +122,10 @@ class SpaceRobotPlant(Fmi2Slave):
         kind = self._causality[i]
         if kind == "output":
             self._error(f"{itf.MODEL_NAME}: {name} is an output and cannot be set")
+            return
+        if self._terminated:
+            self._error(f"{itf.MODEL_NAME}: {kind} {name} cannot be set after terminate; "
+                        f"value ignored")
             return
         x = float(x)
         if not math.isfinite(x):
@@ -136,19 +156,54 @@ class SpaceRobotPlant(Fmi2Slave):
                 self._publish()
         return [vals[vr] for vr in vrs]
 
+    def _refused_after_terminate(self, call):
+        if self._terminated:
+            self._error(f"{itf.MODEL_NAME}: {call} refused: the instance is terminated "
+                        f"(only reset or free it)")
+        return self._terminated
+
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        if self._refused_after_terminate("setupExperiment"):
+            return
+        if not math.isfinite(start_time):
+            self._error(f"{itf.MODEL_NAME}: setupExperiment: start time must be finite, "
+                        f"got {start_time!r}")
+            return
+        self._time = float(start_time)
+
     def enter_initialization_mode(self):
+        if self._refused_after_terminate("enterInitializationMode"):
+            return
         self._initialized = False
 
     def exit_initialization_mode(self):
+        if self._refused_after_terminate("exitInitializationMode"):
+            return
         self._initialized = self._reset_state()
 
+    def terminate(self):
+        self._terminated = True
+
     def do_step(self, current_time, step_size):
+        if self._refused_after_terminate(f"doStep at t={current_time}"):
+            return True
         if not self._initialized:
             self._error(f"{itf.MODEL_NAME}: doStep at t={current_time} refused: the FMU is not "
                         f"initialised (invalid parameters at exitInitializationMode)")
             return True
         if not (math.isfinite(step_size) and step_size > 0.0):
             self._error(f"{itf.MODEL_NAME}: communication step size must be > 0, got {step_size!r}")
+            return True
+        expected = self._time
+        if not abs(current_time - expected) <= itf.TIME_RTOL * max(abs(expected), step_size):
+            self._error(f"{itf.MODEL_NAME}: doStep refused: communication point {current_time!r} s "
+                        f"does not continue the previous step (expected {expected!r} s)")
+            return True
+        n = dyn.substeps(step_size, self._max_substep)[0]
+        if n > itf.MAX_SUBSTEPS:
+            self._error(f"{itf.MODEL_NAME}: doStep refused: a step of {step_size!r} s needs {n} "
+                        f"RK4 sub-steps of at most max_substep = {self._max_substep!r} s, more "
+                        f"than the limit of {itf.MAX_SUBSTEPS}; use shorter communication steps")
             return True
         vals = self._vals
         tau1, tau2, d1, d2 = (vals[vr] for vr in self._in_vr)
@@ -158,6 +213,7 @@ class SpaceRobotPlant(Fmi2Slave):
                         f"{current_time + step_size}] s; step rejected, state unchanged")
             return True
         self._y = y
+        self._time = current_time + step_size
         self._stale = True
         return True
 
@@ -165,14 +221,65 @@ class SpaceRobotPlant(Fmi2Slave):
     def _get_fmu_state(self):
         if self._stale:
             self._publish()
-        return {"vals": list(self._vals), "y": list(self._y), "rc": list(self._rc),
-                "initialized": self._initialized}
+        return {"format": _STATE_FORMAT, "vals": list(self._vals), "y": list(self._y),
+                "rc": list(self._rc), "initialized": self._initialized,
+                "terminated": self._terminated, "time": self._time}
 
     def _set_fmu_state(self, state):
-        self._vals = [float(v) for v in state["vals"]]
-        self._initialized = False
-        if self._reset_state():
+        why = _state_problem(state)
+        if why is not None:
+            self._error(f"{itf.MODEL_NAME}: setFMUstate refused: {why}; state unchanged")
+            return
+        saved = dict(self.__dict__)
+        try:
+            self._vals = [float(v) for v in state["vals"]]
+            self._initialized = False
+            if not self._reset_state():
+                raise ValueError("its parameters are invalid")
             self._y = tuple(float(v) for v in state["y"])
             self._rc = tuple(float(v) for v in state["rc"])
             self._initialized = bool(state["initialized"])
+            self._terminated = bool(state["terminated"])
+            self._time = float(state["time"])
             self._publish()
+        except Exception as exc:  # noqa: BLE001 - never raise out of the slave
+            self.__dict__.clear()
+            self.__dict__.update(saved)
+            self._error(f"{itf.MODEL_NAME}: setFMUstate refused: {exc}; state unchanged")
+
+    @staticmethod
+    def _fmu_state_to_bytes(state):
+        return json.dumps(state).encode("utf-8")
+
+    @staticmethod
+    def _fmu_state_from_bytes(data):
+        # never raise (pythonfmu would answer fmi2Fatal and damage the instance): a byte
+        # string that is not a state of this model deserializes into a marker that
+        # setFMUstate refuses with the reason
+        try:
+            state = json.loads(bytes(data).decode("utf-8"))
+        except Exception as exc:  # noqa: BLE001
+            return {"error": f"the serialized state cannot be read ({exc})"}
+        return state
+
+
+def _state_problem(state):
+    """Why ``state`` is not a state of this model (None if it is one)."""
+    if not isinstance(state, dict):
+        return f"not a {itf.MODEL_NAME} state"
+    if "error" in state and "format" not in state:
+        return str(state["error"])
+    if state.get("format") != _STATE_FORMAT:
+        return f"not a {itf.MODEL_NAME} state (format {state.get('format')!r}, expected {_STATE_FORMAT!r})"
+    for key, size in _STATE_SIZES.items():
+        v = state.get(key)
+        if not (isinstance(v, list) and len(v) == size
+                and all(isinstance(x, (int, float)) and math.isfinite(x) for x in v)):
+            return f"{key!r} must be {size} finite numbers"
+    for key in ("initialized", "terminated"):
+        if not isinstance(state.get(key), bool):
+            return f"{key!r} must be a Boolean"
+    t = state.get("time")
+    if not (isinstance(t, (int, float)) and math.isfinite(t)):
+        return "'time' must be a finite number"
+    return None

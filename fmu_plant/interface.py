@@ -15,6 +15,25 @@ feedthrough, its outputs are functions of its state only).
 """
 
 MODEL_NAME = "SpaceRobotPlant"
+
+#: Smallest accepted value of the parameter ``max_substep`` [s]. Below it the fixed-step
+#: RK4 gains nothing (its error at the default 1 ms is already far below the model's
+#: accuracy) and the work per step grows without bound; exitInitializationMode refuses it.
+MIN_SUBSTEP = 1e-6
+
+#: Largest number of RK4 sub-steps one doStep may take (``ceil(h / max_substep)``, see
+#: ``dynamics.substeps``). A longer step is refused with fmi2Error before any work is done,
+#: so one call is bounded (about 10 000 RK4 steps, well under a second); it covers a 10 s
+#: step at the default 1 ms sub-step, a 10 ms step at the smallest sub-step.
+MAX_SUBSTEPS = 10_000
+
+#: Communication points must follow each other: doStep(t, h) is refused unless t is finite
+#: and ``|t - t_expected| <= TIME_RTOL * max(|t_expected|, h)``, where t_expected is the
+#: previous point plus the previous step (before the first step: the start time given to
+#: setupExperiment, 0 without it; after setFMUstate: the time saved in the state). The
+#: tolerance absorbs the rounding of masters that compute t = t0 + n h; a skipped or
+#: repeated step is far outside it.
+TIME_RTOL = 1e-9
 MODEL_DESCRIPTION = (
     "Planar free-floating space robot (base + 2 links) with two flexible joints "
     "(Spong model, Zhou eqs 1-2); fixed-step RK4 with inputs held over each step."
@@ -94,7 +113,8 @@ PARAMETERS = [
     _par("q0_0", "rad", "Initial base attitude", 0.0),
     _par("x0_0", "m", "Initial base centre-of-mass x position", 0.0),
     _par("y0_0", "m", "Initial base centre-of-mass y position", 0.0),
-    _par("max_substep", "s", "Largest internal RK4 sub-step", 1e-3),
+    _par("max_substep", "s", f"Largest internal RK4 sub-step, >= {MIN_SUBSTEP:g} s; a doStep that "
+         f"needs more than {MAX_SUBSTEPS} sub-steps is refused", 1e-3),
 ]
 
 VARIABLES = INPUTS + OUTPUTS + PARAMETERS
