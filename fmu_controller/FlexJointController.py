@@ -16,13 +16,21 @@ Semantics (DESIGN.md 5, a sampled-data controller):
   t + h. The master's communication point t is authoritative.
 * Errors never raise (pythonfmu would turn an exception into fmi2Fatal): the
   call logs a message with status error, which the build's status shim turns
-  into fmi2Error. A non-finite input value is ignored (the previous value is
-  kept) and doStep refuses to advance W, c, sigma until the input is set to a
-  finite value again; invalid parameters are reported by
-  exitInitializationMode, naming the parameter, and doStep then refuses to run.
+  into fmi2Error. An input value that is not finite or outside its range (the
+  table's ``min``/``max``) is ignored (the previous value is kept) and doStep
+  refuses to advance W, c, sigma until the input is set within range again;
+  invalid parameters are reported by exitInitializationMode, naming the
+  parameter, and doStep then refuses to run.
+* Outputs are never non-finite with fmi2OK: a read of outputs that came out
+  non-finite fails (every time, until the inputs change); a network update that
+  would not be finite (:func:`rbf.is_finite`) is not committed and fails doStep.
+* doStep(t, h) is refused unless t continues the previous step (within
+  ``interface.TIME_RTOL``); after terminate, doStep and every setter are refused.
 * FMU state (get/set/serialize) holds the time, inputs, parameters, phase and
   copies of the numpy arrays W, c, sigma; serialisation is exact (JSON with
-  float repr and base64 IEEE-754 array bytes).
+  float repr and base64 IEEE-754 array bytes). A state that is not a valid
+  state of this model (corrupt, truncated, foreign) is refused with an error
+  and the instance keeps its own state.
 """
 import base64
 import json
@@ -32,7 +40,8 @@ import numpy as np
 from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
 
-from fmu_controller import interface, laws
+from fmu_controller import interface, laws, rbf
+from fmu_controller.pythonfmu_compat import drop_duplicate_paths, first_definition
 from fmu_controller.rbf import Network
 
 _IN, _OUT, _PAR = 0, 1, 2
@@ -46,8 +55,12 @@ _INPUT_NAMES = tuple(v["name"] for v in interface.INPUTS)
 _OUTPUT_NAMES = tuple(v["name"] for v in interface.OUTPUTS)
 _PARAM_NAMES = tuple(v["name"] for v in interface.PARAMETERS)
 _NET_KEYS = ("n_hidden", "seed", "width_min", "width_max")
+_INPUT_RANGES = tuple((v["min"], v["max"]) for v in interface.INPUTS)
+_INPUT_UNITS = tuple(v["unit"] for v in interface.INPUTS)
+_PHASES = (_INSTANTIATED, _INIT, _STEP, _FAILED, _TERMINATED)
 
 
+@first_definition
 class FlexJointController(Fmi2Slave):
     """Adaptive RBF-NN + robust + VDFC controller (Zhou); see the module docstring."""
 
@@ -56,6 +69,7 @@ class FlexJointController(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        drop_duplicate_paths()
         self.modelName = interface.MODEL_NAME
         for v in interface.PARAMETERS:
             setattr(self, v["name"], v["start"])
@@ -120,8 +134,10 @@ class FlexJointController(Fmi2Slave):
         else:                                  # before/while initialising: current parameters
             try:
                 p = self._params_from_attributes()
-            except ValueError:                 # reported by exitInitializationMode
+            except ValueError as exc:          # also reported by exitInitializationMode
                 self._y = [math.nan] * len(_OUTPUT_NAMES)
+                self._dirty = True             # every read fails until it is fixed
+                self._error(f"outputs undefined: invalid parameter: {exc}")
                 return
         try:
             if self._phase != _STEP:
@@ -129,31 +145,54 @@ class FlexJointController(Fmi2Slave):
                 if self._net is None or key != self._net_key:
                     self._net, self._net_key = laws.initial_network(p), key
             out, self._sample = laws.evaluate(self._time, self._u, self._net, p)
-            self._y = laws.flatten(out)
+            self._y = y = laws.flatten(out)
+            if not all(map(math.isfinite, y)):
+                self._sample = None
+                self._dirty = True             # every read fails until the inputs change
+                names = ", ".join(n for n, v in zip(_OUTPUT_NAMES, y) if not math.isfinite(v))
+                self._error(f"outputs {names} are not finite at t = {self._time!r} s for the "
+                            f"inputs {dict(zip(_INPUT_NAMES, self._u))}")
         except Exception as exc:  # noqa: BLE001 - never raise out of the slave
             self._sample = None
             self._y = [math.nan] * len(_OUTPUT_NAMES)
             self._error(f"evaluating the control law failed: {exc!r}")
 
     def _set_parameter(self, vr, name, value):
+        if self._refused_after_terminate(f"setting parameter {name}"):
+            return
         if self._phase not in (_INSTANTIATED, _INIT) and vr in self._fixed:
             self._error(f"parameter {name} is fixed and cannot be set after initialization")
             return
         setattr(self, name, value)
         self._dirty = True
 
+    def _refused_after_terminate(self, call):
+        if self._phase == _TERMINATED:
+            self._error(f"{call} refused: the instance is terminated (only reset or free it)")
+            return True
+        return False
+
     # ------------------------------------------------------------------ FMI: life cycle
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        if self._refused_after_terminate("setupExperiment"):
+            return
         try:
+            if not math.isfinite(start_time):
+                self._error(f"setupExperiment: start time must be finite, got {start_time!r}")
+                return
             self._time = float(start_time)
             self._dirty = True
         except Exception as exc:  # noqa: BLE001
             self._error(f"setupExperiment failed: {exc!r}")
 
     def enter_initialization_mode(self):
+        if self._refused_after_terminate("enterInitializationMode"):
+            return
         self._phase = _INIT
 
     def exit_initialization_mode(self):
+        if self._refused_after_terminate("exitInitializationMode"):
+            return
         try:
             p = self._params_from_attributes()
         except ValueError as exc:
@@ -181,9 +220,14 @@ class FlexJointController(Fmi2Slave):
             if not (step_size > 0.0 and math.isfinite(step_size)):
                 self._error(f"doStep refused: communication step size must be > 0, got {step_size!r}")
                 return True
+            if not abs(current_time - self._time) <= interface.TIME_RTOL * max(abs(self._time), step_size):
+                self._error(f"doStep refused: communication point {current_time!r} s does not "
+                            f"continue the previous step (expected {self._time!r} s)")
+                return True
             if self._bad:
                 names = ", ".join(_INPUT_NAMES[i] for i in sorted(self._bad))
-                self._error(f"doStep refused: input {names} is not finite; W, c, sigma unchanged")
+                self._error(f"doStep refused: input {names} is not finite or out of range; "
+                            f"W, c, sigma unchanged")
                 return True
             if abs(current_time - self._time) > 1e-9 * step_size:
                 # the master's time is authoritative; within a rounding error of our own
@@ -195,7 +239,13 @@ class FlexJointController(Fmi2Slave):
             if self._sample is None:
                 self._error("doStep refused: the control law could not be evaluated")
                 return True
-            self._net = laws.adapt(self._net, self._sample, self._p, step_size)
+            net = laws.adapt(self._net, self._sample, self._p, step_size)
+            if net is not self._net and not rbf.is_finite(net):
+                self._error(f"doStep refused: the adaptation over [{current_time!r}, "
+                            f"{current_time + step_size!r}] s would make W, c or sigma "
+                            f"non-finite; W, c, sigma unchanged")
+                return True
+            self._net = net
             self._time = current_time + step_size
             self._dirty = True
         except Exception as exc:  # noqa: BLE001
@@ -207,11 +257,13 @@ class FlexJointController(Fmi2Slave):
         res = []
         try:
             rmap = self._rmap
+            evaluated = False                  # at most once per call (it may keep _dirty)
             for vr in vrs:
                 kind, i = rmap[vr]
                 if kind == _OUT:
-                    if self._dirty:
+                    if self._dirty and not evaluated:
                         self._evaluate()
+                        evaluated = True
                     res.append(self._y[i])
                 elif kind == _IN:
                     res.append(self._u[i])
@@ -225,9 +277,11 @@ class FlexJointController(Fmi2Slave):
         return res
 
     def set_real(self, vrs, values):
-        if vrs == self._all_inputs:            # fast path: all measurements, in table order
-            total = sum(values)
-            if total - total == 0.0:           # all finite (else: per value below, with errors)
+        if vrs == self._all_inputs and self._phase != _TERMINATED:   # fast path: all measurements
+            for v, (lo, hi) in zip(values, _INPUT_RANGES):
+                if not lo <= v <= hi:          # also NaN (else: per value below, with errors)
+                    break
+            else:
                 self._u = [float(v) for v in values]
                 self._bad.clear()
                 self._dirty = True
@@ -238,11 +292,19 @@ class FlexJointController(Fmi2Slave):
             for vr, v in zip(vrs, values):
                 kind, i = rmap[vr]
                 if kind == _IN:
-                    if v - v == 0.0:           # finite (NaN and +-Inf give NaN)
+                    lo, hi = _INPUT_RANGES[i]
+                    if self._refused_after_terminate(f"setting input {_INPUT_NAMES[i]}"):
+                        pass
+                    elif lo <= v <= hi:        # in range, hence finite
                         u[i] = v
                         if self._bad:
                             self._bad.discard(i)
                         self._dirty = True
+                    elif v - v == 0.0:         # finite (NaN and +-Inf give NaN)
+                        self._bad.add(i)
+                        self._error(f"input {_INPUT_NAMES[i]} = {v!r} {_INPUT_UNITS[i]} is outside "
+                                    f"its physical range [{lo:g}, {hi:g}] {_INPUT_UNITS[i]}: value "
+                                    f"ignored, doStep refused until it is set within the range")
                     else:
                         self._bad.add(i)
                         self._error(f"input {_INPUT_NAMES[i]} = {v!r} is not finite: value ignored, "
@@ -311,11 +373,16 @@ class FlexJointController(Fmi2Slave):
         }
 
     def _set_fmu_state(self, state):
+        if not isinstance(state, dict) or "net" not in state:
+            self._error(f"setFMUstate: not a FlexJointController state ({state.get('error', '')})"
+                        if isinstance(state, dict) else "setFMUstate: not a FlexJointController state")
+            return
+        why = _state_problem(state)
+        if why is not None:
+            self._error(f"setFMUstate refused: {why}; state unchanged")
+            return
+        saved = dict(self.__dict__)
         try:
-            if not isinstance(state, dict) or "net" not in state:
-                self._error(f"setFMUstate: not a FlexJointController state ({state.get('error', '')})"
-                            if isinstance(state, dict) else "setFMUstate: not a FlexJointController state")
-                return
             for n in _PARAM_NAMES:
                 setattr(self, n, state["params"][n])
             self._u = [float(v) for v in state["u"]]
@@ -332,7 +399,9 @@ class FlexJointController(Fmi2Slave):
             self._p = self._params_from_attributes() if self._phase == _STEP else None
             self._dirty = True
         except Exception as exc:  # noqa: BLE001
-            self._error(f"setFMUstate failed: {exc!r}")
+            self.__dict__.clear()
+            self.__dict__.update(saved)
+            self._error(f"setFMUstate refused: {exc}; state unchanged")
 
     @staticmethod
     def _fmu_state_to_bytes(state):
@@ -356,3 +425,34 @@ class FlexJointController(Fmi2Slave):
             return doc
         except Exception as exc:  # noqa: BLE001 - a bad byte string must not crash the host
             return {"error": f"cannot deserialize: {exc!r}"}
+
+
+def _is_number(x):
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _state_problem(state):
+    """Why ``state`` (a dict from _get_fmu_state or _fmu_state_from_bytes) cannot be restored."""
+    params = state.get("params")
+    if not isinstance(params, dict) or set(params) != set(_PARAM_NAMES):
+        return "its parameters are not those of this model"
+    u = state.get("u")
+    if not (isinstance(u, list) and len(u) == len(_INPUT_NAMES) and all(map(_is_number, u))):
+        return f"'u' must be {len(_INPUT_NAMES)} finite numbers"
+    bad = state.get("bad")
+    if not (isinstance(bad, list) and all(isinstance(i, int) and 0 <= i < len(_INPUT_NAMES) for i in bad)):
+        return "'bad' must list input indices"
+    if not _is_number(state.get("time")):
+        return "'time' must be a finite number"
+    if state.get("phase") not in _PHASES:
+        return f"unknown phase {state.get('phase')!r}"
+    net = state.get("net")
+    if net is not None:
+        n = params.get("n_hidden")
+        shapes = [(n, rbf.N_OUTPUTS), (n, rbf.N_INPUTS), (n, rbf.N_INPUTS)]
+        if not (isinstance(net, (list, tuple)) and len(net) == 3
+                and all(isinstance(a, np.ndarray) and a.shape == shape for a, shape in zip(net, shapes))):
+            return f"the network arrays must have the shapes {shapes}"
+        if not rbf.is_finite(Network(*net)):
+            return "the network arrays are not finite"
+    return None

@@ -11,7 +11,24 @@ dimensionless; None for Integer and Boolean variables, which FMI 2.0 gives no
 unit), ``description``, ``start`` (inputs and parameters), ``variability``
 ("continuous" for inputs and outputs, "fixed" for parameters), ``type``
 ("Real" | "Integer" | "Boolean"), and for outputs ``depends_on``: the inputs
-the output depends on directly at the same communication point.
+the output depends on directly at the same communication point. Inputs also
+have ``min`` and ``max``: the physical range of the measurement (see below).
+
+Input ranges: a measurement outside [min, max] (or not finite) is refused with
+fmi2Error naming the input; the previous value is kept and doStep refuses to
+adapt the network until every input is back in range. The ranges are far wider
+than any motion the robot can make (the diverging paper case without tau_f
+reaches |dtheta| ~ 1.2e4 rad/s before the master stops it) and far below the
+values where the laws overflow (|x| ~ 1e150): ANGLE_RANGE bounds multi-turn
+angles (the paper trajectory reaches it after ~6e6 s), RATE_RANGE the rates.
+Independently of the ranges, outputs that come out non-finite are reported
+with fmi2Error on every read, and a network update (W, c, sigma) that would
+not be finite is not committed (doStep fails, the network keeps its values).
+
+Communication points: doStep(t, h) is refused unless t is finite and
+``|t - t_expected| <= TIME_RTOL * max(|t_expected|, h)``, t_expected being the
+previous point plus the previous step (first step: the start time of
+setupExperiment; after setFMUstate: the saved time).
 
 The controller has direct feedthrough (DESIGN.md 5): its torques at t_k are
 functions of the measurements at t_k. The dependencies below are structural
@@ -37,10 +54,19 @@ MODEL_DESCRIPTION = (
 
 _Q = ("q1", "q2", "dq1", "dq2")
 
+#: Physical range of the measured angles [rad] and rates [rad/s] (symmetric), see above.
+ANGLE_RANGE = 1e6
+RATE_RANGE = 1e5
+
+#: Relative tolerance of the communication-point check, see above.
+TIME_RTOL = 1e-9
+
 
 def _in(name, unit, description, start=0.0):
-    return dict(name=name, causality="input", unit=unit, description=description,
-                start=start, variability="continuous", type="Real")
+    bound = ANGLE_RANGE if unit == "rad" else RATE_RANGE
+    return dict(name=name, causality="input", unit=unit,
+                description=f"{description}; range +-{bound:g} {unit}",
+                start=start, variability="continuous", type="Real", min=-bound, max=bound)
 
 
 def _out(name, unit, description, depends_on=()):

@@ -37,6 +37,7 @@ entries) and ``H W s`` reshaped to (N, m): ``(H W s)_jk = (d phi_j/d c_jk) (W s)
 """
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -192,3 +193,14 @@ def euler_step(net: Network, phi_: np.ndarray, Z: np.ndarray, s: np.ndarray, s_n
         sigma = leaky_euler(sigma, F_s, K3, leak, h)
         np.maximum(sigma, sigma_min, out=sigma)
     return Network(W, c, sigma)
+
+
+def is_finite(net: Network) -> bool:
+    """True if W, c and sigma hold finite numbers only and ||W|| is finite.
+
+    One reduction per pair: ``||W||^2 + sum(c * sigma)`` is finite exactly when
+    every element is finite (sigma > 0 after the projection, so an infinite or
+    NaN entry cannot cancel), except for magnitudes whose products overflow
+    (|W| > ~1e154, |c sigma| > ~1e308), which are reported as not finite too.
+    """
+    return math.isfinite(float(np.vdot(net.W, net.W)) + float(np.vdot(net.c, net.sigma)))

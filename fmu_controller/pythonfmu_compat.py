@@ -1,0 +1,52 @@
+"""Work-arounds for pythonfmu 0.7.0's native library (no FMI import, no model code).
+
+The same file is in ``fmu_plant`` and ``fmu_controller`` (each FMU bundles only its own
+package; tests/test_fmu_robustness.py checks that the copies are identical).
+
+pythonfmu's ``fmi2Instantiate`` (``findClass`` and the ``PySlaveInstance`` constructor
+in ``PySlaveInstance.cpp``) leaks at every instance:
+
+* it re-executes the slave file (globals: the module's, locals: a fresh dict), keeps a
+  list of the ``__mro__`` of every class found in those locals and a repr of each MRO
+  entry, and never releases them: each re-executed slave class (with its methods and
+  code objects, ~40 kB) stays alive for good;
+* it releases one reference to the module's globals that it never took
+  (``Py_DECREF`` of the borrowed ``PyModule_GetDict``): today the leaked classes'
+  methods hold those references, so without them the globals would be freed;
+* it inserts the resources folder at the front of ``sys.path`` and never removes it.
+
+``first_definition`` and ``drop_duplicate_paths`` reduce that to about 1 kB per
+instance (a list and a few short strings that only pythonfmu's C++ could release).
+"""
+import sys
+
+
+def first_definition(cls):
+    """Class decorator of a slave class: on pythonfmu's re-execution, the first class.
+
+    At the first import it returns ``cls``. When pythonfmu re-executes the module it
+    returns the class of the first import instead (so the new copy is collected),
+    keeps one reference to the module's globals for the one pythonfmu releases, and
+    removes every other class from the re-execution's namespace (pythonfmu would keep
+    their reprs).
+    """
+    caller = sys._getframe(1)
+    namespace = caller.f_globals
+    first = namespace.get(cls.__name__)
+    if first is None or caller.f_locals is namespace:
+        return cls
+    namespace.setdefault("_PYTHONFMU_GLOBALS_REFS", []).append(namespace)
+    rerun = caller.f_locals
+    for name in [n for n, v in rerun.items() if isinstance(v, type)]:
+        del rerun[name]
+    return first
+
+
+def drop_duplicate_paths():
+    """Remove repeated entries from ``sys.path``, keeping the first of each.
+
+    Call it from the slave's ``__init__``: pythonfmu adds the resources folder once
+    per instance. Only later duplicates go, so what an import finds does not change.
+    """
+    seen = set()
+    sys.path[:] = [p for p in sys.path if not (p in seen or seen.add(p))]
