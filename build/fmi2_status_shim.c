@@ -47,6 +47,7 @@
 #define _GNU_SOURCE /* dladdr */
 #include <dlfcn.h>
 #include <pthread.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -441,23 +442,142 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
     FORWARD(FreeFMUstate, c, FMUstate);
 }
 
+/* ---------------------------------------------------------------------------
+ * Serialized FMU states: a frame checked before pythonfmu sees the bytes
+ *
+ * pythonfmu 0.7.0 answers a Python exception while deserializing with fmi2Fatal
+ * and, in PySlaveInstance::handle_py_exception, releases the instance's Python
+ * objects (class, instance, log queue) without forgetting them: every later
+ * call, and the destructor, use or release them again (a crash after a few).
+ * The slaves never raise there, but they cannot tell a corrupted number from a
+ * good one. So the shim frames what the inner serializes:
+ *
+ *   bytes 0-7    "SRFMUST1"
+ *   bytes 8-15   payload size (little endian)
+ *   bytes 16-19  CRC-32 of the payload (little endian)
+ *   bytes 20-23  CRC-32 of the model identifier (this library's file name)
+ *   bytes 24-    the inner's serialized state
+ *
+ * and fmi2DeSerializeFMUstate refuses (fmi2Error, message, *FMUstate untouched)
+ * bytes that are truncated, corrupted or from another model before forwarding.
+ * ------------------------------------------------------------------------- */
+
+#define STATE_MAGIC "SRFMUST1"
+#define STATE_HEADER 24
+
+static uint32_t crc32_of(const unsigned char *p, size_t n)
+{
+    uint32_t crc = 0xFFFFFFFFu;
+    while (n--) {
+        crc ^= *p++;
+        for (int k = 0; k < 8; ++k)
+            crc = (crc >> 1) ^ (0xEDB88320u & (0u - (crc & 1u)));
+    }
+    return ~crc;
+}
+
+/* Model identifier (file name of this library without ".so") into buf. */
+static const char *state_model_identifier(char *buf, size_t n)
+{
+    Dl_info info;
+    const char *name = "unknown";
+    if (dladdr((void *)&crc32_of, &info) && info.dli_fname != NULL) {
+        const char *slash = strrchr(info.dli_fname, '/');
+        name = slash != NULL ? slash + 1 : info.dli_fname;
+    }
+    size_t len = strlen(name);
+    if (len > 3 && strcmp(name + len - 3, ".so") == 0)
+        len -= 3;
+    snprintf(buf, n, "%.*s", (int)len, name);
+    return buf;
+}
+
+static void put_le(unsigned char *p, uint64_t v, int nbytes)
+{
+    for (int i = 0; i < nbytes; ++i)
+        p[i] = (unsigned char)(v >> (8 * i));
+}
+
+static uint64_t get_le(const unsigned char *p, int nbytes)
+{
+    uint64_t v = 0;
+    for (int i = 0; i < nbytes; ++i)
+        v |= (uint64_t)p[i] << (8 * i);
+    return v;
+}
+
+static fmi2Status state_error(const ShimComponent *s, const char *model, const char *what)
+{
+    char text[512];
+    snprintf(text, sizeof text, "%s: %s", model, what);
+    if (s->host_logger != NULL)
+        log_to_host(s->host_logger, s->host_environment, model, fmi2Error,
+                    "logStatusError", text);
+    return fmi2Error;
+}
+
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate,
                                       size_t *size)
 {
-    FORWARD(SerializedFMUstateSize, c, FMUstate, size);
+    ShimComponent *s = begin_call(c);
+    if (s == NULL || size == NULL)
+        return fmi2Error;
+    fmi2Status status = end_call(s, inner_lib.SerializedFMUstateSize(s->inner, FMUstate, size));
+    if (status == fmi2OK || status == fmi2Warning)
+        *size += STATE_HEADER;
+    return status;
 }
 
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
                                  fmi2Byte serializedState[], size_t size)
 {
-    FORWARD(SerializeFMUstate, c, FMUstate, serializedState, size);
+    char model[256];
+    ShimComponent *s = begin_call(c);
+    if (s == NULL)
+        return fmi2Error;
+    if (serializedState == NULL || size < STATE_HEADER)
+        return state_error(s, state_model_identifier(model, sizeof model),
+                           "fmi2SerializeFMUstate: the buffer is smaller than "
+                           "fmi2SerializedFMUstateSize");
+    unsigned char *frame = (unsigned char *)serializedState;
+    fmi2Status status = end_call(s, inner_lib.SerializeFMUstate(
+        s->inner, FMUstate, serializedState + STATE_HEADER, size - STATE_HEADER));
+    if (status != fmi2OK && status != fmi2Warning)
+        return status;
+    state_model_identifier(model, sizeof model);
+    memcpy(frame, STATE_MAGIC, 8);
+    put_le(frame + 8, (uint64_t)(size - STATE_HEADER), 8);
+    put_le(frame + 16, crc32_of(frame + STATE_HEADER, size - STATE_HEADER), 4);
+    put_le(frame + 20, crc32_of((const unsigned char *)model, strlen(model)), 4);
+    return status;
 }
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c,
                                    const fmi2Byte serializedState[],
                                    size_t size, fmi2FMUstate *FMUstate)
 {
-    FORWARD(DeSerializeFMUstate, c, serializedState, size, FMUstate);
+    char model[256];
+    ShimComponent *s = begin_call(c);
+    if (s == NULL)
+        return fmi2Error;
+    state_model_identifier(model, sizeof model);
+    const unsigned char *frame = (const unsigned char *)serializedState;
+    if (FMUstate == NULL)
+        return state_error(s, model, "fmi2DeSerializeFMUstate: FMUstate is NULL");
+    if (frame == NULL || size < STATE_HEADER || memcmp(frame, STATE_MAGIC, 8) != 0)
+        return state_error(s, model, "fmi2DeSerializeFMUstate refused: not a serialized "
+                                     "FMU state of this model (no state header)");
+    if (get_le(frame + 8, 8) != (uint64_t)(size - STATE_HEADER))
+        return state_error(s, model, "fmi2DeSerializeFMUstate refused: the serialized "
+                                     "state is truncated or has extra bytes");
+    if (get_le(frame + 20, 4) != crc32_of((const unsigned char *)model, strlen(model)))
+        return state_error(s, model, "fmi2DeSerializeFMUstate refused: the serialized "
+                                     "state belongs to another model");
+    if (get_le(frame + 16, 4) != crc32_of(frame + STATE_HEADER, size - STATE_HEADER))
+        return state_error(s, model, "fmi2DeSerializeFMUstate refused: the serialized "
+                                     "state is corrupted (checksum mismatch)");
+    return end_call(s, inner_lib.DeSerializeFMUstate(s->inner, serializedState + STATE_HEADER,
+                                                     size - STATE_HEADER, FMUstate));
 }
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c,
