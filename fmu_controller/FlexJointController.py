@@ -424,7 +424,7 @@ class FlexJointController(Fmi2Slave):
                               for a in doc["net"]]
             return doc
         except Exception as exc:  # noqa: BLE001 - a bad byte string must not crash the host
-            return {"error": f"cannot deserialize: {exc!r}"}
+            return {"error": f"cannot deserialize: {exc!r}"[:300]}
 
 
 def _is_number(x):

@@ -259,7 +259,7 @@ class SpaceRobotPlant(Fmi2Slave):
         try:
             state = json.loads(bytes(data).decode("utf-8"))
         except Exception as exc:  # noqa: BLE001
-            return {"error": f"the serialized state cannot be read ({exc})"}
+            return {"error": f"the serialized state cannot be read ({exc})"[:300]}
         return state
 
 
