@@ -137,9 +137,10 @@ def run_fmu(c, n, h, t0=0.0, k0=0):
 def decode_state(c):
     from fmu_controller.FlexJointController import FlexJointController
     st = c.fmu.getFMUstate()
-    data = c.fmu.serializeFMUstate(st)
+    data = bytes(c.fmu.serializeFMUstate(st))
     c.fmu.freeFMUstate(st)
-    return FlexJointController._fmu_state_from_bytes(bytes(data))
+    assert data[:8] == b"SRFMUST1"            # the status shim's 24-byte frame (build/fmi2_status_shim.c)
+    return FlexJointController._fmu_state_from_bytes(data[24:])
 
 
 # ----------------------------------------------------------------------------- model description
