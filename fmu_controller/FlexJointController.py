@@ -13,7 +13,8 @@ Semantics (DESIGN.md 5, a sampled-data controller):
 * ``doStep(t, h)``: advances W, c, sigma over [t, t+h] by one explicit-Euler
   step of the adaptation laws (eqs 26-28) with the inputs held at their value
   at t (the same sample the outputs were computed from), then sets the time to
-  t + h. The master's communication point t is authoritative.
+  t + h. t must continue the previous step within ``interface.TIME_RTOL`` (a
+  jump is refused, below); inside that rounding tolerance the master's t is used.
 * Errors never raise (pythonfmu would turn an exception into fmi2Fatal): the
   call logs a message with status error, which the build's status shim turns
   into fmi2Error. An input value that is not finite or outside its range (the
@@ -230,8 +231,8 @@ class FlexJointController(Fmi2Slave):
                             f"W, c, sigma unchanged")
                 return True
             if abs(current_time - self._time) > 1e-9 * step_size:
-                # the master's time is authoritative; within a rounding error of our own
-                # time the cached sample (the one the master read) is used as it is
+                # a rounding difference (within TIME_RTOL, checked above): the master's t is
+                # used; within 1e-9 h of our own time the cached sample (the one read) is kept
                 self._time = current_time
                 self._dirty = True
             if self._dirty:

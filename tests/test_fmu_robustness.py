@@ -385,3 +385,12 @@ def test_the_pythonfmu_work_arounds_are_the_same_file_in_both_packages():
     a = (REPO / "fmu_plant" / "pythonfmu_compat.py").read_bytes()
     b = (REPO / "fmu_controller" / "pythonfmu_compat.py").read_bytes()
     assert a == b
+
+
+def test_recycling_rule_for_long_lived_workers():
+    from orchestrator import fmu_memory
+    assert fmu_memory.rss_bytes() > 0
+    assert not fmu_memory.should_recycle(0)
+    assert fmu_memory.should_recycle(fmu_memory.CASES_PER_PROCESS)
+    assert fmu_memory.should_recycle(1, fmu_memory.rss_bytes() - fmu_memory.MAX_RSS_GROWTH - 1)
+    assert not fmu_memory.should_recycle(1, fmu_memory.rss_bytes())
