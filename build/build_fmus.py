@@ -15,10 +15,20 @@ laid out the same way) the build
    a legal causality/variability/type, a start value if it is an input or a
    parameter, a known unit if it is a Real (see :func:`parse_unit`), and every
    output needs ``depends_on`` naming inputs;
-2. runs pythonfmu's ``FmuBuilder.build_FMU`` on the slave script
-   ``<pkg>/<MODEL_NAME>.py`` in a child process (so the build never imports
-   slave code into the caller), bundling only ``<pkg>`` itself;
-3. rewrites modelDescription.xml from the table, so that
+2. gives the build its own Python names, so that two builds (another
+   release, another default) can run side by side in one process although
+   pythonfmu shares ``sys.modules`` between all instances: a SHA-256 of the
+   build inputs (every file of ``<pkg>``, this script, the shim source, the
+   pythonfmu version and the build options; see :func:`content_digest`)
+   names the package ``<pkg>_<tag>`` and the slave module
+   ``<MODEL_NAME>_<tag>`` (``tag``: its first 12 hex digits), and gives the
+   GUID (a UUID5 of the whole digest): same sources and options, same GUID.
+   The sources are copied into a staging folder with every Python name token
+   ``<pkg>`` rewritten to ``<pkg>_<tag>`` (imports, not strings or comments);
+3. runs pythonfmu's ``FmuBuilder.build_FMU`` on the staged slave script
+   in a child process (so the build never imports slave code into the
+   caller), bundling only the staged package;
+4. rewrites modelDescription.xml from the table, so that
    ``fmpy.validation.validate_fmu`` reports no problem: units and
    ``UnitDefinitions`` (SI base-unit exponents), descriptions, parameters
    ``fixed``/``tunable`` with ``initial="exact"``, outputs
@@ -28,11 +38,21 @@ laid out the same way) the build
    its ``depends_on`` inputs and all parameters). The variable names, order,
    types, causalities and start values registered by the slave class must
    agree with the table, otherwise the build fails;
-4. installs the FMI status shim (``build/fmi2_status_shim.c``, compiled with
-   the C compiler ``$CC``, default ``cc``) as ``binaries/linux64/<MODEL_NAME>.so``
-   and ships pythonfmu's own library beside it as
+5. installs the FMI status shim (``build/fmi2_status_shim.c``, compiled with
+   the C compiler ``$CC``, default ``cc``, with the GUID compiled in: it
+   refuses another) as ``binaries/linux64/<MODEL_NAME>.so`` and ships
+   pythonfmu's own library beside it as
    ``binaries/linux64/<MODEL_NAME>_pythonfmu.so``; drops ``__pycache__``,
-   ``*.pyc`` and hidden files from the archive.
+   ``*.pyc`` and hidden files from the archive;
+6. states what the FMU needs and what it is: ``resources/requirements.txt``
+   (:data:`RUNTIME_REQUIREMENTS`, read by ``pythonfmu deploy``),
+   ``documentation/externalDependencies.txt`` (Python, numpy, platform,
+   the environment of a C host) and ``documentation/index.html`` generated
+   from the interface table (``MODEL_DESCRIPTION``, every variable, the
+   optional ``EQUATIONS`` of ``interface.py``: ``(number, formula)`` pairs of
+   the paper's equations the descriptions cite, and an example);
+7. writes every archive entry as a regular file with mode 0644 (0755 for
+   shared libraries), so the FMU unzipped by one user runs for another.
 
 Error convention for slave code (follow it in every Fmi2Slave of this project)
 -------------------------------------------------------------------------------
@@ -59,15 +79,20 @@ allows no further use of the instance); ``do_step`` returning False gives
   slave with more state must return it too (a JSON-serializable dict; keys
   that are not variable names are restored with ``setattr``).
 
-An error logged while no FMI call is running (e.g. in ``__init__``) is
-delivered with, and fails, the next call that reaches Python. Without the shim
+An error logged while the slave is constructed (in ``__init__``, e.g. a missing
+numpy) makes ``fmi2Instantiate`` return NULL; one logged while no other FMI call
+is running is delivered with, and fails, the next call that reaches Python. Without the shim
 (``--no-shim``) logged errors are only messages: the calls return ``fmi2OK``.
 The shim exists for linux64 only; pythonfmu's win64 library is shipped as it is.
 """
 from __future__ import annotations
 
 import argparse
+import hashlib
+import html
+import importlib.metadata
 import importlib.util
+import io
 import json
 import math
 import os
@@ -78,6 +103,8 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import tokenize
+import uuid
 import warnings
 import zipfile
 from pathlib import Path
@@ -129,6 +156,24 @@ _CAUSALITIES = ("input", "output", "parameter")
 _TYPES = ("Real", "Integer", "Boolean")
 _UNIT_FACTOR = re.compile(r"([A-Za-z]+)(-?[0-9]+)?")
 _PLATFORM_DIR = "binaries/linux64"
+
+#: What the FMUs' Python code imports beyond the standard library and the
+#: pythonfmu package they bundle (pip requirement lines, the same as the
+#: project's ``numpy`` dependency in pyproject.toml): ``resources/requirements.txt``.
+RUNTIME_REQUIREMENTS = ("numpy>=1.24",)
+
+#: Python versions the FMUs' code supports (pyproject.toml ``requires-python``).
+PYTHON_REQUIREMENT = ">=3.10"
+
+#: Newest symbol versions pythonfmu 0.7.0's own library (shipped as
+#: ``<MODEL_NAME>_pythonfmu.so``) needs; tests/test_fmu_portability.py checks them.
+PYTHONFMU_LIBRARY_NEEDS = {"GLIBC": "2.32", "GLIBCXX": "3.4.30"}
+
+#: Namespace of the UUID5 GUIDs (fixed: changing it changes every GUID).
+GUID_NAMESPACE = uuid.UUID("6f1c2f0e-3a5b-5d7e-9c1a-2b4d6e8f0a1c")
+
+_TAG_LENGTH = 12
+_LIBRARY_SUFFIXES = (".so", ".dll", ".dylib")
 
 # Run in a child process: pythonfmu imports the slave script (and with it the
 # FMU package) into the interpreter that builds, and caches it there.
@@ -218,17 +263,27 @@ def build_fmu(package: str | os.PathLike, out_dir: str | os.PathLike | None = No
         warnings.warn(f"{model_name}: built without the FMI status shim; errors logged by "
                       "the slave will not make FMI calls return fmi2Error", stacklevel=2)
 
+    digest = content_digest(pkg_dir, shim=shim)
+    tag, guid = digest[:_TAG_LENGTH], str(uuid.uuid5(GUID_NAMESPACE, digest))
     with tempfile.TemporaryDirectory(prefix=f"build_{model_name}_") as tmp:
         tmp = Path(tmp)
-        shim_library = _compile_shim(tmp / f"{model_name}.so") if shim else None
-        raw_fmu = _run_pythonfmu(script, pkg_dir, tmp)
+        shim_library = _compile_shim(tmp / f"{model_name}.so", guid) if shim else None
+        staged_script, staged_pkg = _stage(pkg_dir, script, tag, tmp / "stage")
+        raw_fmu = _run_pythonfmu(staged_script, staged_pkg, tmp)
         with zipfile.ZipFile(raw_fmu) as raw:
             model_description = _rewrite_model_description(
-                raw.read("modelDescription.xml"), interface)
+                raw.read("modelDescription.xml"), interface, guid)
+        extra = {
+            "resources/requirements.txt": "".join(f"{r}\n" for r in RUNTIME_REQUIREMENTS),
+            "documentation/externalDependencies.txt": external_dependencies(model_name,
+                                                                            shim),
+            "documentation/index.html": documentation_html(interface, guid),
+        }
         target = out_dir / f"{model_name}.fmu"
         partial = out_dir / f".{model_name}.fmu.partial"
         try:
-            _write_fmu(raw_fmu, partial, model_name, model_description, shim_library)
+            _write_fmu(raw_fmu, partial, model_name, model_description, shim_library,
+                       extra)
             os.replace(partial, target)
         finally:
             partial.unlink(missing_ok=True)
@@ -303,25 +358,233 @@ def _run_pythonfmu(script: Path, pkg_dir: Path, tmp: Path) -> Path:
     return fmus[0]
 
 
-def _compile_shim(library: Path) -> Path:
+def shim_compile_command(library: Path, guid: str, extra_flags=()) -> list[str]:
+    """The command that compiles the FMI status shim for an FMU of GUID ``guid``."""
+    compiler = shlex.split(os.environ.get("CC", "cc"))
+    headers = Path(fmpy.__file__).parent / "c-code"  # the official FMI 2.0 headers
+    return [*compiler, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", *extra_flags,
+            f"-I{headers}", f"-DSHIM_MODEL_GUID={json.dumps(guid)}",
+            "-o", str(library), str(SHIM_SOURCE), "-ldl", "-pthread"]
+
+
+def _compile_shim(library: Path, guid: str) -> Path:
     """Compile the FMI status shim into ``library`` and return that path."""
     if not (sys.platform.startswith("linux") and platform.machine() in ("x86_64", "AMD64")):
         raise BuildError(f"the FMI status shim is only built for linux64, not "
                          f"{sys.platform}/{platform.machine()}; use --no-shim")
-    compiler = shlex.split(os.environ.get("CC", "cc"))
-    if not compiler or shutil.which(compiler[0]) is None:
+    command = shim_compile_command(library, guid)
+    if not command[0] or shutil.which(command[0]) is None:
         raise BuildError(
-            f"no C compiler found ({' '.join(compiler) or 'CC is empty'}): the FMI status "
+            f"no C compiler found ({command[0] or 'CC is empty'}): the FMI status "
             "shim needs one (e.g. 'apt-get install gcc', or set CC); or build with "
             "--no-shim, at the price of fmi2OK instead of fmi2Error for bad inputs")
-    headers = Path(fmpy.__file__).parent / "c-code"  # the official FMI 2.0 headers
-    command = [*compiler, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", f"-I{headers}",
-               "-o", str(library), str(SHIM_SOURCE), "-ldl", "-pthread"]
     proc = subprocess.run(command, capture_output=True, text=True)
     if proc.returncode != 0:
         raise BuildError(f"compiling the FMI status shim failed ({shlex.join(command)}):\n"
                          f"{proc.stderr.strip()}")
     return library
+
+
+# --------------------------------------------------------- build identity
+
+def _package_files(pkg_dir: Path) -> list[Path]:
+    """The files of a package that go into the FMU, sorted (no caches, no hidden files)."""
+    return sorted(f for f in pkg_dir.rglob("*")
+                  if f.is_file() and not _is_junk(f.relative_to(pkg_dir).as_posix()))
+
+
+def content_digest(package: str | os.PathLike, *, shim: bool = True) -> str:
+    """SHA-256 (hex) of everything a build of ``package`` is made from.
+
+    Covers each file of the package (relative path and bytes), this build
+    script, the shim source, the pythonfmu version, :data:`PYTHONFMU_OPTIONS`
+    and whether the shim is used. Equal inputs give an equal digest, hence
+    equal module names and GUID; any change (code, a default in the table)
+    gives another.
+    """
+    pkg_dir = package_dir(package)
+    h = hashlib.sha256()
+
+    def feed(label: str, data: bytes) -> None:
+        for part in (label.encode(), data):
+            h.update(len(part).to_bytes(8, "little"))
+            h.update(part)
+
+    for f in _package_files(pkg_dir):
+        feed(f"package/{f.relative_to(pkg_dir).as_posix()}", f.read_bytes())
+    feed("build_fmus.py", Path(__file__).read_bytes())
+    feed("shim", SHIM_SOURCE.read_bytes() if shim else b"no shim")
+    feed("pythonfmu", importlib.metadata.version("pythonfmu").encode())
+    feed("options", json.dumps(PYTHONFMU_OPTIONS, sort_keys=True).encode())
+    return h.hexdigest()
+
+
+def _rename_package(source: str, old: str, new: str, where: str) -> str:
+    """Rewrite every Python name token ``old`` in ``source`` to ``new``."""
+    try:
+        tokens = list(tokenize.generate_tokens(io.StringIO(source).readline))
+    except (tokenize.TokenError, SyntaxError) as exc:
+        raise BuildError(f"{where}: cannot tokenize: {exc}") from None
+    lines = source.splitlines(keepends=True)
+    for tok in reversed(tokens):
+        if tok.type == tokenize.NAME and tok.string == old:
+            row, col = tok.start
+            line = lines[row - 1]
+            lines[row - 1] = line[:col] + new + line[col + len(old):]
+    return "".join(lines)
+
+
+def _stage(pkg_dir: Path, script: Path, tag: str, stage: Path) -> tuple[Path, Path]:
+    """Copy package and slave script under their build names; return both paths."""
+    old, new = pkg_dir.name, f"{pkg_dir.name}_{tag}"
+    staged_pkg = stage / new
+    for f in _package_files(pkg_dir):
+        if f == script:
+            continue
+        dest = staged_pkg / f.relative_to(pkg_dir)
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        if f.suffix == ".py":
+            dest.write_text(_rename_package(f.read_text(encoding="utf-8"), old, new, str(f)),
+                            encoding="utf-8")
+        else:
+            shutil.copy2(f, dest)
+    staged_pkg.mkdir(parents=True, exist_ok=True)
+    staged_script = stage / f"{script.stem}_{tag}.py"
+    staged_script.write_text(_rename_package(script.read_text(encoding="utf-8"), old, new,
+                                             str(script)), encoding="utf-8")
+    return staged_script, staged_pkg
+
+
+# --------------------------------------------------------- what the FMU needs
+
+#: Shell lines that set up a C host for the FMUs (the values for the Python
+#: that has numpy; ``spacerobot env`` prints the same for the project's Python).
+C_HOST_ENVIRONMENT = (
+    "export LD_PRELOAD=\"$(python3 -c 'import os, sysconfig; print(os.path.join("
+    "sysconfig.get_config_var(\"LIBDIR\"), sysconfig.get_config_var(\"INSTSONAME\")))')\"",
+    "export PYTHONHOME=\"$(python3 -c 'import sys; print(sys.base_prefix)')\"",
+    "export PYTHONPATH=\"$(python3 -c 'import os, numpy; "
+    "print(os.path.dirname(os.path.dirname(numpy.__file__)))')\"",
+)
+
+
+def external_dependencies(model_name: str, shim: bool = True) -> str:
+    """Text of ``documentation/externalDependencies.txt``."""
+    needs = PYTHONFMU_LIBRARY_NEEDS
+    requirements = "\n".join(f"    {r}" for r in RUNTIME_REQUIREMENTS)
+    binary = (f"binaries/linux64/{model_name}.so is the project's FMI status shim (C, needs "
+              f"glibc 2.17 or newer);\n  it loads pythonfmu {importlib.metadata.version('pythonfmu')}"
+              f"'s library binaries/linux64/{model_name}_pythonfmu.so")
+    if not shim:
+        binary = f"binaries/linux64/{model_name}.so is pythonfmu's library"
+    lines = [
+        f"External dependencies of {model_name}.fmu",
+        "=" * (26 + len(model_name)),
+        "",
+        "This FMU runs Python code (built with pythonfmu). needsExecutionTool is false: no",
+        "separate tool is started, but the process that loads the FMU must provide:",
+        "",
+        f"1. A CPython {PYTHON_REQUIREMENT} interpreter, 64-bit Linux (x86_64):",
+        f"   - {binary}, which needs",
+        f"     glibc {needs['GLIBC']} or newer and libstdc++ with GLIBCXX_{needs['GLIBCXX']}",
+        "     (GCC 12 or newer; e.g. Debian 12, Ubuntu 22.04+, RHEL/Alma/Rocky 10; not",
+        "     Ubuntu 20.04, Debian 11 or RHEL 8/9 unless a newer libstdc++ is provided).",
+        "   - Python hosts (fmpy, libcosimpy, ecospy, ...): the host's own interpreter",
+        "     runs the FMU; nothing else to set up.",
+        "   - C/C++ hosts (libcosim, ecos, OMSimulator, ...): the Python library must be",
+        "     loaded into the host process and told where its standard library and",
+        "     packages are. Run the host with these three variables (the commands print",
+        "     the values for the python3 on your PATH, which must have numpy):",
+        "",
+        *(f"       {line}" for line in C_HOST_ENVIRONMENT),
+        "",
+        "2. These Python packages in that interpreter (resources/requirements.txt):",
+        "",
+        requirements,
+        "",
+        "   Install them with   python3 -m pip install -r resources/requirements.txt",
+        f"   or                  pythonfmu deploy -f {model_name}.fmu",
+        "   The FMU bundles its own code and the pythonfmu package; nothing else is needed.",
+        "",
+        "Without them fmi2Instantiate returns NULL and logs (status fmi2Error) what to",
+        "install. Several instances and several builds of this FMU can share one process.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+_EQUATION_CITE = re.compile(r"\beqs? (\d+(?:\s*[-,]\s*\d+)*)")
+
+
+def _cited_equations(text: str) -> set[int]:
+    numbers = set()
+    for group in _EQUATION_CITE.findall(text):
+        for part in re.split(r"\s*,\s*", group):
+            a, _, b = part.partition("-")
+            numbers.update(range(int(a), int(b or a) + 1))
+    return numbers
+
+
+def documentation_html(interface: ModuleType, guid: str) -> str:
+    """``documentation/index.html``: the model, its variables, equations and an example."""
+    e = html.escape
+    model = interface.MODEL_NAME
+    table = interface.VARIABLES
+    equations = dict(getattr(interface, "EQUATIONS", ()))
+    cited = set().union(_cited_equations(interface.MODEL_DESCRIPTION),
+                        *(_cited_equations(v["description"]) for v in table))
+    missing = sorted(cited - set(equations))
+    if equations and missing:
+        raise BuildError(f"{model}: interface.EQUATIONS lacks the cited equation(s) {missing}")
+
+    def start(var):
+        return _format_start(var) if "start" in var else ""
+
+    rows = "\n".join(
+        f"<tr><td><code>{e(v['name'])}</code></td><td>{e(v['causality'])}</td>"
+        f"<td>{e(v['variability'])}</td><td>{e(v['type'])}</td>"
+        f"<td>{e(v.get('unit') or '')}</td><td>{e(start(v))}</td>"
+        f"<td>{e(v['description'])}</td></tr>" for v in table)
+    eq_rows = "\n".join(f"<tr><td>({n})</td><td><code>{e(equations[n])}</code></td></tr>"
+                         for n in sorted(equations))
+    outputs = [v["name"] for v in table if v["causality"] == "output"][:4]
+    parameter = next((v for v in table if v["causality"] == "parameter"
+                      and v["type"] == "Real"), None)
+    start_values = (f"start_values={{{parameter['name']!r}: {_format_start(parameter)}}}, "
+                    if parameter else "")
+    example = (f"from fmpy import simulate_fmu\n\n"
+               f"result = simulate_fmu({model + '.fmu'!r}, stop_time=1.0, output_interval=0.01,\n"
+               f"                      {start_values}output={outputs!r})\n"
+               f"print(result[-1])")
+    experiment = ", ".join(f"{k} = {v!r}" for k, v in DEFAULT_EXPERIMENT.items())
+    return f"""<!DOCTYPE html>
+<html lang="en">
+<head><meta charset="utf-8"><title>{e(model)}</title>
+<style>body{{font-family:sans-serif;max-width:70em;margin:auto}}
+table{{border-collapse:collapse}}td,th{{border:1px solid #bbb;padding:2px 6px;text-align:left}}</style>
+</head>
+<body>
+<h1>{e(model)}</h1>
+<p>{e(interface.MODEL_DESCRIPTION)}</p>
+<p>FMI 2.0 co-simulation FMU built with pythonfmu by the spacerobot project.
+GUID <code>{e(guid)}</code>. Default experiment: {e(experiment)}.
+Equation numbers refer to Zhou, "Vibration Suppression of Flexible Joints Space Robot
+based on Neural Network". What the FMU needs to run (Python, numpy, platform, the
+environment of a C host) is in <a href="externalDependencies.txt">externalDependencies.txt</a>.</p>
+<h2>Variables</h2>
+<table>
+<tr><th>name</th><th>causality</th><th>variability</th><th>type</th><th>unit</th><th>start</th><th>description</th></tr>
+{rows}
+</table>
+<h2>Equations cited</h2>
+{f"<table>{chr(10)}{eq_rows}{chr(10)}</table>" if equations else "<p>(none listed)</p>"}
+<h2>Example</h2>
+<p>With fmpy and numpy installed (<code>python3 -m pip install fmpy numpy</code>):</p>
+<pre>{e(example)}</pre>
+<p>Errors (a NaN input, an invalid parameter, a call in the wrong state) make the call
+return fmi2Error with a logged message naming the variable; the instance stays usable.</p>
+</body>
+</html>
+"""
 
 
 def _format_start(var: dict) -> str:
@@ -349,7 +612,7 @@ def _dependency_unknown(parent: ET.Element, index: int, dependencies: list[int])
     ET.SubElement(parent, "Unknown", attrib)
 
 
-def _rewrite_model_description(xml: bytes, interface: ModuleType) -> bytes:
+def _rewrite_model_description(xml: bytes, interface: ModuleType, guid: str) -> bytes:
     """Return modelDescription.xml regenerated from pythonfmu's and the table."""
     source = ET.fromstring(xml)
     table = interface.VARIABLES
@@ -364,7 +627,7 @@ def _rewrite_model_description(xml: bytes, interface: ModuleType) -> bytes:
                          f"lists {[var['name'] for var in table]} (same names, same order)")
 
     root = ET.Element("fmiModelDescription",
-                      dict(source.attrib, description=interface.MODEL_DESCRIPTION))
+                      dict(source.attrib, description=interface.MODEL_DESCRIPTION, guid=guid))
     root.append(source.find("CoSimulation"))
 
     units = ET.SubElement(root, "UnitDefinitions")
@@ -430,25 +693,41 @@ def _is_junk(member: str) -> bool:
             or any(part.startswith(".") for part in parts))
 
 
+def _entry(name: str) -> zipfile.ZipInfo:
+    """A zip entry for a regular file: mode 0755 for shared libraries, else 0644."""
+    info = zipfile.ZipInfo(name, date_time=(2000, 1, 1, 0, 0, 0))
+    info.compress_type = zipfile.ZIP_DEFLATED
+    info.create_system = 3                                  # Unix: unzip honours the mode
+    mode = 0o755 if name.endswith(_LIBRARY_SUFFIXES) else 0o644
+    info.external_attr = (0o100000 | mode) << 16            # S_IFREG | mode
+    return info
+
+
 def _write_fmu(raw_fmu: Path, target: Path, model_name: str, model_description: bytes,
-               shim_library: Path | None) -> None:
-    """Write the final FMU from pythonfmu's archive, the new XML and the shim."""
+               shim_library: Path | None, extra: dict[str, str]) -> None:
+    """Write the final FMU from pythonfmu's archive, the new XML, the shim and ``extra``."""
     inner_name = f"{_PLATFORM_DIR}/{model_name}.so"
     with zipfile.ZipFile(raw_fmu) as raw, \
             zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as fmu:
         members = raw.namelist()
         if shim_library is not None and inner_name not in members:
             raise BuildError(f"pythonfmu wrote no {inner_name} into the FMU")
+        clash = sorted(set(members) & set(extra))
+        if clash:
+            raise BuildError(f"{model_name}: the package itself ships {clash}, which the "
+                             f"build generates; remove them from the package")
+        fmu.writestr(_entry("modelDescription.xml"), model_description)
         for member in members:
-            if member == "modelDescription.xml" or _is_junk(member):
+            if member == "modelDescription.xml" or _is_junk(member) or member.endswith("/"):
                 continue
             arcname = member
             if shim_library is not None and member == inner_name:
                 arcname = f"{_PLATFORM_DIR}/{model_name}_pythonfmu.so"
-            fmu.writestr(arcname, raw.read(member))
-        fmu.writestr("modelDescription.xml", model_description)
+            fmu.writestr(_entry(arcname), raw.read(member))
         if shim_library is not None:
-            fmu.write(shim_library, inner_name)
+            fmu.writestr(_entry(inner_name), shim_library.read_bytes())
+        for name, text in extra.items():
+            fmu.writestr(_entry(name), text.encode("utf-8"))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -33,6 +33,32 @@
  *     and no arguments, so formatting it with vsnprintf would read
  *     nonexistent arguments whenever the text contains a '%'.
  *
+ * fmi2Instantiate checks its arguments before anything reaches pythonfmu
+ * (whose own handling crashes the host on most legal resource URIs) and
+ * returns NULL with a message (status fmi2Error) when:
+ *   - instanceName is NULL or blank, fmuType is not fmi2CoSimulation, or
+ *     fmuGUID differs from the GUID of this build (SHIM_MODEL_GUID, compiled
+ *     in from modelDescription.xml);
+ *   - fmuResourceLocation is NULL, empty, not a file URI, malformed (bad
+ *     percent escape, %00, a query or fragment, a host other than localhost,
+ *     a relative path) or names a folder that does not exist or does not hold
+ *     this FMU's slave module.
+ *   Accepted forms (RFC 3986 / FMI 2.0): file:///abs, file:/abs and
+ *   file://localhost/abs, with percent escapes decoded as bytes (so %20, %25
+ *   and UTF-8 sequences work; unescaped characters are taken as they are).
+ *   pythonfmu is given the decoded plain form file:///abs. It strips
+ *   "file://" and replaces every "%20" by a space, so a decoded path that
+ *   itself contains "%20" (or is not UTF-8, which its Python call cannot
+ *   take) is handed over as a symlink "resources" in a fresh private folder
+ *   under $TMPDIR (or /tmp), removed again by fmi2FreeInstance.
+ *   An error logged by the slave while it is being constructed (e.g. a
+ *   missing numpy) makes fmi2Instantiate return NULL as well: the shim asks
+ *   the new instance for zero String values, which delivers those messages.
+ *
+ * Portability: the dl* functions and pthread_once are bound to their
+ * GLIBC_2.2.5 versions (.symver below), so the shim needs no symbol version
+ * newer than GLIBC_2.17 whatever glibc it is compiled on (x86_64).
+ *
  * Threading: FMI 2.0 forbids calling one instance from several threads at the
  * same time, and the inner logs synchronously, before its call returns. All
  * mutable state is per instance (ShimComponent). The only globals are the
@@ -41,17 +67,38 @@
  *
  * Build (done by build_fmus.py; the FMI headers are the ones shipped by fmpy):
  *   cc -shared -fPIC -O2 -fvisibility=hidden -I<fmpy>/c-code \
- *      -o <MODEL_NAME>.so fmi2_status_shim.c -ldl -pthread
+ *      '-DSHIM_MODEL_GUID="<guid>"' -o <MODEL_NAME>.so fmi2_status_shim.c \
+ *      -ldl -pthread
  */
 
 #define _GNU_SOURCE /* dladdr */
+#include <dirent.h>
 #include <dlfcn.h>
+#include <errno.h>
 #include <pthread.h>
+#include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <strings.h>
+#include <unistd.h>
 
 #include "fmi2Functions.h"
+
+#ifndef SHIM_MODEL_GUID
+#error "compile with -DSHIM_MODEL_GUID='\"<guid of modelDescription.xml>\"'"
+#endif
+
+/* glibc 2.34 moved these into libc under new symbol versions; the old ones
+ * stay available, and binding to them keeps the shim loadable on glibc 2.17+. */
+#if defined(__GLIBC__) && defined(__x86_64__)
+__asm__(".symver dlopen,dlopen@GLIBC_2.2.5");
+__asm__(".symver dlclose,dlclose@GLIBC_2.2.5");
+__asm__(".symver dlsym,dlsym@GLIBC_2.2.5");
+__asm__(".symver dladdr,dladdr@GLIBC_2.2.5");
+__asm__(".symver dlerror,dlerror@GLIBC_2.2.5");
+__asm__(".symver pthread_once,pthread_once@GLIBC_2.2.5");
+#endif
 
 /* Suffix that turns this library's file name into the inner library's. */
 #define INNER_SUFFIX "_pythonfmu.so"
@@ -95,6 +142,8 @@ typedef struct {
     char **categories;
     int error_logged;                      /* fmi2Error/fmi2Fatal logged in
                                               the current call */
+    char *link_dir;                        /* private folder holding the
+                                              "resources" symlink, or NULL */
 } ShimComponent;
 
 /* atexit handler, see the end of load_inner. */
@@ -268,6 +317,212 @@ static fmi2Status end_call(const ShimComponent *s, fmi2Status status)
     } while (0)
 
 /* ---------------------------------------------------------------------------
+ * Arguments of fmi2Instantiate (see the rules at the top)
+ * ------------------------------------------------------------------------- */
+
+/* Log an instantiation error (status fmi2Error) to the host, if it gave a logger. */
+static void instantiate_error(const fmi2CallbackFunctions *functions,
+                              fmi2String instanceName, const char *format, ...)
+{
+    if (functions == NULL || functions->logger == NULL)
+        return;
+    char text[2 * SHIM_PATH_MAX];
+    va_list args;
+    va_start(args, format);
+    vsnprintf(text, sizeof text, format, args);
+    va_end(args);
+    log_to_host(functions->logger, functions->componentEnvironment,
+                instanceName != NULL ? instanceName : "(null)", fmi2Error,
+                "logStatusError", text);
+}
+
+static int hex_value(char c)
+{
+    if (c >= '0' && c <= '9')
+        return c - '0';
+    if (c >= 'a' && c <= 'f')
+        return c - 'a' + 10;
+    if (c >= 'A' && c <= 'F')
+        return c - 'A' + 10;
+    return -1;
+}
+
+/* 1 if the NUL-terminated bytes are well-formed UTF-8. */
+static int is_utf8(const unsigned char *p)
+{
+    while (*p) {
+        int n = *p < 0x80 ? 0 : (*p >> 5) == 0x6 ? 1 : (*p >> 4) == 0xe ? 2
+                : (*p >> 3) == 0x1e ? 3 : -1;
+        if (n < 0 || (n == 1 && *p < 0xc2))
+            return 0;
+        for (int i = 1; i <= n; ++i)
+            if ((p[i] & 0xc0) != 0x80)
+                return 0;
+        p += n + 1;
+    }
+    return 1;
+}
+
+/* Turn fmuResourceLocation into an absolute local path (no trailing '/').
+ * Returns 0, or -1 with the reason in `why`. */
+static int resource_path(const char *uri, char *path, size_t size, char *why,
+                         size_t why_size)
+{
+    const char *expected = "expected a file URI of the resources folder such as "
+                           "file:///abs/path/resources";
+    if (uri == NULL || *uri == '\0') {
+        snprintf(why, why_size, "fmuResourceLocation is %s; %s",
+                 uri == NULL ? "NULL" : "empty", expected);
+        return -1;
+    }
+    const char *colon = strchr(uri, ':');
+    size_t scheme = colon == NULL ? 0 : (size_t)(colon - uri);
+    if (scheme == 0 || strcspn(uri, "/?#") < scheme) {
+        snprintf(why, why_size, "fmuResourceLocation '%s' is not a URI; %s", uri, expected);
+        return -1;
+    }
+    if (scheme != 4 || strncasecmp(uri, "file", 4) != 0) {
+        snprintf(why, why_size, "fmuResourceLocation '%s': scheme '%.*s' is not "
+                 "supported, only file: (%s)", uri, (int)scheme, uri, expected);
+        return -1;
+    }
+    const char *p = colon + 1;
+    if (p[0] == '/' && p[1] == '/') {      /* file://authority/path */
+        const char *host = p + 2;
+        size_t host_len = strcspn(host, "/?#");
+        if (host_len != 0 && !(host_len == 9 && strncasecmp(host, "localhost", 9) == 0)) {
+            snprintf(why, why_size, "fmuResourceLocation '%s': host '%.*s' is not "
+                     "supported, only a local path (file:///..., file://localhost/...)",
+                     uri, (int)host_len, host);
+            return -1;
+        }
+        p = host + host_len;
+    }
+    if (*p != '/') {
+        snprintf(why, why_size, "fmuResourceLocation '%s' has no absolute path; %s",
+                 uri, expected);
+        return -1;
+    }
+    if (strpbrk(p, "?#") != NULL) {
+        snprintf(why, why_size, "fmuResourceLocation '%s' has a query or fragment "
+                 "('?' or '#'; write %%3F or %%23 in a path); %s", uri, expected);
+        return -1;
+    }
+    size_t n = 0;
+    for (; *p; ++p) {
+        char c = *p;
+        if (c == '%') {
+            int hi = hex_value(p[1]), lo = hi < 0 ? -1 : hex_value(p[2]);
+            if (hi < 0 || lo < 0) {
+                snprintf(why, why_size, "fmuResourceLocation '%s': malformed percent "
+                         "escape at offset %d (use %%XX with two hex digits, %%25 for '%%')",
+                         uri, (int)(p - uri));
+                return -1;
+            }
+            c = (char)(hi * 16 + lo);
+            if (c == '\0') {
+                snprintf(why, why_size, "fmuResourceLocation '%s': %%00 is not allowed "
+                         "in a path", uri);
+                return -1;
+            }
+            p += 2;
+        }
+        if (n + 1 >= size) {
+            snprintf(why, why_size, "fmuResourceLocation '%s' is too long", uri);
+            return -1;
+        }
+        path[n++] = c;
+    }
+    while (n > 1 && path[n - 1] == '/')
+        --n;
+    path[n] = '\0';
+
+    DIR *dir = opendir(path);
+    if (dir == NULL) {
+        snprintf(why, why_size, "fmuResourceLocation '%s': cannot open the folder "
+                 "'%s': %s", uri, path, strerror(errno));
+        return -1;
+    }
+    closedir(dir);
+
+    /* pythonfmu crashes the host if the folder lacks its slave module. */
+    char file[SHIM_PATH_MAX + 64], module[256] = "";
+    snprintf(file, sizeof file, "%s/slavemodule.txt", path);
+    FILE *f = fopen(file, "r");
+    if (f != NULL) {
+        if (fgets(module, sizeof module, f) == NULL)
+            module[0] = '\0';
+        fclose(f);
+        module[strcspn(module, "\r\n")] = '\0';
+    }
+    int found = 0;
+    if (module[0] != '\0' && strchr(module, '/') == NULL) {
+        snprintf(file, sizeof file, "%s/%s.py", path, module);
+        found = access(file, R_OK) == 0;
+    }
+    if (!found) {
+        snprintf(why, why_size, "fmuResourceLocation '%s': the folder '%s' is not the "
+                 "resources folder of this FMU (no readable slavemodule.txt naming a "
+                 "module file in it)", uri, path);
+        return -1;
+    }
+    return 0;
+}
+
+/* The location given to pythonfmu for `path`: "file://" + path, or a symlink
+ * to it in a new private folder (stored in s->link_dir) if pythonfmu would
+ * misread the path (see the rules at the top). Returns 0 or -1 with `why`. */
+static int pythonfmu_location(ShimComponent *s, const char *path, char *location,
+                              size_t size, char *why, size_t why_size)
+{
+    if (strstr(path, "%20") == NULL && is_utf8((const unsigned char *)path)) {
+        if ((size_t)snprintf(location, size, "file://%s", path) >= size) {
+            snprintf(why, why_size, "resource path '%s' is too long", path);
+            return -1;
+        }
+        return 0;
+    }
+    const char *base = getenv("TMPDIR");
+    if (base == NULL || base[0] != '/' || strchr(base, '%') != NULL ||
+        !is_utf8((const unsigned char *)base) || strlen(base) > 256)
+        base = "/tmp";
+    char dir[300];
+    snprintf(dir, sizeof dir, "%s/fmi2shim-XXXXXX", base);
+    if (mkdtemp(dir) == NULL) {
+        snprintf(why, why_size, "cannot create a folder in %s for a symlink to the "
+                 "resource path '%s': %s", base, path, strerror(errno));
+        return -1;
+    }
+    snprintf(location, size, "file://%s/resources", dir);
+    if (symlink(path, location + 7) != 0) {
+        snprintf(why, why_size, "cannot create a symlink in %s to the resource path "
+                 "'%s': %s", dir, path, strerror(errno));
+        rmdir(dir);
+        return -1;
+    }
+    s->link_dir = strdup(dir);
+    if (s->link_dir == NULL) {
+        unlink(location + 7);
+        rmdir(dir);
+        snprintf(why, why_size, "out of memory");
+        return -1;
+    }
+    return 0;
+}
+
+static void remove_link(ShimComponent *s)
+{
+    if (s->link_dir == NULL)
+        return;
+    char link[320];
+    snprintf(link, sizeof link, "%s/resources", s->link_dir);
+    unlink(link);
+    rmdir(s->link_dir);
+    free(s->link_dir);
+    s->link_dir = NULL;
+}
+
+/* ---------------------------------------------------------------------------
  * Common functions
  * ------------------------------------------------------------------------- */
 
@@ -309,6 +564,31 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
                               const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn)
 {
+    if (instanceName == NULL || instanceName[strspn(instanceName, " \t\r\n")] == '\0') {
+        instantiate_error(functions, instanceName, "fmi2Instantiate: instanceName is %s; "
+                          "FMI 2.0 requires a non-empty name",
+                          instanceName == NULL ? "NULL" : "blank");
+        return NULL;
+    }
+    if (fmuType != fmi2CoSimulation) {
+        instantiate_error(functions, instanceName, "fmi2Instantiate: fmuType %d is not "
+                          "supported; this FMU is for co-simulation only (fmi2CoSimulation)",
+                          (int)fmuType);
+        return NULL;
+    }
+    if (fmuGUID == NULL || strcmp(fmuGUID, SHIM_MODEL_GUID) != 0) {
+        instantiate_error(functions, instanceName, "fmi2Instantiate: fmuGUID '%s' does not "
+                          "match the GUID of this FMU's modelDescription.xml, '%s' (was "
+                          "modelDescription.xml taken from another build?)",
+                          fmuGUID == NULL ? "(NULL)" : fmuGUID, SHIM_MODEL_GUID);
+        return NULL;
+    }
+    char path[SHIM_PATH_MAX], why[2 * SHIM_PATH_MAX];
+    if (resource_path(fmuResourceLocation, path, sizeof path, why, sizeof why) != 0) {
+        instantiate_error(functions, instanceName, "fmi2Instantiate: %s", why);
+        return NULL;
+    }
+
     pthread_once(&inner_lib_once, load_inner);
     if (inner_lib.handle == NULL) {
         if (functions != NULL && functions->logger != NULL)
@@ -319,10 +599,13 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
 
     ShimComponent *s = calloc(1, sizeof *s);
     if (s == NULL) {
-        if (functions != NULL && functions->logger != NULL)
-            functions->logger(functions->componentEnvironment, instanceName,
-                              fmi2Fatal, "logStatusFatal",
-                              "fmi2_status_shim: out of memory");
+        instantiate_error(functions, instanceName, "fmi2_status_shim: out of memory");
+        return NULL;
+    }
+    char location[SHIM_PATH_MAX + 16];
+    if (pythonfmu_location(s, path, location, sizeof location, why, sizeof why) != 0) {
+        instantiate_error(functions, instanceName, "fmi2Instantiate: %s", why);
+        free(s);
         return NULL;
     }
     if (functions != NULL) {
@@ -336,10 +619,21 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
     s->inner_callbacks.stepFinished = NULL; /* no asynchronous doStep */
     s->inner_callbacks.componentEnvironment = s;
 
-    s->inner = inner_lib.Instantiate(instanceName, fmuType, fmuGUID,
-                                 fmuResourceLocation, &s->inner_callbacks,
-                                 visible, fmi2True);
+    s->inner = inner_lib.Instantiate(instanceName, fmuType, fmuGUID, location,
+                                     &s->inner_callbacks, visible, fmi2True);
+    if (s->inner != NULL) {
+        /* Deliver what the slave logged while being constructed (pythonfmu
+         * passes messages on only at the end of a call): an error fails here. */
+        s->error_logged = 0;
+        fmi2Status status = inner_lib.GetString(s->inner, NULL, 0, NULL);
+        if (s->error_logged || status > fmi2Warning) {
+            inner_lib.FreeInstance(s->inner);
+            s->inner = NULL;
+        }
+        s->error_logged = 0;
+    }
     if (s->inner == NULL) {
+        remove_link(s);
         free(s);
         return NULL;
     }
@@ -352,6 +646,7 @@ void fmi2FreeInstance(fmi2Component c)
     if (s == NULL)
         return;
     inner_lib.FreeInstance(s->inner);
+    remove_link(s);
     free_categories(s);
     free(s);
 }

@@ -293,8 +293,10 @@ def test_archive_contents(probe_fmu, probe_dir):
         assert "__pycache__" not in parts and not name.endswith(".pyc"), name
         assert not {"orchestrator", "tests", "build"} & set(parts), name
     resources = {n.split("/")[1] for n in names if n.startswith("resources/")}
-    assert resources == {"ProbeModel.py", "slavemodule.txt", "pythonfmu", "fmu_probe"}
-    assert "resources/fmu_probe/interface.py" in names
+    tag = build_fmus.content_digest(probe_dir)[:12]
+    assert resources == {f"ProbeModel_{tag}.py", "slavemodule.txt", "pythonfmu",
+                         f"fmu_probe_{tag}", "requirements.txt"}
+    assert f"resources/fmu_probe_{tag}/interface.py" in names
     assert inner == PYTHONFMU_LIBRARY.read_bytes()
     assert shim != inner
 
@@ -342,8 +344,10 @@ def test_project_fmu_hygiene(request, fmu_fixture, package):
     with zipfile.ZipFile(fmu) as archive:
         names = archive.namelist()
     assert {f"binaries/linux64/{model}.so", f"binaries/linux64/{model}_pythonfmu.so"} <= set(names)
+    tag = build_fmus.content_digest(package)[:12]
     assert {n.split("/")[1] for n in names if n.startswith("resources/")} == {
-        f"{model}.py", "slavemodule.txt", "pythonfmu", package}
+        f"{model}_{tag}.py", "slavemodule.txt", "pythonfmu", f"{package}_{tag}",
+        "requirements.txt"}
     assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
 
 
@@ -524,11 +528,17 @@ def test_instances_in_parallel_threads(probe_fmu, tmp_path):
 
 
 def test_shim_source_compiles_without_warnings(tmp_path):
-    proc = subprocess.run(
-        ["cc", "-shared", "-fPIC", "-O2", "-Wall", "-Wextra", "-fvisibility=hidden",
-         f"-I{Path(fmpy.__file__).parent / 'c-code'}", "-o", str(tmp_path / "shim.so"),
-         str(build_fmus.SHIM_SOURCE), "-ldl", "-pthread"], capture_output=True, text=True)
+    command = build_fmus.shim_compile_command(tmp_path / "shim.so", "some-guid",
+                                              ["-Wall", "-Wextra"])
+    proc = subprocess.run(command, capture_output=True, text=True)
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+
+
+def test_shim_source_needs_a_guid(tmp_path):
+    command = [c for c in build_fmus.shim_compile_command(tmp_path / "shim.so", "x")
+               if not c.startswith("-DSHIM_MODEL_GUID")]
+    proc = subprocess.run(command, capture_output=True, text=True)
+    assert proc.returncode != 0 and "SHIM_MODEL_GUID" in proc.stderr
 
 
 def test_shim_exports_the_fmi2_co_simulation_api(probe_fmu, tmp_path):
