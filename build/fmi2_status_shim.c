@@ -26,6 +26,8 @@
  *     (fmi2Instantiate / fmi2SetDebugLogging, including the category filter)
  *     or if their status is fmi2Warning or worse, whatever the host asked.
  *     fmi2SetDebugLogging only records the host's wish; inner logging stays on.
+ *   - Every message carries a category declared in modelDescription.xml:
+ *     pythonfmu's own messages (no category) get logStatus<Status> or logAll.
  *   - The host's logger receives the message text as its format argument with
  *     every '%' doubled, so a printf-style host logger prints it verbatim.
  *     The variadic arguments the shim logger receives are not used: pythonfmu
@@ -254,6 +256,19 @@ static void log_to_host(fmi2CallbackLogger logger, fmi2ComponentEnvironment env,
     free(escaped);
 }
 
+/* The declared log category (modelDescription.xml, from pythonfmu's
+ * Fmi2Slave.log_categories) of a message of `status` that came without one. */
+static const char *status_category(fmi2Status status)
+{
+    switch (status) {
+    case fmi2Warning: return "logStatusWarning";
+    case fmi2Discard: return "logStatusDiscard";
+    case fmi2Error: return "logStatusError";
+    case fmi2Fatal: return "logStatusFatal";
+    default: return "logAll";
+    }
+}
+
 /* The logger given to the inner instance (see the rules at the top). */
 static void shim_logger(fmi2ComponentEnvironment env, fmi2String instanceName,
                         fmi2Status status, fmi2String category,
@@ -267,6 +282,8 @@ static void shim_logger(fmi2ComponentEnvironment env, fmi2String instanceName,
         s->error_logged = 1;
     if (s->host_logger == NULL || message == NULL)
         return;
+    if (category == NULL || category[0] == '\0')
+        category = status_category(status); /* pythonfmu's own (C++) messages */
     if (severe || host_wants_category(s, category))
         log_to_host(s->host_logger, s->host_environment, instanceName, status,
                     category, message);

@@ -23,17 +23,30 @@ Semantics (DESIGN.md 5, a sampled-data controller):
 * FMU state (get/set/serialize) holds the time, inputs, parameters, phase and
   copies of the numpy arrays W, c, sigma; serialisation is exact (JSON with
   float repr and base64 IEEE-754 array bytes).
+* setupExperiment, enter- and exitInitializationMode out of order are refused
+  with an error (call ignored); so are unknown value references and types.
+* Without numpy in the Python that runs the FMU, instantiation fails with an
+  error message saying what to install (the shim returns NULL).
 """
 import base64
 import json
 import math
+import sys
 
-import numpy as np
 from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
 
-from fmu_controller import interface, laws
-from fmu_controller.rbf import Network
+from fmu_controller import interface
+
+try:
+    import numpy as np
+    from fmu_controller import laws
+    from fmu_controller.rbf import Network
+except ImportError as _exc:  # numpy missing in the host's Python: reported by __init__
+    np = laws = Network = None
+    _IMPORT_ERROR = _exc
+else:
+    _IMPORT_ERROR = None
 
 _IN, _OUT, _PAR = 0, 1, 2
 _INSTANTIATED, _INIT, _STEP, _FAILED, _TERMINATED = "instantiated", "initialization", "step", "failed", "terminated"
@@ -48,6 +61,17 @@ _PARAM_NAMES = tuple(v["name"] for v in interface.PARAMETERS)
 _NET_KEYS = ("n_hidden", "seed", "width_min", "width_max")
 
 
+def _missing_dependency(exc, resources):
+    """The message for a Python that lacks a package of resources/requirements.txt."""
+    return (f"{interface.MODEL_NAME}: the Python that runs this FMU (Python "
+            f"{sys.version.split()[0]}, prefix {sys.prefix}) cannot import "
+            f"{getattr(exc, 'name', None) or 'numpy'} ({exc}); install the packages "
+            f"listed in {resources}/requirements.txt into it, e.g. 'python3 -m pip "
+            f"install -r {resources}/requirements.txt' or 'pythonfmu deploy -f "
+            f"{interface.MODEL_NAME}.fmu'; a C host may instead set PYTHONPATH to a "
+            f"site-packages that has it (see documentation/externalDependencies.txt)")
+
+
 class FlexJointController(Fmi2Slave):
     """Adaptive RBF-NN + robust + VDFC controller (Zhou); see the module docstring."""
 
@@ -57,6 +81,10 @@ class FlexJointController(Fmi2Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.modelName = interface.MODEL_NAME
+        if _IMPORT_ERROR is not None:
+            self._phase = _FAILED
+            self.log(_missing_dependency(_IMPORT_ERROR, self.resources), Fmi2Status.error)
+            return
         for v in interface.PARAMETERS:
             setattr(self, v["name"], v["start"])
         self._u = [float(v["start"]) for v in interface.INPUTS]
@@ -143,7 +171,14 @@ class FlexJointController(Fmi2Slave):
         self._dirty = True
 
     # ------------------------------------------------------------------ FMI: life cycle
+    def _out_of_order(self, call, allowed):
+        self._error(f"{call} is not allowed in the {self._phase} phase (only in the {allowed} "
+                    f"phase); call ignored")
+
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        if self._phase != _INSTANTIATED:
+            self._out_of_order("setupExperiment", _INSTANTIATED)
+            return
         try:
             self._time = float(start_time)
             self._dirty = True
@@ -151,9 +186,15 @@ class FlexJointController(Fmi2Slave):
             self._error(f"setupExperiment failed: {exc!r}")
 
     def enter_initialization_mode(self):
+        if self._phase != _INSTANTIATED:
+            self._out_of_order("enterInitializationMode", _INSTANTIATED)
+            return
         self._phase = _INIT
 
     def exit_initialization_mode(self):
+        if self._phase != _INIT:
+            self._out_of_order("exitInitializationMode", _INIT)
+            return
         try:
             p = self._params_from_attributes()
         except ValueError as exc:

@@ -132,3 +132,21 @@ PARAMETERS = [
 ]
 
 VARIABLES = INPUTS + OUTPUTS + PARAMETERS
+
+#: The paper's equations this controller implements, ``(number, formula)``, in the
+#: notation of the descriptions above (26-28: the stable forms, the paper prints
+#: them with typos); documentation/index.html lists them.
+EQUATIONS = [
+    (3, "tau = tau_s + tau_f   (limited to +-tau_max if tau_max > 0)"),
+    (6, "tau_f = Kf (dq - dtheta)"),
+    (10, "e = q_d - q"),
+    (11, "s = e_d + Lambda e"),
+    (12, "qr_d = q_d_d + Lambda e"),
+    (19, "tau_s = tau_NN + Kv s + tau_R"),
+    (20, "tau_NN = W' phi(x, c, sigma),  phi_j = exp(-sum_k (x_k - c_jk)^2 / (2 sigma_jk^2)),  "
+         "x = [q, dq, qr_d, qr_dd]"),
+    (25, "tau_R = gamma ||W|| s / (||s|| + delta)   (boundary layer delta)"),
+    (26, "W_d = K1 (phi s' - lam ||s|| W)"),
+    (27, "c_d = K2 (H W s - lam ||s|| c)"),
+    (28, "sigma_d = K3 (Q W s - lam ||s|| sigma)"),
+]

@@ -13,17 +13,42 @@ The physics lives in :mod:`fmu_plant.dynamics`; the variable table in
   non-finite state is not committed.
 * FMU state get/set/serialize stores the integrator state, the held inputs,
   all variable values and the CoM; restoring continues bit-identically.
+* An unknown value reference or a call for a type the plant does not have
+  (it has Real variables only) is refused with an error, nothing changed;
+  so are setupExperiment / enter- / exitInitializationMode out of order.
+* Without numpy in the Python that runs the FMU, instantiation fails with an
+  error message saying what to install (the shim returns NULL).
 """
 import math
+import sys
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.enums import Fmi2Status
 from pythonfmu.default_experiment import DefaultExperiment
 
-from fmu_plant import dynamics as dyn
 from fmu_plant import interface as itf
 
-_PARAM_FIELDS = tuple(f for f in dyn.PlantParams.__dataclass_fields__ if not f.startswith("_"))
+try:
+    from fmu_plant import dynamics as dyn
+except ImportError as exc:  # numpy missing in the host's Python: reported by __init__
+    dyn, _IMPORT_ERROR = None, exc
+    _PARAM_FIELDS = ()
+else:
+    _IMPORT_ERROR = None
+    _PARAM_FIELDS = tuple(f for f in dyn.PlantParams.__dataclass_fields__
+                          if not f.startswith("_"))
+_INSTANTIATED, _INIT, _STEP = "instantiated", "initialization", "step"
+
+
+def _missing_dependency(exc, resources):
+    """The message for a Python that lacks a package of resources/requirements.txt."""
+    return (f"{itf.MODEL_NAME}: the Python that runs this FMU (Python "
+            f"{sys.version.split()[0]}, prefix {sys.prefix}) cannot import "
+            f"{getattr(exc, 'name', None) or 'numpy'} ({exc}); install the packages "
+            f"listed in {resources}/requirements.txt into it, e.g. 'python3 -m pip "
+            f"install -r {resources}/requirements.txt' or 'pythonfmu deploy -f "
+            f"{itf.MODEL_NAME}.fmu'; a C host may instead set PYTHONPATH to a "
+            f"site-packages that has it (see documentation/externalDependencies.txt)")
 
 
 class SpaceRobotPlant(Fmi2Slave):
@@ -34,6 +59,10 @@ class SpaceRobotPlant(Fmi2Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.modelName = itf.MODEL_NAME
+        self._phase = _INSTANTIATED
+        if _IMPORT_ERROR is not None:
+            self._error(_missing_dependency(_IMPORT_ERROR, self.resources))
+            return
         self._names = [v["name"] for v in itf.VARIABLES]
         self._vr = {n: i for i, n in enumerate(self._names)}
         self._vals = [float(v.get("start", 0.0)) for v in itf.VARIABLES]
@@ -49,6 +78,7 @@ class SpaceRobotPlant(Fmi2Slave):
                   "dtheta1": 8, "dtheta2": 9}
         self._direct = [(self._vr[n], i) for n, i in direct.items()]
         self._direct_vrs = frozenset(vr for vr, _ in self._direct)
+        self._all_vrs = frozenset(range(len(self._names)))
         self._stale = False
         self._initialized = False
         self._model = None
@@ -68,6 +98,20 @@ class SpaceRobotPlant(Fmi2Slave):
     # ------------------------------------------------------------------ helpers
     def _error(self, msg):
         self.log(msg, Fmi2Status.error)
+
+    def _unknown(self, call, vrs):
+        bad = [vr for vr in vrs if vr not in self._all_vrs]
+        self._error(f"{itf.MODEL_NAME}: {call}: unknown value reference(s) {bad} (the Real "
+                    f"variables are 0..{len(self._names) - 1}); call ignored")
+
+    def _no_such_type(self, call, kind, vrs):
+        if len(vrs):
+            self._error(f"{itf.MODEL_NAME}: {call}: the plant has no {kind} variables "
+                        f"(value references {list(vrs)}; all its variables are Real)")
+
+    def _out_of_order(self, call, allowed):
+        self._error(f"{itf.MODEL_NAME}: {call} is not allowed in the {self._phase} phase "
+                    f"(only in the {allowed} phase); call ignored")
 
     def _param(self, name):
         return self._vals[self._vr[name]]
@@ -120,6 +164,9 @@ class SpaceRobotPlant(Fmi2Slave):
 
     # --------------------------------------------------------------- FMI calls
     def set_real(self, vrs, values):
+        if not self._all_vrs.issuperset(vrs):
+            self._unknown("setReal", vrs)
+            return
         for vr, x in zip(vrs, values):
             self._set(vr, x)
 
@@ -134,12 +181,48 @@ class SpaceRobotPlant(Fmi2Slave):
                     vals[vr] = y[i]
             else:
                 self._publish()
+        if not self._all_vrs.issuperset(vrs):
+            self._unknown("getReal", vrs)
+            return [math.nan] * len(vrs)
         return [vals[vr] for vr in vrs]
 
+    def get_integer(self, vrs):
+        self._no_such_type("getInteger", "Integer", vrs)
+        return [0] * len(vrs)
+
+    def get_boolean(self, vrs):
+        self._no_such_type("getBoolean", "Boolean", vrs)
+        return [False] * len(vrs)
+
+    def get_string(self, vrs):
+        self._no_such_type("getString", "String", vrs)
+        return [""] * len(vrs)
+
+    def set_integer(self, vrs, values):
+        self._no_such_type("setInteger", "Integer", vrs)
+
+    def set_boolean(self, vrs, values):
+        self._no_such_type("setBoolean", "Boolean", vrs)
+
+    def set_string(self, vrs, values):
+        self._no_such_type("setString", "String", vrs)
+
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        if self._phase != _INSTANTIATED:
+            self._out_of_order("setupExperiment", _INSTANTIATED)
+
     def enter_initialization_mode(self):
+        if self._phase != _INSTANTIATED:
+            self._out_of_order("enterInitializationMode", _INSTANTIATED)
+            return
+        self._phase = _INIT
         self._initialized = False
 
     def exit_initialization_mode(self):
+        if self._phase != _INIT:
+            self._out_of_order("exitInitializationMode", _INIT)
+            return
+        self._phase = _STEP
         self._initialized = self._reset_state()
 
     def do_step(self, current_time, step_size):

@@ -98,3 +98,12 @@ PARAMETERS = [
 ]
 
 VARIABLES = INPUTS + OUTPUTS + PARAMETERS
+
+#: The paper's equations this model implements, ``(number, formula)``, in the
+#: notation of the descriptions above; documentation/index.html lists them.
+EQUATIONS = [
+    (1, "Jm theta_dd + z = tau,  z = K (theta - q) + B (theta_d - q_d)   "
+        "(rotor side; joint damping B = 0 in the paper)"),
+    (2, "D(q0, q) q_dd + N(q0, q, q_d) - (z + d) = 0   (free-floating base and two "
+        "links; no external force or torque, so momentum is conserved)"),
+]

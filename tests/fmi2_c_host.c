@@ -1,0 +1,98 @@
+/*
+ * fmi2_c_host.c - a minimal FMI 2.0 co-simulation host in plain C, for tests.
+ *
+ * It loads an FMU's binary with dlopen (no fmpy, no Python importer) and, for
+ * each resource location given, instantiates, initialises, steps and frees
+ * one instance, printing what happened:
+ *
+ *   fmi2_c_host BINARY GUID NAME N_STEPS VR URI [URI ...]
+ *
+ * NAME and URI may be "(null)" for a NULL pointer. Step size 1e-3 s. VR is
+ * the value reference of a Real read after the steps. Output, one line each:
+ *
+ *   BEGIN <uri>
+ *   LOG <status> <category> <message>    (every logged message)
+ *   INSTANTIATED | NULL                  (result of fmi2Instantiate)
+ *   STATUS <function> <status>           (every other call)
+ *   VALUE <number>                       (%.17g of the Real read)
+ *   END
+ *
+ * Exit code 0 unless the binary cannot be loaded (2) or the usage is wrong (1);
+ * a crash of the FMU shows as a signal exit of this process.
+ */
+#include <dlfcn.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi2Functions.h"
+
+static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
+                   fmi2String category, fmi2String message, ...)
+{
+    (void)env;
+    (void)name;
+    /* print the message verbatim (the FMUs pass finished text) */
+    printf("LOG %d %s %s\n", (int)status, category ? category : "(null)",
+           message ? message : "(null)");
+    fflush(stdout);
+}
+
+static const char *arg(const char *text) { return strcmp(text, "(null)") == 0 ? NULL : text; }
+
+#define RESOLVE(name)                                                          \
+    fmi2##name##TYPE *name = (fmi2##name##TYPE *)dlsym(lib, "fmi2" #name);     \
+    if (name == NULL) {                                                        \
+        fprintf(stderr, "missing fmi2" #name "\n");                            \
+        return 2;                                                              \
+    }
+
+int main(int argc, char **argv)
+{
+    if (argc < 7) {
+        fprintf(stderr, "usage: %s BINARY GUID NAME N_STEPS VR URI [URI ...]\n", argv[0]);
+        return 1;
+    }
+    void *lib = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
+    if (lib == NULL) {
+        fprintf(stderr, "dlopen failed: %s\n", dlerror());
+        return 2;
+    }
+    RESOLVE(Instantiate) RESOLVE(FreeInstance) RESOLVE(SetupExperiment)
+    RESOLVE(EnterInitializationMode) RESOLVE(ExitInitializationMode)
+    RESOLVE(DoStep) RESOLVE(GetReal) RESOLVE(Terminate)
+
+    const char *guid = arg(argv[2]), *name = arg(argv[3]);
+    int n_steps = atoi(argv[4]);
+    fmi2ValueReference vr = (fmi2ValueReference)strtoul(argv[5], NULL, 10);
+    fmi2CallbackFunctions callbacks = {logger, calloc, free, NULL, NULL};
+
+    for (int i = 6; i < argc; ++i) {
+        printf("BEGIN %s\n", argv[i]);
+        fflush(stdout);
+        fmi2Component c = Instantiate(name, fmi2CoSimulation, guid, arg(argv[i]),
+                                      &callbacks, fmi2False, fmi2False);
+        printf("%s\n", c != NULL ? "INSTANTIATED" : "NULL");
+        if (c != NULL) {
+            printf("STATUS setupExperiment %d\n",
+                   (int)SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0));
+            printf("STATUS enterInitializationMode %d\n", (int)EnterInitializationMode(c));
+            printf("STATUS exitInitializationMode %d\n", (int)ExitInitializationMode(c));
+            fmi2Status worst = fmi2OK;
+            for (int k = 0; k < n_steps; ++k) {
+                fmi2Status st = DoStep(c, k * 1e-3, 1e-3, fmi2True);
+                if (st > worst)
+                    worst = st;
+            }
+            printf("STATUS doStep %d\n", (int)worst);
+            fmi2Real value = 0.0;
+            printf("STATUS getReal %d\n", (int)GetReal(c, &vr, 1, &value));
+            printf("VALUE %.17g\n", value);
+            printf("STATUS terminate %d\n", (int)Terminate(c));
+            FreeInstance(c);
+        }
+        printf("END\n");
+        fflush(stdout);
+    }
+    return 0;
+}
