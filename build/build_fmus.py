@@ -530,11 +530,11 @@ def documentation_html(interface: ModuleType, guid: str) -> str:
     model = interface.MODEL_NAME
     table = interface.VARIABLES
     equations = dict(getattr(interface, "EQUATIONS", ()))
-    cited = set().union(_cited_equations(interface.MODEL_DESCRIPTION),
-                        *(_cited_equations(v["description"]) for v in table))
+    cited = set().union(*(_cited_equations(v["description"]) for v in table))
     missing = sorted(cited - set(equations))
     if equations and missing:
-        raise BuildError(f"{model}: interface.EQUATIONS lacks the cited equation(s) {missing}")
+        raise BuildError(f"{model}: interface.EQUATIONS lacks the equation(s) {missing} "
+                         f"that variable descriptions cite")
 
     def start(var):
         return _format_start(var) if "start" in var else ""
