@@ -1,0 +1,142 @@
+"""Unknown value references, wrong types and calls in the wrong state (issue 9).
+
+Both real FMUs must answer each with fmi2Error and a message, change nothing,
+and stay usable; every message they log carries a category declared in
+modelDescription.xml.
+"""
+from __future__ import annotations
+
+import contextlib
+import math
+
+import pytest
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE,
+                       fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
+                       fmi2CallbackLoggerTYPE, fmi2Error, free)
+
+UNKNOWN_VR = 10_000
+
+
+@contextlib.contextmanager
+def instance(fmu, tmp_path):
+    md = read_model_description(str(fmu))
+    messages = []
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(
+        lambda env, name, status, category, message: messages.append(
+            (status, (category or b"").decode(), message.decode())))
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu), str(tmp_path / "x")),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="inst")
+    slave.instantiate(callbacks=cb, loggingOn=True)
+    try:
+        yield slave, md, messages
+    finally:
+        slave.freeInstance()
+
+
+def fails(call, messages, *words):
+    """``call()`` must return fmi2Error and log one error message containing ``words``."""
+    del messages[:]
+    with pytest.raises(FMICallException) as info:
+        call()
+    assert info.value.status == fmi2Error
+    errors = [text for status, _, text in messages if status == fmi2Error]
+    assert len(errors) == 1, messages
+    for word in words:
+        assert word in errors[0], (word, errors[0])
+    return errors[0]
+
+
+def initialize(slave):
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+
+
+def _vrs(md):
+    return {v.name: v.valueReference for v in md.modelVariables}
+
+
+@pytest.mark.parametrize("key", ["plant", "controller"])
+def test_unknown_value_references_give_error(built_fmus, key, tmp_path):
+    with instance(built_fmus[key], tmp_path) as (slave, md, messages):
+        initialize(slave)
+        out = next(v for v in md.modelVariables if v.causality == "output")
+        before = slave.getReal([out.valueReference])
+        fails(lambda: slave.getReal([UNKNOWN_VR]), messages, str(UNKNOWN_VR))
+        fails(lambda: slave.setReal([UNKNOWN_VR], [1.0]), messages, str(UNKNOWN_VR))
+        fails(lambda: slave.getInteger([UNKNOWN_VR]), messages, str(UNKNOWN_VR))
+        fails(lambda: slave.setBoolean([UNKNOWN_VR], [True]), messages, str(UNKNOWN_VR))
+        # still usable, nothing changed
+        assert slave.getReal([out.valueReference]) == before
+        slave.doStep(0.0, 1e-3)
+
+
+def test_plant_wrong_types_give_error(built_fmus, tmp_path):
+    with instance(built_fmus["plant"], tmp_path) as (slave, md, messages):
+        initialize(slave)
+        q1 = _vrs(md)["q1"]
+        for call in (lambda: slave.getInteger([q1]), lambda: slave.getBoolean([q1]),
+                     lambda: slave.getString([q1]), lambda: slave.setInteger([q1], [1]),
+                     lambda: slave.setBoolean([q1], [True]),
+                     lambda: slave.setString([q1], ["x"])):
+            fails(call, messages, "no", "variables", str(q1))
+        slave.doStep(0.0, 1e-3)
+        assert math.isfinite(slave.getReal([q1])[0])
+
+
+def test_controller_wrong_types_give_error(built_fmus, tmp_path):
+    with instance(built_fmus["controller"], tmp_path) as (slave, md, messages):
+        initialize(slave)
+        vrs = _vrs(md)
+        fails(lambda: slave.getInteger([vrs["tau1"]]), messages, "not an Integer")
+        fails(lambda: slave.getBoolean([vrs["n_hidden"]]), messages, "not an Boolean")
+        fails(lambda: slave.getReal([vrs["enable_nn"]]), messages, "not a Real")
+        fails(lambda: slave.getString([vrs["tau1"]]), messages, "no String")
+        slave.doStep(0.0, 1e-3)
+
+
+@pytest.mark.parametrize("key", ["plant", "controller"])
+def test_calls_in_the_wrong_state_give_error(built_fmus, key, tmp_path):
+    with instance(built_fmus[key], tmp_path) as (slave, md, messages):
+        fails(lambda: slave.exitInitializationMode(), messages, "exitInitializationMode",
+              "instantiated")
+        fails(lambda: slave.doStep(0.0, 1e-3), messages, "doStep")
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        fails(lambda: slave.enterInitializationMode(), messages, "enterInitializationMode",
+              "initialization")
+        fails(lambda: slave.setupExperiment(startTime=0.0), messages, "setupExperiment")
+        slave.exitInitializationMode()
+        fails(lambda: slave.exitInitializationMode(), messages, "exitInitializationMode",
+              "step")
+        fails(lambda: slave.enterInitializationMode(), messages, "enterInitializationMode")
+        # the instance still steps normally
+        slave.doStep(0.0, 1e-3)                 # raises unless fmi2OK
+
+
+@pytest.mark.parametrize("key", ["plant", "controller"])
+def test_every_logged_category_is_declared(built_fmus, key, tmp_path):
+    """Provoke every kind of message (ok, errors from the slave, pythonfmu's own)."""
+    with instance(built_fmus[key], tmp_path) as (slave, md, messages):
+        log = messages
+        initialize(slave)
+        vrs = _vrs(md)
+        first_input = next(v for v in md.modelVariables if v.causality == "input")
+        for call in (lambda: slave.setReal([first_input.valueReference], [math.nan]),
+                     lambda: slave.getReal([UNKNOWN_VR]),
+                     lambda: slave.doStep(0.0, -1.0),
+                     lambda: slave.getInteger([vrs[first_input.name]])):
+            with contextlib.suppress(FMICallException):
+                call()
+        seen = {category for _, category, _ in log}
+        with contextlib.suppress(FMICallException):
+            slave.setFMUstate(None)               # pythonfmu's own (C++) error message
+        seen |= {category for _, category, _ in log}
+    declared = {c.name for c in md.logCategories}
+    assert "logStatusError" in seen
+    assert seen <= declared, seen - declared
