@@ -115,8 +115,12 @@ def test_calls_in_the_wrong_state_give_error(built_fmus, key, tmp_path):
         fails(lambda: slave.exitInitializationMode(), messages, "exitInitializationMode",
               "step")
         fails(lambda: slave.enterInitializationMode(), messages, "enterInitializationMode")
-        # the instance still steps normally
+        # the instance still steps normally, and fmi2Reset starts the sequence again
         slave.doStep(0.0, 1e-3)                 # raises unless fmi2OK
+        slave.reset()
+        fails(lambda: slave.doStep(0.0, 1e-3), messages, "doStep")
+        initialize(slave)
+        slave.doStep(0.0, 1e-3)
 
 
 @pytest.mark.parametrize("key", ["plant", "controller"])

@@ -38,6 +38,7 @@ FOLDERS = {
     "100% sure": "%25 and %20",
     "a%20b": "a literal %20 after decoding (pythonfmu would read a space)",
     "Ünïcødé €": "UTF-8 escapes",
+    "latin1-\udce9": "a byte that is not UTF-8 (%E9; pythonfmu's Python call needs UTF-8)",
 }
 
 
