@@ -173,7 +173,7 @@ class FlexJointController(Fmi2Slave):
     # ------------------------------------------------------------------ FMI: life cycle
     def _out_of_order(self, call, allowed):
         self._error(f"{call} is not allowed in the {self._phase} phase (only in the {allowed} "
-                    f"phase); call ignored")
+                    f"phase; fmi2Reset starts again); call ignored")
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         if self._phase != _INSTANTIATED:

@@ -37,7 +37,7 @@ else:
     _IMPORT_ERROR = None
     _PARAM_FIELDS = tuple(f for f in dyn.PlantParams.__dataclass_fields__
                           if not f.startswith("_"))
-_INSTANTIATED, _INIT, _STEP = "instantiated", "initialization", "step"
+_INSTANTIATED, _INIT, _STEP, _FAILED = "instantiated", "initialization", "step", "failed"
 
 
 def _missing_dependency(exc, resources):
@@ -111,7 +111,7 @@ class SpaceRobotPlant(Fmi2Slave):
 
     def _out_of_order(self, call, allowed):
         self._error(f"{itf.MODEL_NAME}: {call} is not allowed in the {self._phase} phase "
-                    f"(only in the {allowed} phase); call ignored")
+                    f"(only in the {allowed} phase; fmi2Reset starts again); call ignored")
 
     def _param(self, name):
         return self._vals[self._vr[name]]
@@ -222,13 +222,15 @@ class SpaceRobotPlant(Fmi2Slave):
         if self._phase != _INIT:
             self._out_of_order("exitInitializationMode", _INIT)
             return
-        self._phase = _STEP
         self._initialized = self._reset_state()
+        self._phase = _STEP if self._initialized else _FAILED
 
     def do_step(self, current_time, step_size):
         if not self._initialized:
+            why = ("invalid parameters at exitInitializationMode" if self._phase == _FAILED
+                   else f"{self._phase} phase; call exitInitializationMode first")
             self._error(f"{itf.MODEL_NAME}: doStep at t={current_time} refused: the FMU is not "
-                        f"initialised (invalid parameters at exitInitializationMode)")
+                        f"initialised ({why})")
             return True
         if not (math.isfinite(step_size) and step_size > 0.0):
             self._error(f"{itf.MODEL_NAME}: communication step size must be > 0, got {step_size!r}")
