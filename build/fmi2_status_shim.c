@@ -364,13 +364,17 @@ static int hex_value(char c)
     return -1;
 }
 
-/* 1 if the NUL-terminated bytes are well-formed UTF-8. */
+/* 1 if the NUL-terminated bytes are well-formed UTF-8 (RFC 3629: no overlong
+ * forms, no surrogates, nothing above U+10FFFF), which Python decodes. */
 static int is_utf8(const unsigned char *p)
 {
     while (*p) {
-        int n = *p < 0x80 ? 0 : (*p >> 5) == 0x6 ? 1 : (*p >> 4) == 0xe ? 2
-                : (*p >> 3) == 0x1e ? 3 : -1;
-        if (n < 0 || (n == 1 && *p < 0xc2))
+        unsigned char c = p[0], d = p[1];
+        int n = c < 0x80 ? 0 : (c >> 5) == 0x6 ? 1 : (c >> 4) == 0xe ? 2
+                : (c >> 3) == 0x1e ? 3 : -1;
+        if (n < 0 || (n == 1 && c < 0xc2) || (c == 0xe0 && d < 0xa0) ||
+            (c == 0xed && d >= 0xa0) || (c == 0xf0 && d < 0x90) ||
+            (c == 0xf4 && d >= 0x90) || c > 0xf4)
             return 0;
         for (int i = 1; i <= n; ++i)
             if ((p[i] & 0xc0) != 0x80)
