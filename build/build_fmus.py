@@ -82,7 +82,9 @@ allows no further use of the instance); ``do_step`` returning False gives
 An error logged while the slave is constructed (in ``__init__``, e.g. a missing
 numpy) makes ``fmi2Instantiate`` return NULL; one logged while no other FMI call
 is running is delivered with, and fails, the next call that reaches Python. Without the shim
-(``--no-shim``) logged errors are only messages: the calls return ``fmi2OK``.
+(``--no-shim``) logged errors are only messages: the calls return ``fmi2OK``, and
+``fmi2Instantiate`` checks nothing (any GUID is accepted; pythonfmu crashes the
+host on most legal resource URIs, see ``build/fmi2_status_shim.c``).
 The shim exists for linux64 only; pythonfmu's win64 library is shipped as it is.
 """
 from __future__ import annotations
