@@ -57,6 +57,13 @@
  *   missing numpy) makes fmi2Instantiate return NULL as well: the shim asks
  *   the new instance for zero String values, which delivers those messages.
  *
+ * After fmi2Fatal the inner instance is never called again, not even by
+ * fmi2FreeInstance: pythonfmu 0.7.0 releases the instance's Python objects
+ * when it reports fmi2Fatal and releases them a second time when the instance
+ * is freed, which corrupts the interpreter (a later, unrelated crash in the
+ * garbage collector). The shim answers every later call with fmi2Fatal and a
+ * message, and fmi2FreeInstance leaks the inner C++ object instead.
+ *
  * Portability: the dl* functions and pthread_once are bound to their
  * GLIBC_2.2.5 versions (.symver below), so the shim needs no symbol version
  * newer than GLIBC_2.17 whatever glibc it is compiled on (x86_64).
@@ -146,6 +153,7 @@ typedef struct {
                                               the current call */
     char *link_dir;                        /* private folder holding the
                                               "resources" symlink, or NULL */
+    int dead;                              /* the inner returned fmi2Fatal */
 } ShimComponent;
 
 /* atexit handler, see the end of load_inner. */
@@ -308,12 +316,26 @@ static ShimComponent *begin_call(fmi2Component c)
 }
 
 /* End of a forwarded call: an error logged during it makes it fail. */
-static fmi2Status end_call(const ShimComponent *s, fmi2Status status)
+static fmi2Status end_call(ShimComponent *s, fmi2Status status)
 {
+    if (status == fmi2Fatal)
+        s->dead = 1;
     if (s->error_logged &&
         (status == fmi2OK || status == fmi2Warning || status == fmi2Discard))
         return fmi2Error;
     return status;
+}
+
+/* A call on an instance that had fmi2Fatal: refused (see the rules at the top). */
+static fmi2Status refuse_dead(const ShimComponent *s, const char *function)
+{
+    char text[256];
+    snprintf(text, sizeof text, "fmi2_status_shim: %s refused: this instance had a "
+             "fatal error (fmi2Fatal) and can only be freed", function);
+    if (s->host_logger != NULL)
+        log_to_host(s->host_logger, s->host_environment, "", fmi2Fatal, "logStatusFatal",
+                    text);
+    return fmi2Fatal;
 }
 
 /* Forward FMI function `name` of instance `c`; a NULL instance gives fmi2Error. */
@@ -322,6 +344,8 @@ static fmi2Status end_call(const ShimComponent *s, fmi2Status status)
         ShimComponent *s_ = begin_call(c);                                     \
         if (s_ == NULL)                                                        \
             return fmi2Error;                                                  \
+        if (s_->dead)                                                          \
+            return refuse_dead(s_, "fmi2" #name);                              \
         return end_call(s_, inner_lib.name(s_->inner, __VA_ARGS__));           \
     } while (0)
 
@@ -330,6 +354,8 @@ static fmi2Status end_call(const ShimComponent *s, fmi2Status status)
         ShimComponent *s_ = begin_call(c);                                     \
         if (s_ == NULL)                                                        \
             return fmi2Error;                                                  \
+        if (s_->dead)                                                          \
+            return refuse_dead(s_, "fmi2" #name);                              \
         return end_call(s_, inner_lib.name(s_->inner));                        \
     } while (0)
 
@@ -648,7 +674,8 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
         s->error_logged = 0;
         fmi2Status status = inner_lib.GetString(s->inner, NULL, 0, NULL);
         if (s->error_logged || status > fmi2Warning) {
-            inner_lib.FreeInstance(s->inner);
+            if (status != fmi2Fatal) /* after fmi2Fatal: leak, never free twice */
+                inner_lib.FreeInstance(s->inner);
             s->inner = NULL;
         }
         s->error_logged = 0;
@@ -666,7 +693,8 @@ void fmi2FreeInstance(fmi2Component c)
     ShimComponent *s = (ShimComponent *)c;
     if (s == NULL)
         return;
-    inner_lib.FreeInstance(s->inner);
+    if (!s->dead)
+        inner_lib.FreeInstance(s->inner);
     remove_link(s);
     free_categories(s);
     free(s);

@@ -8,6 +8,9 @@ from __future__ import annotations
 
 import contextlib
 import math
+import subprocess
+import sys
+import textwrap
 
 import pytest
 from fmpy import extract, read_model_description
@@ -144,3 +147,59 @@ def test_every_logged_category_is_declared(built_fmus, key, tmp_path):
     declared = {c.name for c in md.logCategories}
     assert "logStatusError" in seen
     assert seen <= declared, seen - declared
+
+
+AFTER_FATAL = textwrap.dedent('''
+    import gc, sys
+    from fmpy import extract, read_model_description
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE,
+                           fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
+                           fmi2CallbackLoggerTYPE, free)
+    path = sys.argv[1]
+    md = read_model_description(path)
+    folder = extract(path)
+    messages = []
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(lambda e, n, s, c, m: messages.append(m.decode()))
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    def make(name):
+        s = FMU2Slave(guid=md.guid, unzipDirectory=folder, instanceName=name,
+                      modelIdentifier=md.coSimulation.modelIdentifier)
+        s.instantiate(callbacks=cb)
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        s.exitInitializationMode()
+        return s
+    for k in range(5):
+        s = make(f"f{k}")
+        for call in (lambda: s.setFMUstate(None), lambda: s.doStep(0.0, 1e-3)):
+            try:
+                call()
+            except FMICallException as exc:
+                print("status", exc.status)
+        s.freeInstance()
+        gc.collect()
+    print("refused" if any("fmi2DoStep refused" in m and "fatal" in m for m in messages) else "")
+    s = make("ok")
+    for i in range(3000):
+        s.doStep(i * 1e-3, 1e-3)
+        if i % 100 == 0:
+            gc.collect()
+    s.terminate()
+    s.freeInstance()
+    print("done")
+''')
+
+
+@pytest.mark.parametrize("key", ["plant", "controller"])
+def test_process_survives_instances_freed_after_fmi2fatal(built_fmus, key):
+    """pythonfmu releases an instance's Python objects when it reports fmi2Fatal and again
+    when the instance is freed; with the old shim this crashed the process later (exit
+    -11 in the garbage collector). The shim never calls a fatal instance again."""
+    proc = subprocess.run([sys.executable, "-c", AFTER_FATAL, str(built_fmus[key])],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, (proc.returncode, proc.stderr[-3000:])
+    lines = proc.stdout.split()
+    assert lines.count("4") == 10 and "refused" in lines and lines[-1] == "done", proc.stdout
