@@ -32,18 +32,31 @@ Semantics (docs/design.md, section 5, a sampled-data controller):
   float repr and base64 IEEE-754 array bytes). A state that is not a valid
   state of this model (corrupt, truncated, foreign) is refused with an error
   and the instance keeps its own state.
+* setupExperiment, enter- and exitInitializationMode out of order are refused
+  with an error (call ignored); so are unknown value references and types.
+* Without numpy in the Python that runs the FMU, instantiation fails with an
+  error message saying what to install (the shim returns NULL).
 """
 import base64
 import json
 import math
+import sys
 
-import numpy as np
 from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
 
-from fmu_controller import interface, laws, rbf
+from fmu_controller import interface
 from fmu_controller.pythonfmu_compat import drop_duplicate_paths, first_definition
-from fmu_controller.rbf import Network
+
+try:
+    import numpy as np
+    from fmu_controller import laws, rbf
+    from fmu_controller.rbf import Network
+except ImportError as _exc:  # numpy missing in the host's Python: reported by __init__
+    np = laws = rbf = Network = None
+    _IMPORT_ERROR = _exc
+else:
+    _IMPORT_ERROR = None
 
 _IN, _OUT, _PAR = 0, 1, 2
 _INSTANTIATED, _INIT, _STEP, _FAILED, _TERMINATED = "instantiated", "initialization", "step", "failed", "terminated"
@@ -61,6 +74,17 @@ _INPUT_UNITS = tuple(v["unit"] for v in interface.INPUTS)
 _PHASES = (_INSTANTIATED, _INIT, _STEP, _FAILED, _TERMINATED)
 
 
+def _missing_dependency(exc, resources):
+    """The message for a Python that lacks a package of resources/requirements.txt."""
+    return (f"{interface.MODEL_NAME}: the Python that runs this FMU (Python "
+            f"{sys.version.split()[0]}, prefix {sys.prefix}) cannot import "
+            f"{getattr(exc, 'name', None) or 'numpy'} ({exc}); install the packages "
+            f"listed in {resources}/requirements.txt into it, e.g. 'python3 -m pip "
+            f"install -r {resources}/requirements.txt' or 'pythonfmu deploy -f "
+            f"{interface.MODEL_NAME}.fmu'; a C host may instead set PYTHONPATH to a "
+            f"site-packages that has it (see documentation/externalDependencies.txt)")
+
+
 @first_definition
 class FlexJointController(Fmi2Slave):
     """Adaptive RBF-NN + robust + VDFC controller (Zhou); see the module docstring."""
@@ -72,6 +96,10 @@ class FlexJointController(Fmi2Slave):
         super().__init__(**kwargs)
         drop_duplicate_paths()
         self.modelName = interface.MODEL_NAME
+        if _IMPORT_ERROR is not None:
+            self._phase = _FAILED
+            self.log(_missing_dependency(_IMPORT_ERROR, self.resources), Fmi2Status.error)
+            return
         for v in interface.PARAMETERS:
             setattr(self, v["name"], v["start"])
         self._u = [float(v["start"]) for v in interface.INPUTS]
@@ -174,8 +202,15 @@ class FlexJointController(Fmi2Slave):
         return False
 
     # ------------------------------------------------------------------ FMI: life cycle
+    def _out_of_order(self, call, allowed):
+        self._error(f"{call} is not allowed in the {self._phase} phase (only in the {allowed} "
+                    f"phase; fmi2Reset starts again); call ignored")
+
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         if self._refused_after_terminate("setupExperiment"):
+            return
+        if self._phase != _INSTANTIATED:
+            self._out_of_order("setupExperiment", _INSTANTIATED)
             return
         try:
             if not math.isfinite(start_time):
@@ -189,10 +224,16 @@ class FlexJointController(Fmi2Slave):
     def enter_initialization_mode(self):
         if self._refused_after_terminate("enterInitializationMode"):
             return
+        if self._phase != _INSTANTIATED:
+            self._out_of_order("enterInitializationMode", _INSTANTIATED)
+            return
         self._phase = _INIT
 
     def exit_initialization_mode(self):
         if self._refused_after_terminate("exitInitializationMode"):
+            return
+        if self._phase != _INIT:
+            self._out_of_order("exitInitializationMode", _INIT)
             return
         try:
             p = self._params_from_attributes()

@@ -20,21 +20,44 @@ The physics lives in :mod:`fmu_plant.dynamics`; the variable table in
   all variable values, the CoM and the time; restoring continues bit-identically.
   A state that is not one of this model's (corrupt, truncated, foreign) is
   refused with an error and the instance keeps its own state.
+* An unknown value reference or a call for a type the plant does not have
+  (it has Real variables only) is refused with an error, nothing changed;
+  so are setupExperiment / enter- / exitInitializationMode out of order.
+* Without numpy in the Python that runs the FMU, instantiation fails with an
+  error message saying what to install (the shim returns NULL).
 """
 import json
 import math
+import sys
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.enums import Fmi2Status
 from pythonfmu.default_experiment import DefaultExperiment
 
-from fmu_plant import dynamics as dyn
 from fmu_plant import interface as itf
 from fmu_plant.pythonfmu_compat import drop_duplicate_paths, first_definition
 
+try:
+    from fmu_plant import dynamics as dyn
+except ImportError as exc:  # numpy missing in the host's Python: reported by __init__
+    dyn, _IMPORT_ERROR, _STATE_SIZES = None, exc, {}
+else:
+    _IMPORT_ERROR = None
+    _STATE_SIZES = {"vals": len(itf.VARIABLES), "y": len(dyn.STATE_NAMES), "rc": 2}
 _PARAM_FIELDS = tuple(v["name"] for v in itf.PARAMETERS)
 _STATE_FORMAT = f"{itf.MODEL_NAME}-state-2"
-_STATE_SIZES = {"vals": len(itf.VARIABLES), "y": len(dyn.STATE_NAMES), "rc": 2}
+_INSTANTIATED, _INIT, _STEP, _FAILED = "instantiated", "initialization", "step", "failed"
+
+
+def _missing_dependency(exc, resources):
+    """The message for a Python that lacks a package of resources/requirements.txt."""
+    return (f"{itf.MODEL_NAME}: the Python that runs this FMU (Python "
+            f"{sys.version.split()[0]}, prefix {sys.prefix}) cannot import "
+            f"{getattr(exc, 'name', None) or 'numpy'} ({exc}); install the packages "
+            f"listed in {resources}/requirements.txt into it, e.g. 'python3 -m pip "
+            f"install -r {resources}/requirements.txt' or 'pythonfmu deploy -f "
+            f"{itf.MODEL_NAME}.fmu'; a C host may instead set PYTHONPATH to a "
+            f"site-packages that has it (see documentation/externalDependencies.txt)")
 
 
 @first_definition
@@ -47,6 +70,10 @@ class SpaceRobotPlant(Fmi2Slave):
         super().__init__(**kwargs)
         drop_duplicate_paths()
         self.modelName = itf.MODEL_NAME
+        self._phase = _INSTANTIATED
+        if _IMPORT_ERROR is not None:
+            self._error(_missing_dependency(_IMPORT_ERROR, self.resources))
+            return
         self._names = [v["name"] for v in itf.VARIABLES]
         self._vr = {n: i for i, n in enumerate(self._names)}
         self._vals = [float(v.get("start", 0.0)) for v in itf.VARIABLES]
@@ -62,6 +89,7 @@ class SpaceRobotPlant(Fmi2Slave):
                   "dtheta1": 8, "dtheta2": 9}
         self._direct = [(self._vr[n], i) for n, i in direct.items()]
         self._direct_vrs = frozenset(vr for vr, _ in self._direct)
+        self._all_vrs = frozenset(range(len(self._names)))
         self._stale = False
         self._initialized = False
         self._terminated = False
@@ -83,6 +111,20 @@ class SpaceRobotPlant(Fmi2Slave):
     # ------------------------------------------------------------------ helpers
     def _error(self, msg):
         self.log(msg, Fmi2Status.error)
+
+    def _unknown(self, call, vrs):
+        bad = [vr for vr in vrs if vr not in self._all_vrs]
+        self._error(f"{itf.MODEL_NAME}: {call}: unknown value reference(s) {bad} (the Real "
+                    f"variables are 0..{len(self._names) - 1}); call ignored")
+
+    def _no_such_type(self, call, kind, vrs):
+        if len(vrs):
+            self._error(f"{itf.MODEL_NAME}: {call}: the plant has no {kind} variables "
+                        f"(value references {list(vrs)}; all its variables are Real)")
+
+    def _out_of_order(self, call, allowed):
+        self._error(f"{itf.MODEL_NAME}: {call} is not allowed in the {self._phase} phase "
+                    f"(only in the {allowed} phase; fmi2Reset starts again); call ignored")
 
     def _param(self, name):
         return self._vals[self._vr[name]]
@@ -132,6 +174,9 @@ class SpaceRobotPlant(Fmi2Slave):
 
     # --------------------------------------------------------------- FMI calls
     def set_real(self, vrs, values):
+        if not self._all_vrs.issuperset(vrs):
+            self._unknown("setReal", vrs)
+            return
         for vr, x in zip(vrs, values):
             self._set(vr, x)
 
@@ -146,6 +191,9 @@ class SpaceRobotPlant(Fmi2Slave):
                     vals[vr] = y[i]
             else:
                 self._publish()
+        if not self._all_vrs.issuperset(vrs):
+            self._unknown("getReal", vrs)
+            return [math.nan] * len(vrs)
         return [vals[vr] for vr in vrs]
 
     def _refused_after_terminate(self, call):
@@ -154,8 +202,32 @@ class SpaceRobotPlant(Fmi2Slave):
                         f"(only reset or free it)")
         return self._terminated
 
+    def get_integer(self, vrs):
+        self._no_such_type("getInteger", "Integer", vrs)
+        return [0] * len(vrs)
+
+    def get_boolean(self, vrs):
+        self._no_such_type("getBoolean", "Boolean", vrs)
+        return [False] * len(vrs)
+
+    def get_string(self, vrs):
+        self._no_such_type("getString", "String", vrs)
+        return [""] * len(vrs)
+
+    def set_integer(self, vrs, values):
+        self._no_such_type("setInteger", "Integer", vrs)
+
+    def set_boolean(self, vrs, values):
+        self._no_such_type("setBoolean", "Boolean", vrs)
+
+    def set_string(self, vrs, values):
+        self._no_such_type("setString", "String", vrs)
+
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         if self._refused_after_terminate("setupExperiment"):
+            return
+        if self._phase != _INSTANTIATED:
+            self._out_of_order("setupExperiment", _INSTANTIATED)
             return
         if not math.isfinite(start_time):
             self._error(f"{itf.MODEL_NAME}: setupExperiment: start time must be finite, "
@@ -166,12 +238,20 @@ class SpaceRobotPlant(Fmi2Slave):
     def enter_initialization_mode(self):
         if self._refused_after_terminate("enterInitializationMode"):
             return
+        if self._phase != _INSTANTIATED:
+            self._out_of_order("enterInitializationMode", _INSTANTIATED)
+            return
+        self._phase = _INIT
         self._initialized = False
 
     def exit_initialization_mode(self):
         if self._refused_after_terminate("exitInitializationMode"):
             return
+        if self._phase != _INIT:
+            self._out_of_order("exitInitializationMode", _INIT)
+            return
         self._initialized = self._reset_state()
+        self._phase = _STEP if self._initialized else _FAILED
 
     def terminate(self):
         self._terminated = True
@@ -180,8 +260,10 @@ class SpaceRobotPlant(Fmi2Slave):
         if self._refused_after_terminate(f"doStep at t={current_time}"):
             return True
         if not self._initialized:
+            why = ("invalid parameters at exitInitializationMode" if self._phase == _FAILED
+                   else f"{self._phase} phase; call exitInitializationMode first")
             self._error(f"{itf.MODEL_NAME}: doStep at t={current_time} refused: the FMU is not "
-                        f"initialised (invalid parameters at exitInitializationMode)")
+                        f"initialised ({why})")
             return True
         if not (math.isfinite(step_size) and step_size > 0.0):
             self._error(f"{itf.MODEL_NAME}: communication step size must be > 0, got {step_size!r}")
