@@ -139,7 +139,7 @@ PARAMETERS = [
     _par("gamma", "1", "Robust-term gain gamma (eq 25)", 45.0, ge=0.0),
     _int("n_hidden", "Number of hidden RBF nodes", 35, ge=1, le=100000),
     _par("K1", "1", "Weight adaptation gain K1 (eq 26); 3, not the reference set's 6 "
-         "(docs/design.md, Decisions)", 3.0, ge=0.0),
+         "(docs/design.md, section 8)", 3.0, ge=0.0),
     _par("K2", "1", "Centre adaptation gain K2 (eq 27)", 0.1, ge=0.0),
     _par("K3", "1", "Width adaptation gain K3 (eq 28)", 0.1, ge=0.0),
     _par("delta", "rad/s", "Boundary-layer width delta of the robust term s / (||s|| + delta) (eq 25)",

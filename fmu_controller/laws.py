@@ -110,7 +110,7 @@ Trajectory: 0 paper, 1 constant set-point (q*_target), 2 minimum-jerk
 point-to-point from q*_start to q*_target in move_time [s].
 K1 defaults to 3, not the reference set's 6: with 6, ||W|| grows until the
 robust term's small-signal gain gamma ||W|| / delta destabilises the joint-2
-mode (docs/design.md, Decisions).
+mode (docs/design.md, section 8).
 """
 
 

@@ -29,7 +29,7 @@ import pytest
 from fmpy import extract, read_model_description
 from fmpy.validation import validate_fmu
 
-from orchestrator.hosts import c_host_env
+from orchestrator.interop.hosts import c_host_env
 from spacerobot_build import build_fmus
 
 from c_host import compile_c_host, run_c_host
@@ -38,12 +38,10 @@ REPO = Path(__file__).resolve().parent.parent
 
 # package -> (file, text in the default table, text of the variant, variable, default, variant)
 VARIANTS = {
-    "plant": ("fmu_plant", '_par("Jm1", "kg.m2", "Rotor 1 inertia (Jtheta)", 0.5)',
-              '_par("Jm1", "kg.m2", "Rotor 1 inertia (Jtheta)", 0.8)', "Jm1", 0.5, 0.8),
-    "controller": ("fmu_controller", '"K1", "1", "Weight adaptation gain K1 (eq 26), >= 0 '
-                   '(DESIGN.md suggests 6; see README)",\n         3.0)',
-                   '"K1", "1", "Weight adaptation gain K1 (eq 26), >= 0 '
-                   '(DESIGN.md suggests 6; see README)",\n         5.0)', "K1", 3.0, 5.0),
+    "plant": ("fmu_plant", '_par("Jm1", "kg.m2", "Rotor 1 inertia (Jtheta)", 0.5, gt=0.0)',
+              '_par("Jm1", "kg.m2", "Rotor 1 inertia (Jtheta)", 0.8, gt=0.0)', "Jm1", 0.5, 0.8),
+    "controller": ("fmu_controller", '"(docs/design.md, section 8)", 3.0, ge=0.0)',
+                   '"(docs/design.md, section 8)", 5.0, ge=0.0)', "K1", 3.0, 5.0),
 }
 
 

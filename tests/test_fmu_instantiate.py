@@ -24,7 +24,7 @@ from pathlib import Path
 import pytest
 from fmpy import extract, read_model_description
 
-from orchestrator.hosts import c_host_env
+from orchestrator.interop.hosts import c_host_env
 
 from c_host import compile_c_host, run_c_host
 
