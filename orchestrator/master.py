@@ -21,6 +21,13 @@ Knows FMI and connections, not physics. Semantics (DESIGN.md section 5):
   non-finite output, or an output past a divergence bound) stops the run:
   the result up to that point is kept and marked incomplete, with the FMU,
   the simulated time and the call named.
+* Ctrl-C (SIGINT) and a wall-time limit stop the run between two steps, never
+  inside an FMU call (the FMUs run Python in this interpreter: a KeyboardInterrupt
+  raised inside one becomes fmi2Fatal). While a run or a command is inside
+  :data:`INTERRUPT` (a context manager), SIGINT only sets a flag; the run keeps
+  what it computed and is marked ``interrupted`` (or ``timeout``).
+* The recording buffer is allocated up front; a run whose buffer would exceed
+  ``max_record_bytes`` is refused before anything runs.
 """
 from __future__ import annotations
 
@@ -28,11 +35,12 @@ import atexit
 import ctypes
 import hashlib
 import math
+import os
 import shutil
+import signal
 import tempfile
 import threading
 import time as _time
-import zipfile
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,6 +70,90 @@ class Divergence(SimulationFailure):
 
     def __str__(self):
         return f"diverged at t = {self.time:.6g} s: {self.detail}"
+
+
+class Stopped(SimulationFailure):
+    """The run was stopped between two steps from outside (no FMU failed).
+
+    ``reason`` is the Result status it gives: 'interrupted' (SIGINT) or 'timeout'
+    (the wall-time limit)."""
+
+    reason = "stopped"
+
+    def __init__(self, time: float, detail: str):
+        super().__init__("", time, "between steps", detail)
+
+    def __str__(self):
+        return f"{self.reason} at t = {self.time:.6g} s: {self.detail}"
+
+
+class Interrupted(Stopped):
+    reason = "interrupted"
+
+
+class TimedOut(Stopped):
+    reason = "timeout"
+
+
+class _InterruptFlag:
+    """SIGINT as a flag, checked between steps (re-entrant context manager).
+
+    Inside ``with INTERRUPT:`` (main thread only; elsewhere it is a no-op) the first
+    Ctrl-C sets :attr:`requested` and prints one line; work stops at the next check.
+    A third Ctrl-C raises KeyboardInterrupt wherever Python is (a forced stop, which
+    may hit an FMU call). The count is reset when the outermost block is entered.
+    """
+
+    FORCE_AFTER = 3
+
+    def __init__(self):
+        self.count = 0
+        self._depth = 0
+        self._prev = None
+
+    @property
+    def requested(self) -> bool:
+        return self.count > 0
+
+    def _handler(self, signum, frame):
+        self.count += 1
+        if self.count == 1:
+            os.write(2, b"\ninterrupted: stopping after the current step (Ctrl-C twice more "
+                        b"to force)\n")
+        elif self.count >= self.FORCE_AFTER:
+            raise KeyboardInterrupt
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            if self._depth == 0:
+                self.count = 0
+                self._prev = signal.signal(signal.SIGINT, self._handler)
+            self._depth += 1
+        return self
+
+    def __exit__(self, *exc):
+        if threading.current_thread() is threading.main_thread() and self._depth:
+            self._depth -= 1
+            if self._depth == 0:
+                signal.signal(signal.SIGINT, self._prev or signal.default_int_handler)
+                self._prev = None
+        return False
+
+
+INTERRUPT = _InterruptFlag()
+
+# the recording buffer of one run is refused above this size (Master.run max_record_bytes)
+MAX_RECORD_BYTES = 2 ** 30
+
+
+def check_record_size(n_rows: int, n_cols: int, limit: int = MAX_RECORD_BYTES, hint: str = ""):
+    """ConfigurationError when n_rows x n_cols doubles (+ the time column) exceed limit."""
+    need = (n_rows * (n_cols + 1)) * 8
+    if need > limit:
+        raise ConfigurationError(
+            f"recording {n_rows:,} samples of {n_cols} signals needs {need / 2 ** 30:.3g} GiB, "
+            f"more than the limit of {limit / 2 ** 30:.3g} GiB"
+            + (f"; {hint}" if hint else ""))
 
 
 @dataclass(frozen=True)
@@ -127,10 +219,11 @@ class Slave:
             raise ConfigurationError(f"FMU '{name}': step multiple must be an integer >= 1, "
                                      f"got {step_multiple!r}")
         self.step_multiple = step_multiple
-        if not self.path.is_file():
-            raise ConfigurationError(f"FMU '{name}': file not found: {self.path}")
-        if not zipfile.is_zipfile(self.path):
-            raise ConfigurationError(f"FMU '{name}': {self.path} is not an FMU (not a zip archive)")
+        from orchestrator.checks import require_fmu
+
+        # refuse an archive with missing or cut parts before anything loads it (a missing
+        # binary, resources/ or a truncated library would crash the process when loaded)
+        require_fmu(self.path, f"FMU '{name}':")
         try:
             self.md = read_model_description(str(self.path), validate=False)
         except Exception as exc:  # fmpy raises various types for broken archives
@@ -295,6 +388,73 @@ class Slave:
         self.check(status, "doStep", t)
 
 
+def bound_columns(record: list[str], bounds: dict) -> list[tuple[int, float, str]]:
+    """(column index, limit, name) of each bound over the recorded names."""
+    return [(record.index(b), float(lim), b) for b, lim in bounds.items()]
+
+
+def row_failure(row, t: float, record: list[str], bound_cols) -> SimulationFailure | None:
+    """The rule that stops a run at a recorded sample (the master's, and judge()'s for
+    other tools): a non-finite value is a failure of the FMU that produced it, a value
+    past its bound is a divergence. None: the sample is fine."""
+    if not np.all(np.isfinite(row)):
+        bad = [record[j] for j in np.flatnonzero(~np.isfinite(row))]
+        return SimulationFailure(bad[0].split(".")[0], t, "getReal",
+                                 f"non-finite value of {', '.join(bad)}")
+    for j, lim, name in bound_cols:
+        if abs(row[j]) > lim:
+            exc = Divergence(name.split(".")[0], t, "divergence check",
+                             f"|{name}| = {abs(row[j]):.4g} exceeds the bound {lim:g}")
+            exc.diverged = dict(time=t, variable=name, value=float(row[j]), bound=lim)
+            return exc
+    return None
+
+
+def judge(result: Result, bounds: dict, expected_rows: int | None = None) -> Result:
+    """Apply the master's stopping rule (:func:`row_failure`) to a result another tool
+    recorded, whatever the tool said: the first bad sample ends the result (kept, like the
+    master keeps the sample it stopped at), which becomes incomplete, failed or diverged.
+    ``expected_rows``: fewer rows than that (and no other reason) is incomplete too.
+    Modifies and returns ``result``."""
+    names = list(result.data)
+    missing = [b for b in bounds if b not in result.data]
+    if missing:
+        raise ConfigurationError(f"cannot judge the result: bound(s) on {', '.join(missing)} "
+                                 f"which are not recorded")
+    bcols = bound_columns(names, bounds)
+    n = len(result.time)
+    arr = (np.column_stack([np.asarray(result.data[k], dtype=float) for k in names])
+           if names and n else np.zeros((n, len(names))))
+    bad = ~np.all(np.isfinite(arr), axis=1) if n else np.zeros(0, bool)
+    for j, lim, _ in bcols:
+        with np.errstate(invalid="ignore"):
+            bad |= np.abs(arr[:, j]) > lim
+    hits = np.flatnonzero(bad)
+    if hits.size:
+        k = int(hits[0])
+        exc = row_failure(arr[k], float(result.time[k]), names, bcols)
+        tool_said = result.error
+        result.time = result.time[:k + 1]
+        result.data = {c: np.asarray(v)[:k + 1] for c, v in result.data.items()}
+        result.complete = False
+        result.stop_reason = None
+        result.diverged = getattr(exc, "diverged", None)
+        result.error = str(exc) + (f" (the tool itself reported: {tool_said})"
+                                   if tool_said else "")
+    elif expected_rows is not None and n < expected_rows and result.complete:
+        result.complete = False
+        result.error = (f"the tool recorded {n} samples, expected {expected_rows}"
+                        + (f" (last at t = {result.time[-1]:.6g} s)" if n else ""))
+    return result
+
+
+class _Done(Exception):
+    """Internal: the loop ended early (carries rows recorded, time and the reason)."""
+
+    def __init__(self, k_rec, t, exc):
+        self.k_rec, self.t, self.exc = k_rec, t, exc
+
+
 def _as_int(value, name):
     f = float(value)
     if f != int(f):
@@ -387,9 +547,19 @@ class Result:
     diverged: dict | None = None
     wall_time: float = 0.0
     meta: dict = field(default_factory=dict)
+    stop_reason: str | None = None     # 'interrupted' | 'timeout': stopped from outside
 
     def __getitem__(self, key):
         return self.data[key]
+
+    @property
+    def status(self) -> str:
+        """ok | diverged | failed | interrupted | timeout (one word for tables and JSON)."""
+        if self.complete:
+            return "ok"
+        if self.stop_reason:
+            return self.stop_reason
+        return "diverged" if self.diverged else "failed"
 
 
 class Master:
@@ -423,13 +593,25 @@ class Master:
 
     def run(self, stop_time: float, start_time: float = 0.0, output_interval: float | None = None,
             record: list[str] | None = None, bounds: dict | None = None,
-            logging_on: bool = False) -> Result:
+            logging_on: bool = False, wall_time_limit: float | None = None,
+            max_record_bytes: int = MAX_RECORD_BYTES) -> Result:
         """Run from start_time to stop_time; never raises for failures inside FMUs.
 
         ``record``: 'fmu.var' names of Real outputs/inputs to record (default: every output of
         every FMU). ``bounds``: {'fmu.var': limit}; |value| > limit at a recorded point stops
-        the run as diverged.
+        the run as diverged. ``wall_time_limit`` [s]: stop (status 'timeout') at the first
+        step boundary after that much wall time. SIGINT stops the run between steps
+        (status 'interrupted', see :data:`INTERRUPT`). ConfigurationError (nothing run) for
+        bad times or a recording buffer above ``max_record_bytes``.
         """
+        from orchestrator.checks import finite_time
+
+        finite_time(stop_time, "stop time")
+        finite_time(start_time, "start time", minimum=None)
+        if output_interval is not None:
+            finite_time(output_interval, "output interval", positive=True)
+        if wall_time_limit is not None:
+            finite_time(wall_time_limit, "wall-time limit", positive=True)
         h = self.h
         n_total = (stop_time - start_time) / h
         N = int(round(n_total))
@@ -461,15 +643,48 @@ class Master:
             if b not in record:
                 raise ConfigurationError(f"bound on '{b}' which is not recorded")
 
-        t_wall = _time.perf_counter()
         n_rec = N // every + 1
+        check_record_size(n_rec, len(rec), max_record_bytes,
+                          "record less often (output interval) or fewer signals")
+        t_wall = _time.perf_counter()
+        deadline = None if wall_time_limit is None else t_wall + wall_time_limit
         buf = np.full((n_rec, len(rec)), np.nan)
         times = start_time + h * every * np.arange(n_rec)
         k_rec = 0
         error = None
         diverged = None
         t = start_time
+        stop_reason = None
+        flag = INTERRUPT
+        with INTERRUPT:
+            try:
+                k_rec, t = self._loop(N, h, start_time, stop_time, every, rec, record, bounds,
+                                      buf, logging_on, flag, deadline)
+            except _Done as done:
+                k_rec, t, exc = done.k_rec, done.t, done.exc
+                error = str(exc)
+                diverged = getattr(exc, "diverged", None)
+                if isinstance(exc, Stopped):
+                    stop_reason = exc.reason
+            finally:
+                for s in self.slaves:
+                    s.terminate()
+        wall = _time.perf_counter() - t_wall
+        data = {r: buf[:k_rec, j].copy() for j, r in enumerate(record)}
+        units = {r: (s.vars[v].unit or "") for r, (s, v) in zip(record, rec)}
+        return Result(time=times[:k_rec], data=data, units=units, complete=error is None,
+                      error=error, diverged=diverged, wall_time=wall, stop_reason=stop_reason,
+                      meta=self.describe(stop_time=stop_time, start_time=start_time,
+                                         output_interval=h * every))
+
+    def _loop(self, N, h, start_time, stop_time, every, rec, record, bounds, buf, logging_on,
+              flag, deadline):
+        """The stepping loop; returns (rows recorded, last time) or raises _Done."""
+        k_rec = 0
+        t = start_time
         try:
+            if flag.requested:
+                raise Interrupted(t, "SIGINT before the run started")
             for s in self.slaves:
                 s.instantiate(start_time, stop_time, logging_on)
             for s in self.slaves:
@@ -497,19 +712,17 @@ class Master:
                     for j, (src, idx) in enumerate(rec_cols):
                         row[j] = src[idx]
                     k_rec += 1
-                    if not np.all(np.isfinite(row)):
-                        bad = [record[j] for j in np.flatnonzero(~np.isfinite(row))]
-                        raise SimulationFailure(bad[0].split(".")[0], t, "getReal",
-                                                f"non-finite value of {', '.join(bad)}")
-                    for j, lim, name in bound_cols:
-                        if abs(row[j]) > lim:
-                            diverged = dict(time=t, variable=name, value=float(row[j]),
-                                            bound=lim)
-                            raise Divergence(name.split(".")[0], t, "divergence check",
-                                             f"|{name}| = {abs(row[j]):.4g} exceeds the bound "
-                                             f"{lim:g}")
+                    exc = row_failure(row, t, record, bound_cols)
+                    if exc is not None:
+                        raise exc
                 if n == N:
                     break
+                # stop requests are honoured here, between steps, never inside an FMU call
+                if flag.count:
+                    raise Interrupted(t, "SIGINT (Ctrl-C); the samples up to here are kept")
+                if deadline is not None and not n & 63 and _time.perf_counter() > deadline:
+                    raise TimedOut(t, "the wall-time limit was reached; the samples up to "
+                                      "here are kept")
                 for s in due:
                     s.step(t, s.step_multiple * h)
                 for s in due:
@@ -517,17 +730,8 @@ class Master:
                         s.pull(t + s.step_multiple * h)
                 n += 1
         except SimulationFailure as exc:
-            error = str(exc)
-        finally:
-            for s in self.slaves:
-                s.terminate()
-        wall = _time.perf_counter() - t_wall
-        data = {r: buf[:k_rec, j].copy() for j, r in enumerate(record)}
-        units = {r: (s.vars[v].unit or "") for r, (s, v) in zip(record, rec)}
-        return Result(time=times[:k_rec], data=data, units=units, complete=error is None,
-                      error=error, diverged=diverged, wall_time=wall, meta=self.describe(
-                          stop_time=stop_time, start_time=start_time,
-                          output_interval=h * every))
+            raise _Done(k_rec, t, exc) from None
+        return k_rec, t
 
     # ------------------------------------------------------------ internals
     def _bind(self, rec, record, bounds):
@@ -561,7 +765,7 @@ class Master:
             else:
                 raise ConfigurationError(f"cannot record {s.name}.{var}: record outputs or "
                                          f"connected inputs")
-        return rec_cols, [(record.index(b), float(lim), b) for b, lim in bounds.items()]
+        return rec_cols, bound_columns(record, bounds)
 
     def _feed(self, s: Slave, t: float, refresh: bool = True):
         groups = self._feeds[s.name]

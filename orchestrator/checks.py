@@ -1,0 +1,165 @@
+"""Validation of user-given values before anything runs: one helper per kind of value.
+
+Each helper returns the checked value or raises
+:class:`orchestrator.master.ConfigurationError` with a one-line message naming what was
+given and what was expected. The command line uses them as argparse types (through
+:func:`arg`), the library calls them directly, so a bad value gives the same message
+both ways.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import struct
+import tempfile
+import zipfile
+from pathlib import Path
+
+from orchestrator.master import ConfigurationError
+
+# ELF header fields needed to see whether a shared library is whole (64/32-bit, LE/BE)
+_ELF_MAGIC = b"\x7fELF"
+
+
+def finite_time(value, what: str, *, positive: bool = True, minimum: float | None = 0.0):
+    """A finite time in seconds: > 0 (``positive``) or >= ``minimum`` (None: any finite)."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ConfigurationError(f"{what} must be a number of seconds, got {value!r}") from None
+    if not math.isfinite(x):
+        raise ConfigurationError(f"{what} must be finite, got {value!r}")
+    if positive and minimum is not None and not x > 0:
+        raise ConfigurationError(f"{what} must be > 0 s, got {value!r}")
+    if not positive and minimum is not None and x < minimum:
+        raise ConfigurationError(f"{what} must be >= {minimum:g} s, got {value!r}")
+    return x
+
+
+def arg(check, *a, **kw):
+    """An argparse ``type=`` from a checker: its ConfigurationError becomes argparse's
+    one-line error (exit 2)."""
+    def convert(text):
+        try:
+            return check(text, *a, **kw)
+        except ConfigurationError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    convert.__name__ = getattr(check, "__name__", "value")
+    return convert
+
+
+def output_dir(path, what: str = "--out") -> Path:
+    """A folder results can be written into: created if missing; refused if it is a file,
+    cannot be created or is not writable (checked by creating a file in it)."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ConfigurationError(f"{what} {p} is a file, not a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigurationError(f"{what} {p}: cannot create the folder: "
+                                 f"{exc.strerror or exc}") from None
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".spacerobot-write-test-", dir=p)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ConfigurationError(f"{what} {p}: cannot write into the folder: "
+                                 f"{exc.strerror or exc}") from None
+    return p
+
+
+def result_name(name, what: str = "--name") -> str:
+    """A file stem that stays inside the output folder: no path separators, not '.'/'..'."""
+    text = str(name)
+    bad = (not text.strip() or text in (".", "..") or "/" in text or "\\" in text
+           or os.sep in text or (os.altsep and os.altsep in text) or "\0" in text)
+    if bad:
+        raise ConfigurationError(f"{what} must be a plain file name stem (no folders, not "
+                                 f"'.' or '..'), got {text!r}; use --out for the folder")
+    return text
+
+
+def fmu_archive(path, what: str = "FMU") -> list[str]:
+    """Problems that keep an FMU archive from loading, found without loading it: not a
+    readable zip, no modelDescription.xml, no binary for this platform, a binary that is
+    not a whole shared library (e.g. truncated), a pythonfmu FMU without its resources/.
+    Empty list: loadable as far as can be seen from outside."""
+    from fmpy import platform as fmpy_platform, read_model_description
+
+    p = Path(path)
+    if not p.is_file():
+        return [f"{what} {p}: file not found"]
+    if p.stat().st_size == 0:
+        return [f"{what} {p} is not an FMU (the file is empty, 0 bytes)"]
+    if not zipfile.is_zipfile(p):
+        return [f"{what} {p} is not an FMU (not a zip archive)"]
+    try:
+        with zipfile.ZipFile(p) as z:
+            names = set(z.namelist())
+            bad = z.testzip()
+            if bad is not None:
+                return [f"{what} {p}: archive member {bad} is corrupt (CRC mismatch)"]
+            if "modelDescription.xml" not in names:
+                return [f"{what} cannot read modelDescription.xml of {p}: the archive has none"]
+            try:
+                md = read_model_description(str(p), validate=False)
+            except Exception as exc:  # noqa: BLE001 - fmpy raises many types
+                return [f"{what} cannot read modelDescription.xml of {p}: {exc}"]
+            if md.coSimulation is None:
+                return [f"{what} {p}: not a co-simulation FMU"]
+            ident = md.coSimulation.modelIdentifier
+            suffix = {"linux": ".so", "darwin": ".dylib", "win": ".dll"}
+            ext = next((v for k, v in suffix.items() if fmpy_platform.startswith(k)), ".so")
+            lib = f"binaries/{fmpy_platform}/{ident}{ext}"
+            if lib not in names:
+                return [f"{what} {p}: {lib} is missing (no binary for this platform)"]
+            problems = []
+            if ext == ".so":
+                why = _elf_problem(z.read(lib))
+                if why:
+                    problems.append(f"{what} {p}: {lib} is not a whole shared library ({why})")
+            tool = (md.generationTool or "").lower()
+            if "pythonfmu" in tool and not any(n.startswith("resources/") for n in names):
+                problems.append(f"{what} {p}: resources/ is missing (a pythonfmu FMU keeps its "
+                                f"Python code there)")
+            return problems
+    except (OSError, zipfile.BadZipFile, EOFError) as exc:
+        return [f"{what} {p}: cannot read the archive: {exc}"]
+
+
+def _elf_problem(data: bytes) -> str | None:
+    """Why ``data`` is not a complete ELF file (None: header and tables fit in the file)."""
+    if len(data) < 64 or data[:4] != _ELF_MAGIC:
+        return "no ELF header"
+    is64 = data[4] == 2
+    end = "<" if data[5] == 1 else ">"
+    if is64:
+        phoff, shoff = struct.unpack_from(end + "QQ", data, 0x20)
+        phentsize, phnum, shentsize, shnum = struct.unpack_from(end + "HHHH", data, 0x36)
+    else:
+        phoff, shoff = struct.unpack_from(end + "II", data, 0x1C)
+        phentsize, phnum, shentsize, shnum = struct.unpack_from(end + "HHHH", data, 0x2A)
+    n = len(data)
+    if phoff + phentsize * phnum > n:
+        return f"{n} bytes, program headers end at {phoff + phentsize * phnum}"
+    if shoff + shentsize * shnum > n:
+        return f"{n} bytes, section headers end at {shoff + shentsize * shnum}"
+    # every loadable segment must be inside the file
+    for i in range(phnum):
+        off = phoff + i * phentsize
+        if is64:
+            ptype, _, p_offset, _, _, p_filesz = struct.unpack_from(end + "IIQQQQ", data, off)
+        else:
+            ptype, p_offset, _, _, p_filesz = struct.unpack_from(end + "IIIII", data, off)
+        if ptype == 1 and p_offset + p_filesz > n:
+            return f"{n} bytes, a loadable segment ends at {p_offset + p_filesz}"
+    return None
+
+
+def require_fmu(path, what: str = "FMU"):
+    """ConfigurationError listing :func:`fmu_archive`'s problems, if any."""
+    problems = fmu_archive(path, what)
+    if problems:
+        raise ConfigurationError("; ".join(problems))
