@@ -12,7 +12,13 @@ Definitions (per joint i, e_i = qd_i - q_i, deflection d_i = theta_i - q_i):
 * ``max_tau`` [N m]: max |tau_i|.
 Global: ``base_drift`` [rad] = q0(T) - q0(0), ``max_base_dev`` [rad] = max |q0 - q0(0)|,
 ``diverged`` and ``diverged_at`` [s] (a signal left its bound), ``complete`` (False also
-when an FMU failed; ``error`` says why), ``stop_time`` [s] reached.
+when an FMU failed; ``error`` says why), ``stop_time`` [s] reached, ``window``: the
+interval the RMS/max values cover (``{"from": t_from, "to": T, "fits": bool}``).
+
+A run that ends before ``t_from`` (a short run, or one stopped early) has no samples in
+[t_from, T]: its RMS/max values are None and ``window.fits`` is False, never values over
+another interval. A run with no samples at all (an FMU failed at initialisation) gives
+None for every per-joint value.
 """
 from __future__ import annotations
 
@@ -36,22 +42,28 @@ def settling_time(t: np.ndarray, x: np.ndarray, tol: float):
     return float(t[bad[-1] + 1])
 
 
+# compute()'s entries that are not numeric columns (left out of sweep tables)
+NOT_COLUMNS = ("error", "window", "status")
+
+
 def overshoot(e: np.ndarray) -> float:
     s0 = np.sign(e[0]) if e[0] != 0 else 1.0
     return float(max(0.0, np.max(-s0 * e)))
 
 
 def joint_metrics(t, e, defl, tau, t_from=T_FROM) -> dict:
+    if not t.size:
+        return dict.fromkeys(("settle_005", "settle_001", "overshoot", "rms_e", "max_e",
+                              "rms_defl", "settle_defl", "max_tau"))
     w = t >= t_from - 1e-12
-    if not w.any():
-        w = np.ones_like(t, bool)
+    fits = bool(w.any())
     return dict(
         settle_005=settling_time(t, e, 0.05),
         settle_001=settling_time(t, e, 0.01),
         overshoot=overshoot(e),
-        rms_e=float(np.sqrt(np.mean(e[w] ** 2))),
-        max_e=float(np.max(np.abs(e[w]))),
-        rms_defl=float(np.sqrt(np.mean(defl[w] ** 2))),
+        rms_e=float(np.sqrt(np.mean(e[w] ** 2))) if fits else None,
+        max_e=float(np.max(np.abs(e[w]))) if fits else None,
+        rms_defl=float(np.sqrt(np.mean(defl[w] ** 2))) if fits else None,
         settle_defl=settling_time(t, defl, 0.01),
         max_tau=float(np.max(np.abs(tau))) if tau.size else math.nan,
     )
@@ -67,11 +79,26 @@ def compute(result, t_from=T_FROM) -> dict:
         defl = d[f"plant.theta{i}"] - d[f"plant.q{i}"]
         out["joints"][i] = joint_metrics(t, e, defl, d[f"controller.tau{i}"], t_from)
     q0 = d["plant.q0"]
-    out["base_drift"] = float(q0[-1] - q0[0]) if q0.size else math.nan
-    out["max_base_dev"] = float(np.max(np.abs(q0 - q0[0]))) if q0.size else math.nan
+    out["base_drift"] = float(q0[-1] - q0[0]) if q0.size else None
+    out["max_base_dev"] = float(np.max(np.abs(q0 - q0[0]))) if q0.size else None
     out["complete"] = bool(result.complete)
     out["diverged"] = bool(result.diverged)
     out["diverged_at"] = result.diverged["time"] if result.diverged else None
     out["stop_time"] = float(t[-1]) if t.size else 0.0
     out["error"] = result.error
+    out["status"] = result.status
+    end = float(t[-1]) if t.size else None
+    out["window"] = {"from": float(t_from), "to": end,
+                     "fits": end is not None and end >= t_from - 1e-12}
     return out
+
+
+def window_note(m: dict) -> str | None:
+    """One line saying the RMS/max window did not fit the run (None when it did)."""
+    w = m.get("window") or {}
+    if w.get("fits", True):
+        return None
+    if w.get("to") is None:
+        return "no metrics: no samples were recorded"
+    return (f"RMS/max over [{w['from']:g} s, T] not computed: the run ends at {w['to']:g} s, "
+            f"before the window starts")

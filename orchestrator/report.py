@@ -1,10 +1,12 @@
 """Markdown metrics tables."""
 from __future__ import annotations
 
+from orchestrator.metrics import window_note
 
-def _f(x, unit="", digits=4):
+
+def _f(x, unit="", digits=4, none="never"):
     if x is None:
-        return "never"
+        return none
     if isinstance(x, float):
         return f"{x:.{digits}g}{unit}"
     return str(x)
@@ -29,9 +31,14 @@ def metrics_table(table: dict) -> str:
     for case, m in table.items():
         status = ("ok" if m["complete"] else
                   f"diverged at {_f(m['diverged_at'])} s" if m["diverged"] else
+                  f"{m['status']} at {_f(m['stop_time'])} s"
+                  if m.get("status") in ("interrupted", "timeout") else
                   f"failed at {_f(m['stop_time'])} s")
         for i, jm in m["joints"].items():
-            row = [case, str(i)] + [_f(jm[k]) for _, k in COLUMNS]
-            row += [_f(m["base_drift"]), status]
+            empty = (m.get("window") or {}).get("to", 0.0) is None   # no samples at all
+            row = [case, str(i)] + [_f(jm[k], none="never" if k.startswith("settle") and
+                                       not empty else "n/a") for _, k in COLUMNS]
+            row += [_f(m["base_drift"], none="n/a"), status]
             lines.append("| " + " | ".join(row) + " |")
-    return "\n".join(lines)
+    notes = [f"- {case}: {n}" for case, m in table.items() if (n := window_note(m))]
+    return "\n".join(lines + ([""] + notes if notes else []))

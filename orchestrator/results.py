@@ -38,7 +38,8 @@ def write_result(result: Result, out_dir, name: str = "result", extra: dict | No
         for row in arr:
             w.writerow([repr(float(x)) for x in row])
     meta = dict(result.meta)
-    meta.update(complete=result.complete, error=result.error, diverged=result.diverged,
+    meta.update(complete=result.complete, status=result.status, error=result.error,
+                diverged=result.diverged,
                 wall_time_s=result.wall_time, samples=len(result.time),
                 versions=package_versions(), csv=csv_path.name)
     if extra:
@@ -78,4 +79,5 @@ def read_result(csv_path) -> Result:
     return Result(time=arr[:, 0], data={n: arr[:, i + 1] for i, n in enumerate(names)},
                   units=units, complete=meta.get("complete", True), error=meta.get("error"),
                   diverged=meta.get("diverged"), wall_time=meta.get("wall_time_s", 0.0),
-                  meta=meta)
+                  meta=meta, stop_reason=meta.get("status") if meta.get("status") in
+                  ("interrupted", "timeout") else None)

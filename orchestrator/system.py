@@ -5,6 +5,7 @@ multiples). The scenario switches map to controller parameters by name.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,9 +16,15 @@ CONTROLLER = "controller"
 PLANT_FILE = "SpaceRobotPlant.fmu"
 CONTROLLER_FILE = "FlexJointController.fmu"
 
-# |value| past these stops a run as diverged (rad, N m)
-DEFAULT_BOUNDS = {"plant.q1": 50.0, "plant.q2": 50.0, "controller.tau1": 1e5,
-                  "controller.tau2": 1e5}
+# |value| past these stops a run as diverged (rad, N m). Divergence is judged on the
+# controller's tracking error e = qd - q (its outputs e1, e2), not on q itself: the paper's
+# reference q1d grows without bound (about 50 rad after 300 s). A joint more than a full
+# turn (2 pi rad) off its reference has lost the trajectory. Non-finite values stop a run
+# as failed (orchestrator.master).
+E_BOUND = 2 * math.pi
+TAU_BOUND = 1e5
+DEFAULT_BOUNDS = {"controller.e1": E_BOUND, "controller.e2": E_BOUND,
+                  "controller.tau1": TAU_BOUND, "controller.tau2": TAU_BOUND}
 
 
 @dataclass
@@ -40,8 +47,12 @@ class Scenario:
     bounds: dict = field(default_factory=lambda: dict(DEFAULT_BOUNDS))
 
     def multiple(self, step: float | None, who: str) -> int:
+        from orchestrator.checks import finite_time
+
+        finite_time(self.base_step, "base step")
         if step is None:
             return 1
+        finite_time(step, f"{who} step")
         m = step / self.base_step
         if round(m) < 1 or abs(round(m) - m) > 1e-9:
             raise ConfigurationError(f"{who} step {step} s must be an integer multiple of the "
@@ -87,7 +98,7 @@ def build_master(scenario: Scenario, build_dir) -> Master:
     return Master(slaves, algorithm=scenario.algorithm, base_step=scenario.base_step)
 
 
-def run_scenario(scenario: Scenario, build_dir, record=None):
+def run_scenario(scenario: Scenario, build_dir, record=None, wall_time_limit=None):
     master = build_master(scenario, build_dir)
     return master.run(scenario.stop_time, output_interval=scenario.output_interval,
-                      record=record, bounds=scenario.bounds)
+                      record=record, bounds=scenario.bounds, wall_time_limit=wall_time_limit)

@@ -9,7 +9,7 @@ from orchestrator import metrics
 from orchestrator.inprocess import run_inprocess
 from orchestrator.master import ConfigurationError, Connection, Master, Slave
 from orchestrator.results import read_result, write_result
-from orchestrator.system import Scenario, build_master, run_scenario
+from orchestrator.system import E_BOUND, Scenario, build_master, run_scenario
 from spacerobot_build.build_fmus import build_fmu
 
 
@@ -221,8 +221,9 @@ def test_divergence_is_detected_not_a_screen_of_nans(build_dir):
     sc = Scenario(stop_time=20.0, parameters={"controller.enable_fast": False})
     r = run_scenario(sc, build_dir)
     assert not r.complete
-    assert r.diverged["variable"] in ("plant.q1", "plant.q2", "controller.tau1",
-                                      "controller.tau2")
+    # divergence is judged on the tracking error e = qd - q (issue 10), not on q
+    assert r.diverged["variable"] in ("controller.e1", "controller.e2")
+    assert abs(r.diverged["value"]) > r.diverged["bound"] == E_BOUND
     assert 1.0 < r.diverged["time"] < 20.0
     assert "exceeds the bound" in r.error
     assert all(np.all(np.isfinite(v)) for v in r.data.values())
