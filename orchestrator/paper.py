@@ -13,7 +13,8 @@ from fmu_plant.dynamics import PlantParams
 from orchestrator import metrics, plots, stability
 from orchestrator.report import metrics_table
 from orchestrator.results import package_versions, write_result
-from orchestrator.system import Scenario, run_scenario
+from orchestrator.master import INTERRUPT
+from orchestrator.system import E_BOUND, TAU_BOUND, Scenario, run_scenario
 
 # (key, title, parameters)
 CASES = [
@@ -44,16 +45,24 @@ def _params_for(case_params: dict):
 
 
 def run_cases(build_dir, out: Path, stop_time=20.0, step=1e-3, cases=CASES):
+    """Run the cases in order; stop after the one a Ctrl-C interrupted (its partial
+    result is written and marked 'interrupted'; the cases after it are not run)."""
     results, table = {}, {}
-    for key, title, params in cases:
-        sc = Scenario(name=key, stop_time=stop_time, base_step=step, parameters=dict(params))
-        res = run_scenario(sc, build_dir)
-        m = metrics.compute(res)
-        write_result(res, out / key, key, extra={"title": title, "scenario": sc.__dict__,
-                                                 "metrics": m})
-        results[key], table[key] = res, m
-        state = "complete" if res.complete else f"STOPPED: {res.error}"
-        print(f"  {key:15s} {res.wall_time:6.2f} s wall  {state}")
+    with INTERRUPT:
+        for key, title, params in cases:
+            if INTERRUPT.requested:
+                break
+            sc = Scenario(name=key, stop_time=stop_time, base_step=step,
+                          parameters=dict(params))
+            res = run_scenario(sc, build_dir)
+            m = metrics.compute(res)
+            write_result(res, out / key, key, extra={"title": title, "scenario": sc.__dict__,
+                                                     "metrics": m})
+            results[key], table[key] = res, m
+            state = "complete" if res.complete else f"STOPPED: {res.error}"
+            print(f"  {key:15s} {res.wall_time:6.2f} s wall  {state}")
+            if res.status == "interrupted":
+                break
     return results, table
 
 
@@ -93,14 +102,29 @@ def stability_section(cases=CASES) -> tuple[str, dict]:
 
 def _target_rows(m):
     rows = []
+    window = metrics.window_note(m)
     for label, key, limit, unit in TARGETS:
         for i in (1, 2):
             v = m["joints"][i][key]
+            if v is None and key in WINDOWED and window:
+                rows.append(f"| {label}, joint {i} | <= {limit:g} {unit} | not measured: "
+                            f"{window} | n/a |")
+                continue
             ok = v is not None and v <= limit
             shown = "never" if v is None else f"{v:.4g} {unit}"
             rows.append(f"| {label}, joint {i} | <= {limit:g} {unit} | {shown} | "
                         f"{'PASS' if ok else 'FAIL'} |")
     return rows
+
+
+WINDOWED = ("rms_e", "max_e", "rms_defl")
+
+
+def _rms_text(m) -> str:
+    vals = [m["joints"][i]["rms_e"] for i in (1, 2)]
+    if any(v is None for v in vals):
+        return "RMS e not measured: " + (metrics.window_note(m) or "no samples")
+    return "RMS e " + ", ".join(f"{v:.3g}" for v in vals) + " rad"
 
 
 def write_report(out: Path, results, table, verdicts, stab_text, build_dir, stop_time) -> Path:
@@ -114,18 +138,20 @@ def write_report(out: Path, results, table, verdicts, stab_text, build_dir, stop
         "## Acceptance targets (tau_f on)", "",
         "| target | limit | measured | |", "|---|---|---|---|", *_target_rows(on), "",
         "## tau_f off on the paper's model", "",
-        f"- Simulation: {'diverged, stopped at t = ' + format(off['diverged_at'], '.3g') + ' s' if off['diverged'] else 'did not diverge'}"
+        f"- Simulation: {'diverged, stopped at t = ' + format(off['diverged_at'], '.3g') + ' s' if off['diverged'] else 'did not diverge within ' + format(stop_time, 'g') + ' s'}"
         + (f" ({off['error']})" if off["error"] else "") + ".",
         f"- Linear analysis: {'unstable' if not verdicts.get('tauf_off', True) else 'stable'}"
         " (details below). The paper's Figs 5-6 (tau_f off still tracks) cannot hold on its "
         "own model; with joint damping B = 5 N m s/rad the tau_f-off loop is "
         + ("stable" if verdicts.get("tauf_off_B5") else "not stable")
-        + (" and tracks (RMS e "
-           + ", ".join(f"{table['tauf_off_B5']['joints'][i]['rms_e']:.3g}" for i in (1, 2))
-           + " rad)." if "tauf_off_B5" in table else "."), "",
+        + (" and tracks (" + _rms_text(table["tauf_off_B5"]) + ")."
+           if "tauf_off_B5" in table else "."), "",
         "## Metrics", "",
-        "RMS and max over [2 s, T]; settling = first time after which the signal stays "
-        "inside the band; overshoot = excursion past zero opposite the initial error.", "",
+        "RMS and max over [2 s, T] (n/a: the run ended before 2 s); settling = first time "
+        "after which the signal stays inside the band; overshoot = excursion past zero "
+        "opposite the initial error. Divergence: |e| = |qd - q| above "
+        f"{E_BOUND:.4g} rad (a full turn off the reference) or |tau| above {TAU_BOUND:g} N m; "
+        "a non-finite value stops a run as failed.", "",
         metrics_table(table), "",
         "Paper's claims (tau_f on): joints track in about 0.5 s, rotors follow the joints in "
         "about 2 s.", "",
@@ -145,11 +171,19 @@ def write_report(out: Path, results, table, verdicts, stab_text, build_dir, stop
     return path
 
 
-def run_paper(build_dir, out: Path, stop_time=20.0, step=1e-3) -> Path:
+def run_paper(build_dir, out: Path, stop_time=20.0, step=1e-3) -> tuple[Path, str]:
+    """Run every case, write the figures, summary.json and report.md.
+
+    Returns (report path, status): 'ok' (every case ran; tau_f off is expected to
+    diverge), 'interrupted' (Ctrl-C: the cases run so far, the interrupted one marked so,
+    and a short report listing them; no figures), or a line naming the failed case(s)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     print(f"running {len(CASES)} cases through the FMUs ...")
     results, table = run_cases(build_dir, out, stop_time, step)
+    if len(results) < len(CASES) or any(r.status == "interrupted" for r in results.values()):
+        return _write_interrupted(out, results, table), "interrupted"
+    failed = [k for k, r in results.items() if r.status not in ("ok", "diverged")]
     titles = {k: t for k, t, _ in CASES}
     for key, fig, label in (("tauf_on", "3", "tau_f on"),
                             ("tauf_off", "5", "tau_f off (B = 0)"),
@@ -168,7 +202,25 @@ def run_paper(build_dir, out: Path, stop_time=20.0, step=1e-3) -> Path:
     stab_text, verdicts = stability_section()
     (out / "summary.json").write_text(json.dumps(
         {"metrics": table, "stable": verdicts}, indent=2, default=_jsonable))
-    return write_report(out, results, table, verdicts, stab_text, build_dir, stop_time)
+    report = write_report(out, results, table, verdicts, stab_text, build_dir, stop_time)
+    if failed:
+        return report, "case(s) failed: " + "; ".join(f"{k}: {results[k].error}"
+                                                      for k in failed)
+    return report, "ok"
+
+
+def _write_interrupted(out: Path, results, table) -> Path:
+    status = {k: results[k].status if k in results else "not run" for k, _, _ in CASES}
+    (out / "summary.json").write_text(json.dumps(
+        {"interrupted": True, "cases": status, "metrics": table}, indent=2, default=_jsonable))
+    lines = ["# spacerobot: paper reproduction report (INTERRUPTED)", "",
+             "The run was interrupted (Ctrl-C); no figures or targets were written. Cases:", ""]
+    lines += [f"- `{k}`: {v}" + (f" (until t = {table[k]['stop_time']:g} s)"
+                                 if v == "interrupted" else "") for k, v in status.items()]
+    lines += ["", metrics_table(table) if table else "", ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    return path
 
 
 def _jsonable(x):
