@@ -56,13 +56,18 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.master import ConfigurationError, Result, Slave, default_connections
-from orchestrator.system import CONTROLLER, PLANT
+from orchestrator.master import (INTERRUPT, ConfigurationError, Master, Result, Slave,
+                                 check_record_size, default_connections, judge)
+from orchestrator.system import CONTROLLER, DEFAULT_BOUNDS, PLANT
 
 TOOLS = ("libcosim", "ecos", "ecos-cli", "fmpy")
 RECORD = ("plant.q1", "plant.q2", "plant.dq1", "plant.dq2", "plant.theta1", "plant.theta2",
           "plant.dtheta1", "plant.dtheta2", "plant.q0", "controller.tau1", "controller.tau2",
           "controller.qd1", "controller.qd2", "controller.w_norm")
+
+
+# what `spacerobot run-ssp` records: RECORD plus the signals the divergence check needs
+JUDGED = tuple(RECORD) + tuple(b for b in DEFAULT_BOUNDS if b not in RECORD)
 
 
 class HostError(RuntimeError):
@@ -71,13 +76,17 @@ class HostError(RuntimeError):
 
 # ====================================================================== helpers
 def _steps(stop_time: float, step: float) -> int:
-    if not (step > 0 and math.isfinite(step)):
-        raise ConfigurationError(f"step must be > 0 s, got {step!r}")
+    from orchestrator.checks import finite_time
+
+    finite_time(step, "step")
+    finite_time(stop_time, "stop time")
     n = stop_time / step
     N = int(round(n))
     if N < 1 or abs(N - n) > 1e-9 * max(1.0, n):
         raise ConfigurationError(f"stop time {stop_time} s is not a positive multiple of the "
                                  f"step {step} s")
+    check_record_size(N + 1, len(JUDGED), hint="a host records every step: a shorter stop "
+                                               "time or a larger step")
     return N
 
 
@@ -153,7 +162,7 @@ def _libcosim():
 
 def run_libcosim(ssp=None, fmus: dict | None = None, stop_time: float = 3.0,
                  step: float = 1e-3, parameters: dict | None = None,
-                 record=RECORD, instances: list[tuple] | None = None) -> Result:
+                 record=RECORD, instances: list[tuple] | None = None, sink=None) -> Result:
     """Run in OSP libcosim: from an SSP archive (``ssp``; parameters from its bound
     parameter sets; ``step=None`` takes the SSD's osp:FixedStepAlgorithm) or built
     through the API from FMU files (``fmus``; connections by equal name).
@@ -161,7 +170,9 @@ def run_libcosim(ssp=None, fmus: dict | None = None, stop_time: float = 3.0,
     ``instances`` (API only): [(suffix, parameters), ...] runs several closed loops in
     one execution, instance names 'plant'+suffix / 'controller'+suffix.
     Rows are t_1 .. t_N (libcosim initialises in the first step, so there is no t0
-    sample): values read with a last-value observer after each step.
+    sample): values read with a last-value observer after each step. ``sink(t, row)`` is
+    called with each row as it is read. SIGINT (inside :data:`INTERRUPT`) stops between
+    steps: the result is marked 'interrupted'.
     """
     CosimExecution, CosimObserver, CosimLocalSlave = _libcosim()
     keep = []                                   # CosimLocalSlave objects must outlive ex
@@ -218,9 +229,13 @@ def run_libcosim(ssp=None, fmus: dict | None = None, stop_time: float = 3.0,
     by_slave = {}
     for j, (si, vr) in enumerate(cols):
         by_slave.setdefault(si, []).append((j, vr))
-    rows, times, error = [], [], None
+    rows, times, error, stop_reason = [], [], None, None
     t_wall = _time.perf_counter()
     for n in range(1, N + 1):
+        if INTERRUPT.requested:
+            error, stop_reason = f"interrupted at t = {(n - 1) * step:.6g} s: SIGINT", \
+                "interrupted"
+            break
         if not ex.step():
             from libcosimpy._internal import get_last_error_message
 
@@ -234,13 +249,101 @@ def run_libcosim(ssp=None, fmus: dict | None = None, stop_time: float = 3.0,
                 row[j] = v
         rows.append(row)
         times.append(n * step)
+        if sink is not None:
+            sink(n * step, row)
     wall = _time.perf_counter() - t_wall
     del ex, obs                                 # the execution first, then its slaves
     del keep
     res = _result(times, rows, list(record), "libcosim",
                   dict(source="ssp" if ssp is not None else "api", step=step), error)
     res.wall_time = wall
+    res.stop_reason = stop_reason
     return res
+
+
+def run_libcosim_isolated(ssp, stop_time: float = 3.0, step: float = 1e-3,
+                          record=RECORD, timeout: float | None = None) -> Result:
+    """:func:`run_libcosim` from an SSP archive in a child Python process.
+
+    libcosim aborts its process (SIGABRT, exit 134) on some FMU failures, e.g. an FMU
+    that fails in initialisation; in a child that cannot take this process with it. The
+    child streams each row to a file as it is read, so whatever was computed before an
+    abort is kept; the result is then incomplete and says how the child ended. A SIGINT
+    here is passed on to the child, which stops between steps."""
+    import json
+    import signal
+
+    p = _check_file(ssp).resolve()
+    N = _steps(stop_time, step)
+    work = Path(tempfile.mkdtemp(prefix="spacerobot_libcosim_"))
+    rows_path, meta_path = work / "rows.f64", work / "meta.json"
+    spec = dict(ssp=str(p), stop_time=stop_time, step=step, record=list(record),
+                rows=str(rows_path), meta=str(meta_path))
+    cmd = [sys.executable, "-m", "orchestrator.hosts", "--libcosim-child", json.dumps(spec)]
+    t_wall = _time.perf_counter()
+    try:
+        with INTERRUPT:
+            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                    text=True, start_new_session=True)
+            sent = False
+            while True:
+                try:
+                    out, err = proc.communicate(timeout=0.2)
+                    break
+                except subprocess.TimeoutExpired:
+                    pass
+                if INTERRUPT.requested and not sent:
+                    proc.send_signal(signal.SIGINT)
+                    sent = True
+                if timeout is not None and _time.perf_counter() - t_wall > timeout:
+                    proc.kill()
+        rc = proc.returncode
+        width = len(record) + 1
+        flat = np.fromfile(rows_path, dtype=np.float64) if rows_path.is_file() else np.zeros(0)
+        flat = flat[: flat.size // width * width].reshape(-1, width)
+        res = _result(flat[:, 0], flat[:, 1:], list(record), "libcosim",
+                      dict(source="ssp", step=step, isolated=True))
+        meta = json.loads(meta_path.read_text()) if meta_path.is_file() else None
+        if meta is not None and rc == 0:
+            res.complete = meta["error"] is None
+            res.error, res.stop_reason = meta["error"], meta.get("stop_reason")
+        else:
+            how = (f"killed by signal {signal.Signals(-rc).name}" if rc < 0 else
+                   f"exit {rc}" + (" (SIGABRT: libcosim aborted)" if rc == 134 else ""))
+            tail = " | ".join(ln.strip() for ln in (err or "").strip().splitlines()[-3:])
+            res.complete = False
+            res.error = (f"libcosim's process ended ({how}) after {len(res.time)} of {N} "
+                         f"steps" + (f": {tail}" if tail else ""))
+            if INTERRUPT.requested:
+                res.stop_reason = "interrupted"
+        res.wall_time = _time.perf_counter() - t_wall
+        return res
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _libcosim_child(spec_json: str) -> int:
+    """Entry of the child process of :func:`run_libcosim_isolated`."""
+    import json
+
+    spec = json.loads(spec_json)
+    f = open(spec["rows"], "wb")
+
+    def sink(t, row):
+        np.asarray([t] + list(row), dtype=np.float64).tofile(f)
+        f.flush()
+
+    with INTERRUPT:
+        try:
+            res = run_libcosim(ssp=spec["ssp"], stop_time=spec["stop_time"], step=spec["step"],
+                               record=spec["record"], sink=sink)
+            meta = dict(error=res.error, stop_reason=res.stop_reason)
+        except (HostError, ConfigurationError) as exc:
+            meta = dict(error=f"libcosim: {exc}", stop_reason=None)
+        finally:
+            f.close()
+    Path(spec["meta"]).write_text(json.dumps(meta))
+    return 0
 
 
 def _libcosim_initial(ex, index, slave, var, value, refs):
@@ -317,12 +420,16 @@ def run_ecos(ssp=None, fmus: dict | None = None, stop_time: float = 3.0, step: f
             structure.add_parameter_set(pset, values)
         sim = EcosSimulation(structure=structure, step_size=step)
     ids = [f"{f}::{v}" for f, v in map(_split, record)]
-    rows, times, error = [], [], None
+    rows, times, error, stop_reason = [], [], None, None
     t_wall = _time.perf_counter()
     try:
         if sim.init(parameter_set=pset) is False:
             raise HostError(f"ecos: init failed: {_ecos_error()}")
         for n in range(N + 1):
+            if n and INTERRUPT.requested:
+                error, stop_reason = f"interrupted at t = {(n - 1) * step:.6g} s: SIGINT", \
+                    "interrupted"
+                break
             if n:
                 sim.step()
             try:
@@ -338,6 +445,7 @@ def run_ecos(ssp=None, fmus: dict | None = None, stop_time: float = 3.0, step: f
     res = _result(times, rows, list(record), "ecos",
                   dict(source="ssp" if ssp is not None else "api", step=step), error)
     res.wall_time = _time.perf_counter() - t_wall
+    res.stop_reason = stop_reason
     return res
 
 
@@ -389,18 +497,28 @@ def run_ecos_cli(ssp, stop_time: float = 3.0, step: float = 1e-3, workdir=None,
         exe = ecos_binaries(work / "bin")
         run_dir = work / "run"
         run_dir.mkdir(exist_ok=True)
-        cmd = [str(exe), "simulate", "--path", str(p), "--stopTime", repr(float(stop_time)),
+        # ecos accumulates t += h and writes a row before each step while t < stop: with
+        # the stop half a step past t_N it writes exactly t_0 .. t_N whatever the rounding
+        cmd = [str(exe), "simulate", "--path", str(p), "--stopTime", repr((N + 0.5) * step),
                "--stepSize", repr(float(step)), "--noParallel", "-l", "debug"]
         if parameter_set:
             cmd += ["--parameterSet", parameter_set]
         full_env = dict(os.environ)
         full_env.update(c_host_env() if env is None else env)
         t_wall = _time.perf_counter()
-        proc = subprocess.run(cmd, cwd=run_dir, env=full_env, capture_output=True, text=True,
-                              timeout=timeout)
+        proc, interrupted = _run_interruptibly(cmd, run_dir, full_env, timeout)
         wall = _time.perf_counter() - t_wall
         csv = run_dir / f"{p.stem}.csv"
         log = (proc.stdout + proc.stderr).strip()
+        if interrupted:
+            times, cols = (_read_ecos_csv(csv, record) if csv.is_file()
+                           else (np.array([]), {r: np.array([]) for r in record}))
+            rows = np.column_stack([cols[r] for r in record]) if len(times) else []
+            res = _result(times, rows, list(record), "ecos-cli",
+                          dict(source="ssp", step=step, command=cmd),
+                          error=f"interrupted (SIGINT) after {len(times)} rows")
+            res.stop_reason, res.wall_time = "interrupted", wall
+            return res
         if proc.returncode != 0:
             raise HostError(f"ecos exited with {proc.returncode}: {log[-2000:]}")
         # FMU messages reach ecos' log only at debug level, and a failed instantiation
@@ -430,10 +548,49 @@ def run_ecos_cli(ssp, stop_time: float = 3.0, step: float = 1e-3, workdir=None,
             shutil.rmtree(work, ignore_errors=True)
 
 
+def _run_interruptibly(cmd, cwd, env, timeout):
+    """subprocess.run that a SIGINT (inside :data:`INTERRUPT`) stops: the child gets the
+    SIGINT too. Returns (CompletedProcess, interrupted)."""
+    import signal
+
+    with INTERRUPT:
+        proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, start_new_session=True)
+        t0 = _time.perf_counter()
+        sent = False
+        while True:
+            try:
+                out, err = proc.communicate(timeout=0.2)
+                break
+            except subprocess.TimeoutExpired:
+                pass
+            if INTERRUPT.requested and not sent:
+                proc.send_signal(signal.SIGINT)
+                sent = True
+            elif (sent and _time.perf_counter() - t0 > 5) or (
+                    timeout is not None and _time.perf_counter() - t0 > timeout):
+                proc.kill()
+                if not sent:
+                    out, err = proc.communicate()
+                    raise HostError(f"{Path(cmd[0]).name} did not finish within {timeout:g} s")
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err), sent
+
+
 def _read_ecos_csv(path, record):
     with open(path) as f:
         header = [h.strip() for h in f.readline().split(",")]
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        lines = [ln for ln in f.read().splitlines() if ln.strip()]
+    width = len(header)
+    rows = []
+    for ln in lines:                 # a row cut by an interrupted ecos is left out
+        vals = ln.split(",")
+        if len(vals) != width:
+            break
+        try:
+            rows.append([float(v) for v in vals])
+        except ValueError:
+            break
+    data = np.array(rows, dtype=float).reshape(-1, width)
     where = {}
     for j, h in enumerate(header):
         where[h.split("[")[0].strip()] = j
@@ -481,14 +638,25 @@ def run_fmpy_ssp(ssp, stop_time: float = 3.0, step: float = 1e-3, apply_paramete
     exactly N steps (stop passed as (N - 1/2) h), rows relabelled with the time the
     values belong to (t_1 .. t_N), the SSP's parameter sets applied
     (:func:`fmpy_parameter_set`). Not worked around: connectors start at 0.0."""
-    from fmpy.ssp.simulation import simulate_ssp
+    import fmpy.ssp.simulation as fsim
 
     p = _check_file(ssp)
     N = _steps(stop_time, step)
     ps = fmpy_parameter_set(p) if apply_parameters else None
     t_wall = _time.perf_counter()
-    r = simulate_ssp(str(p), start_time=0.0, stop_time=(N - 0.5) * step, step_size=step,
-                     parameter_set=ps)
+    watch = _FmpyWatch(fsim.do_step, list(record))
+    fsim.do_step = watch          # between two FMU calls: the only place fmpy can stop
+    try:
+        r = fsim.simulate_ssp(str(p), start_time=0.0, stop_time=(N - 0.5) * step,
+                              step_size=step, parameter_set=ps)
+    except _FmpyStopped:
+        res = _result(watch.times, watch.rows, list(record), "fmpy-ssp",
+                      dict(source="ssp", step=step),
+                      error=f"interrupted at t = {watch.t:.6g} s: SIGINT")
+        res.stop_reason, res.wall_time = "interrupted", _time.perf_counter() - t_wall
+        return res
+    finally:
+        fsim.do_step = watch.real
     wall = _time.perf_counter() - t_wall
     if len(r) != N:
         raise HostError(f"fmpy ran {len(r)} steps, expected {N}")
@@ -500,6 +668,46 @@ def run_fmpy_ssp(ssp, stop_time: float = 3.0, step: float = 1e-3, apply_paramete
                   dict(source="ssp", step=step))
     res.wall_time = wall
     return res
+
+
+class _FmpyStopped(Exception):
+    pass
+
+
+class _FmpyWatch:
+    """Wraps fmpy.ssp.simulation.do_step: keeps the rows (fmpy returns none when stopped)
+    and stops fmpy's loop on SIGINT before a step starts (never inside an FMU call).
+
+    When the first component is stepped at time t, every connector holds the row fmpy
+    recorded for the step that ended at t."""
+
+    def __init__(self, real, record):
+        self.real, self.record = real, record
+        self.first = None
+        self.seen = {}
+        self.where = None
+        self.rows, self.times, self.t = [], [], 0.0
+
+    def __call__(self, component, time, step_size):
+        if self.first is None:
+            self.first = component
+        if component is self.first and self.seen:
+            if self.where is None:
+                self.where = []
+                for r in self.record:
+                    fmu, _, var = r.partition(".")
+                    comp = self.seen.get(fmu)
+                    con = next((c for c in getattr(comp, "connectors", []) if c.name == var),
+                               None)
+                    self.where.append(con)
+            self.rows.append([math.nan if c is None else float(c.value) for c in self.where])
+            self.times.append(time)
+        if component is self.first:
+            self.t = time
+            if INTERRUPT.requested:
+                raise _FmpyStopped
+        self.seen[component.name] = component
+        self.real(component, time, step_size)
 
 
 def run_reference_jacobi(fmus: dict, stop_time: float = 3.0, step: float = 1e-3,
@@ -608,16 +816,83 @@ def env_lines(env: dict | None = None) -> list[str]:
 
 
 # ====================================================================== CLI
-def run_tool(tool: str, ssp, stop_time: float, step: float) -> Result:
-    if tool == "libcosim":
-        return run_libcosim(ssp=ssp, stop_time=stop_time, step=step)
+def _run(tool: str, ssp, stop_time: float, step: float, record) -> Result:
+    if tool == "libcosim":          # in a child process: libcosim can abort its process
+        return run_libcosim_isolated(ssp, stop_time=stop_time, step=step, record=record)
     if tool == "ecos":
-        return run_ecos(ssp=ssp, stop_time=stop_time, step=step)
+        return run_ecos(ssp=ssp, stop_time=stop_time, step=step, record=record)
     if tool == "ecos-cli":
-        return run_ecos_cli(ssp, stop_time=stop_time, step=step)
+        return run_ecos_cli(ssp, stop_time=stop_time, step=step, record=record)
     if tool == "fmpy":
-        return run_fmpy_ssp(ssp, stop_time=stop_time, step=step)
+        return run_fmpy_ssp(ssp, stop_time=stop_time, step=step, record=record)
     raise ConfigurationError(f"unknown tool {tool!r}; tools: {', '.join(TOOLS)}")
+
+
+# rows each tool records for N steps (libcosim and fmpy have no t0 sample)
+_ROWS = {"libcosim": lambda N: N, "ecos": lambda N: N + 1, "ecos-cli": lambda N: N + 1,
+         "fmpy": lambda N: N}
+
+
+def preflight(ssp, step: float) -> Result | None:
+    """Initialise the archive's FMUs with its parameter sets in our master and take one
+    step. Tools do not all report an FMU that rejects a parameter (ecos runs on with a
+    plant that never left initialisation; libcosim aborts): this finds it first, with
+    the FMU's own message. Returns the failed Result, or None when the start is fine."""
+    from lxml import etree
+
+    from orchestrator.ssp import NS
+
+    p = _check_file(ssp)
+    ps = fmpy_parameter_set(p)
+    values = {par.name: par.value for par in ps.parameters}
+    work = Path(tempfile.mkdtemp(prefix="spacerobot_preflight_"))
+    try:
+        with zipfile.ZipFile(p) as z:
+            root = etree.fromstring(z.read("SystemStructure.ssd"))
+            slaves = []
+            for comp in root.iterfind("ssd:System/ssd:Elements/ssd:Component", NS):
+                name, src = comp.get("name"), comp.get("source")
+                dest = work / name / Path(src).name
+                dest.parent.mkdir(parents=True)
+                dest.write_bytes(z.read(src))
+                params = {k.split(".", 1)[1]: v for k, v in values.items()
+                          if k.startswith(name + ".")}
+                slaves.append(Slave(name, dest, parameters=params))
+        res = Master(slaves, algorithm="jacobi", base_step=step).run(step)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return None if res.complete or res.stop_reason else res
+
+
+def run_tool(tool: str, ssp, stop_time: float, step: float, record=JUDGED,
+             bounds=None) -> Result:
+    """Run an SSP archive in ``tool`` and judge the result the way our master judges its
+    own (:func:`orchestrator.master.judge`: non-finite values, the divergence bounds,
+    missing samples), whatever the tool's exit status. The archive is checked first
+    (:func:`orchestrator.ssp.validate_ssp`: ConfigurationError) and its start run once in
+    our master (:func:`preflight`): an FMU that rejects its parameters gives a failed
+    Result with no samples and the FMU's message, and the tool is not run."""
+    from orchestrator.ssp import validate_ssp
+
+    bounds = dict(DEFAULT_BOUNDS if bounds is None else bounds)
+    p = _check_file(ssp)
+    N = _steps(stop_time, step)
+    problems = validate_ssp(p)
+    if problems:
+        raise ConfigurationError(f"{p} is not a valid SSP archive: " + "; ".join(problems[:5])
+                                 + (f" (and {len(problems) - 5} more)" if len(problems) > 5
+                                    else ""))
+    with INTERRUPT:
+        failed = preflight(p, step)
+        if failed is not None:
+            res = _result([], [], list(record), tool, dict(source="ssp", step=step),
+                          error=f"{failed.error} (found by running the archive's start in "
+                                f"spacerobot's master; {tool} was not run)")
+            return res
+        res = _run(tool, p, stop_time, step, record)
+    if res.stop_reason:             # interrupted: what was computed, judged; no row count
+        return judge(res, bounds)
+    return judge(res, bounds, expected_rows=_ROWS[tool](N))
 
 
 def _cmd_env(args):
@@ -635,29 +910,32 @@ def _cmd_env(args):
 
 def _cmd_run_ssp(args):
     from orchestrator import metrics
+    from orchestrator.checks import output_dir, result_name
+    from orchestrator.cli import finish_run
     from orchestrator.report import metrics_table
     from orchestrator.results import write_result
 
-    try:
-        res = run_tool(args.tool, args.ssp, args.stop_time, args.step)
-    except HostError as exc:
-        print(f"spacerobot run-ssp: error: {exc}", file=sys.stderr)
-        return 2
-    # hosts give no units; take them from nothing (the CSV keeps the names)
-    m = metrics.compute(res)
-    name = args.name or f"ssp_{args.tool}"
-    paths = write_result(res, args.out, name, extra={"tool": args.tool, "ssp": str(args.ssp),
-                                                     "metrics": m})
+    name = result_name(args.name or f"ssp_{args.tool}")
+    out = output_dir(args.out)
+    with INTERRUPT:
+        try:
+            res = run_tool(args.tool, args.ssp, args.stop_time, args.step)
+        except HostError as exc:
+            print(f"spacerobot run-ssp: error: {exc}", file=sys.stderr)
+            return 2
+        # hosts give no units; take them from nothing (the CSV keeps the names)
+        m = metrics.compute(res)
+        paths = write_result(res, out, name, extra={"tool": args.tool, "ssp": str(args.ssp),
+                                                    "metrics": m})
     print(f"{args.tool}: {len(res.time)} samples, {res.wall_time:.2f} s wall; wrote "
           f"{paths['csv']}")
     print(metrics_table({name: m}))
-    if not res.complete:
-        print(f"INCOMPLETE: {res.error}", file=sys.stderr)
-        return 3
-    return 0
+    return finish_run(res, m, name)
 
 
 def register(subparsers):
+    from orchestrator.checks import arg, finite_time
+
     p = subparsers.add_parser(
         "env", help="print the shell lines a C host needs to load the FMUs",
         description="Print 'export' lines (LD_PRELOAD of libpython, PYTHONHOME, PYTHONPATH "
@@ -671,8 +949,16 @@ def register(subparsers):
                     "co-simulation tool and write the result like 'simulate' does.")
     p.add_argument("ssp", help=".ssp archive")
     p.add_argument("--tool", choices=TOOLS, default="libcosim")
-    p.add_argument("--stop-time", type=float, default=20.0, help="[s]")
-    p.add_argument("--step", type=float, default=1e-3, help="fixed step [s]")
+    p.add_argument("--stop-time", type=arg(finite_time, "--stop-time"), default=20.0,
+                   help="[s]")
+    p.add_argument("--step", type=arg(finite_time, "--step"), default=1e-3,
+                   help="fixed step [s]")
     p.add_argument("--out", default="results", help="output folder")
     p.add_argument("--name", default=None, help="result file stem (default ssp_TOOL)")
     p.set_defaults(fn=_cmd_run_ssp)
+
+
+if __name__ == "__main__":          # the child of run_libcosim_isolated
+    if len(sys.argv) == 3 and sys.argv[1] == "--libcosim-child":
+        sys.exit(_libcosim_child(sys.argv[2]))
+    sys.exit("usage: python -m orchestrator.hosts --libcosim-child SPEC_JSON")
