@@ -35,17 +35,29 @@ import uuid
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from orchestrator.master import ConfigurationError
+from orchestrator.master import INTERRUPT, ConfigurationError
 from orchestrator.sweep_design import (METHODS, Design, Settings, Axis, cases as design_cases,
                                        design_from_toml, grid_values, random_dist, resolve)
 from orchestrator.sweep_table import Table, read, rewrite, write_parquet
-from orchestrator.sweep_worker import (FMUPlugin, file_sha256, install_fmu, metric_columns,
-                                       run_case, _local_root)
+from orchestrator.sweep_worker import (START_TOPIC, FMUPlugin, file_sha256, install_fmu,
+                                       metric_columns, run_case, _local_root)
 
 TABLE = "sweep.csv"
 META = "sweep.json"
 DEFAULT_PLOTS = ("joints.1.rms_e", "joints.2.rms_e")
-STATUSES = ("ok", "diverged", "failed", "error")
+STATUSES = ("ok", "diverged", "failed", "error", "timeout")
+# default per-case wall-time limit: generous against the ~0.3 s of wall time per simulated
+# second a case needs here (README), so only a case that hangs or crawls reaches it
+CASE_TIMEOUT_MIN = 60.0            # s
+CASE_TIMEOUT_PER_SIM_SECOND = 30.0  # s of wall time per s of simulated time
+# a worker whose case is still running this long after the limit (stuck inside one FMU
+# call, which the run's own between-steps check cannot stop) is restarted
+HARD_TIMEOUT_GRACE = 10.0          # s
+
+
+def default_case_timeout(stop_time: float) -> float:
+    """The per-case wall-time limit [s] when none is given: max(60 s, 30 x stop time)."""
+    return max(CASE_TIMEOUT_MIN, CASE_TIMEOUT_PER_SIM_SECOND * float(stop_time))
 ROLES = ("plant", "controller")
 NONDETERMINISTIC = ("wall_time", "sim_wall_time", "worker")
 # cases submitted to the cluster at a time (a sliding window: the scheduler holds a few
@@ -68,6 +80,8 @@ class SweepResult:
     plots: list = field(default_factory=list)
     parquet: Path | None = None
     warnings: list = field(default_factory=list)
+    interrupted: bool = False       # a SIGINT stopped it; the unfinished cases run on resume
+    case_timeout: float | None = None
 
 
 def _stderr(msg: str):
@@ -158,6 +172,23 @@ def prepare(design: Design, fmus: dict):
     return rd, cs, dup, shas
 
 
+def metrics_window(st: Settings) -> tuple[float, str | None]:
+    """(t_from the cases' metrics use, a note when it is not the one asked for).
+
+    With no t_from given, the default window start (orchestrator.metrics.T_FROM, 2 s) is
+    used when it fits the stop time; for shorter cases the window is the whole run
+    [0, T], said in a warning and in sweep.json (a table of empty RMS columns would help
+    nobody). A t_from that is given and does not fit is refused by check_settings."""
+    from orchestrator.metrics import T_FROM
+
+    if st.t_from is not None:
+        return float(st.t_from), None
+    if T_FROM < st.stop_time + 1e-12:
+        return T_FROM, None
+    return 0.0, (f"metrics window [0 s, T]: the default start {T_FROM:g} s is not before the "
+                 f"stop time {st.stop_time:g} s (give --t-from to choose)")
+
+
 def check_settings(st: Settings):
     """Fail before any case runs when the settings cannot work for any case.
 
@@ -182,13 +213,22 @@ def check_settings(st: Settings):
     if st.t_from is not None and not (isinstance(st.t_from, (int, float)) and
                                       math.isfinite(st.t_from) and st.t_from >= 0):
         raise ConfigurationError(f"t_from must be a number >= 0, got {st.t_from!r}")
+    if st.t_from is not None and st.t_from >= st.stop_time:
+        raise ConfigurationError(f"the metrics window starts at t_from = {st.t_from:g} s, not "
+                                 f"before the stop time {st.stop_time:g} s: no RMS/max could "
+                                 f"be computed (give --t-from below the stop time)")
+    from orchestrator.master import check_record_size
+
+    n_rec = int(round(st.stop_time / st.output_interval)) + 1
+    check_record_size(n_rec, 60, hint="record less often (output interval)")
 
 
 def run_sweep(design: Design, fmus: dict, out, *, scheduler: str | None = None,
               workers: int | None = None, client=None, retry_failed: bool = False,
               overwrite: bool = False, progress=True, on_result=None, plots=DEFAULT_PLOTS,
               plot_axes=None, parquet: bool = False, run: bool = True,
-              restart_workers: bool = False, log=_stderr) -> SweepResult:
+              restart_workers: bool = False, log=_stderr,
+              case_timeout: float | None = None) -> SweepResult:
     """Run (or resume) a sweep; return its summary.
 
     ``fmus``: {'plant': path, 'controller': path}. Execution: ``client`` (a
@@ -198,12 +238,24 @@ def run_sweep(design: Design, fmus: dict, out, *, scheduler: str | None = None,
     called after each row is on disk. ``run=False`` runs nothing (plots and the final
     table only). ``restart_workers``: restart the cluster's workers when one of them has
     already run another build of these FMUs' models (pythonfmu keeps a model's Python code
-    per process); without it that is a ConfigurationError. Raises ConfigurationError for a
-    bad design, FMU, table or cluster.
+    per process); without it that is a ConfigurationError. ``case_timeout`` [s]: the
+    wall-time limit of one case (default :func:`default_case_timeout`; 0: none); a case
+    past it is a 'timeout' row (its run stops at the next step; a worker stuck in one FMU
+    call is restarted). SIGINT (inside :data:`orchestrator.master.INTERRUPT`, which the
+    command line uses) stops the sweep: the finished rows are kept, the interrupted cases
+    are not recorded and run on resume (``SweepResult.interrupted``). Raises
+    ConfigurationError for a bad design, FMU, table or cluster.
     """
     t_start = time.perf_counter()
     out = Path(out)
     rd, cs, dup, shas = prepare(design, fmus)
+    if case_timeout is None:
+        case_timeout = default_case_timeout(rd.settings.stop_time)
+    elif not (isinstance(case_timeout, (int, float)) and math.isfinite(case_timeout)
+              and case_timeout >= 0):
+        raise ConfigurationError(f"case timeout must be a number of seconds >= 0 (0: none), "
+                                 f"got {case_timeout!r}")
+    limit = case_timeout or None
     cols, inputs, mcols = columns_of(rd)
     plots = list(plots or [])
     bad_plots = [p for p in plots if p not in cols]
@@ -248,6 +300,9 @@ def run_sweep(design: Design, fmus: dict, out, *, scheduler: str | None = None,
             rows = keep
     done = {r["case_id"] for r in rows}
     todo = [c for c in cs if c.case_id not in done]
+    window_note = metrics_window(rd.settings)[1]
+    if window_note and run and todo:
+        warn(window_note)
     skipped = len(cs) - len(todo)
     _write_meta(meta_path, rd, fmus, shas, cols, len(cs), dup, None)
 
@@ -258,9 +313,12 @@ def run_sweep(design: Design, fmus: dict, out, *, scheduler: str | None = None,
                                              if dup else "") +
                 (f", {skipped} already in {table_path}" if skipped else "") +
                 f", running {len(todo)}")
-        ran = _execute(rd, todo, shas, fmus, table_path, cols, client=client,
-                       scheduler=scheduler, workers=workers, progress=progress,
-                       on_result=on_result, warn=warn, restart_workers=restart_workers)
+        ran, interrupted = _execute(rd, todo, shas, fmus, table_path, cols, client=client,
+                                    scheduler=scheduler, workers=workers, progress=progress,
+                                    on_result=on_result, warn=warn,
+                                    restart_workers=restart_workers, limit=limit)
+    else:
+        interrupted = False
     # final table: rows in design order, then any rows of other designs
     header, rows = read(table_path)
     if not header:
@@ -279,14 +337,14 @@ def run_sweep(design: Design, fmus: dict, out, *, scheduler: str | None = None,
     res = SweepResult(table=table_path, meta=meta_path, total=len(cs), duplicates=dup,
                       skipped=skipped, ran=ran, counts=counts,
                       wall_time=time.perf_counter() - t_start, extra_rows=len(extra),
-                      warnings=warnings)
+                      warnings=warnings, interrupted=interrupted, case_timeout=limit)
     if extra:
         warn(f"{len(extra)} row(s) of {table_path} are not cases of this design (kept)")
     if parquet:
         res.parquet = write_parquet(table_path, out / "sweep.parquet")
         if res.parquet is None:
             warn("Parquet not written: pyarrow is not installed (pip install pyarrow)")
-    if plots and mine:
+    if plots and mine and not interrupted:
         from orchestrator.sweep_plots import plot_metric
 
         grid = [ax.names[0] for ax in rd.grid]        # tied parameters: the first one
@@ -324,6 +382,7 @@ def _write_meta(path, rd: Design, fmus, shas, cols, n, dup, res: SweepResult | N
     from orchestrator.results import package_versions
 
     meta = dict(design=rd.to_dict(), types=rd.types, columns=cols, cases=n, duplicates=dup,
+                metrics_t_from=metrics_window(rd.settings)[0],
                 fmus={r: dict(path=str(fmus[r]), sha256=shas[r]) for r in ROLES},
                 nondeterministic_columns=list(NONDETERMINISTIC), versions=package_versions())
     try:
@@ -334,6 +393,7 @@ def _write_meta(path, rd: Design, fmus, shas, cols, n, dup, res: SweepResult | N
         pass
     if res is not None:
         meta["summary"] = dict(counts=res.counts, skipped=res.skipped, ran=res.ran,
+                               interrupted=res.interrupted, case_timeout_s=res.case_timeout,
                                wall_time_s=res.wall_time, extra_rows=res.extra_rows,
                                plots=[str(p) for p in res.plots],
                                parquet=str(res.parquet) if res.parquet else None)
@@ -367,15 +427,19 @@ def _lost(exc: BaseException) -> dict:
 
 
 def _execute(rd, todo, shas, fmus, table_path, cols, *, client, scheduler, workers, progress,
-             on_result, warn, restart_workers=False) -> int:
+             on_result, warn, restart_workers=False, limit=None) -> tuple[int, bool]:
+    """Run the cases; returns (rows recorded, interrupted)."""
     settings = asdict(rd.settings)
+    settings["t_from"] = metrics_window(rd.settings)[0]   # the window the rows hold
     bar = None
     if progress:
         bar = Progress(len(todo), stream=None if progress is True else progress)
     ran = 0
-    with Table(table_path, cols) as table:
+    with Table(table_path, cols) as table, INTERRUPT:
         def record(case, outcome):
             nonlocal ran
+            if outcome.get("status") == "interrupted" or INTERRUPT.requested:
+                return False        # not a result: the case runs again on resume
             row = _row(case, outcome, shas)
             table.append(row)
             ran += 1
@@ -383,6 +447,7 @@ def _execute(rd, todo, shas, fmus, table_path, cols, *, client, scheduler, worke
                 bar.update(row["status"])
             if on_result:
                 on_result(row)
+            return True
 
         if workers == 0 and client is None and scheduler is None:
             root = _local_root()
@@ -391,14 +456,18 @@ def _execute(rd, todo, shas, fmus, table_path, cols, *, client, scheduler, worke
             if bar:
                 bar.start()
             for c in todo:
-                record(c, run_case(c.parameters, settings, shas))
+                if INTERRUPT.requested:
+                    break
+                record(c, run_case(c.parameters, settings, shas, limit))
         else:
             _execute_dask(rd, todo, shas, fmus, settings, record, client=client,
                           scheduler=scheduler, workers=workers, warn=warn,
-                          restart_workers=restart_workers, started=bar.start if bar else None)
+                          restart_workers=restart_workers, started=bar.start if bar else None,
+                          limit=limit)
         if bar:
             bar.draw(final=True)
-    return ran
+        interrupted = INTERRUPT.requested
+    return ran, interrupted
 
 
 def local_cluster(n_workers: int):
@@ -411,8 +480,15 @@ def local_cluster(n_workers: int):
                         dashboard_address=":0", silence_logs=logging.WARNING)
 
 
+def _timeout_outcome(limit, elapsed, worker) -> dict:
+    return dict(status="timeout", error=f"the case was still running after {elapsed:.0f} s "
+                f"of wall time (limit {limit:g} s, --case-timeout) inside one FMU call; its "
+                f"worker was restarted", metrics={}, wall_time=elapsed,
+                sim_wall_time=math.nan, worker=worker)
+
+
 def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, workers, warn,
-                  restart_workers=False, started=None):
+                  restart_workers=False, started=None, limit=None):
     try:
         from distributed import Client, as_completed
     except ImportError:
@@ -456,29 +532,53 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
             c = next(queue, None)
             if c is None:
                 return None
-            f = client.submit(run_case, c.parameters, settings, shas,
+            f = client.submit(run_case, c.parameters, settings, shas, limit,
                               key=f"spacerobot-case-{c.case_id}-{tag}", pure=False)
             by_key[f.key] = c
             pending[f.key] = f
             return f
 
+        # when and where each case started (the workers announce it, see run_case)
+        starts = {}
+
+        def on_start(event):
+            _, msg = event
+            if isinstance(msg, dict) and msg.get("key") in pending:
+                starts[msg["key"]] = (time.monotonic(), msg.get("worker"))
+
+        if limit:
+            client.subscribe_topic(START_TOPIC, on_start)
         if started:
             started()
         while len(pending) < window and submit_next() is not None:
             pass
         ac = as_completed(list(pending.values()))
-        for f in ac:
-            c = by_key.pop(f.key)
-            try:
-                outcome = f.result()
-            except Exception as exc:      # KilledWorker, CancelledError, ...
-                outcome = _lost(exc)
-            pending.pop(f.key, None)
-            f.release()
-            record(c, outcome)
-            nxt = submit_next()           # keep the window full, in design order
-            if nxt is not None:
-                ac.add(nxt)
+        # poll (not block): a SIGINT only sets a flag, and hung cases must be seen
+        while not ac.is_empty():
+            if INTERRUPT.requested:
+                break
+            if not ac.has_ready():
+                time.sleep(0.05)
+                if limit:
+                    _hard_timeouts(client, pending, by_key, starts, limit, record,
+                                   submit_next, ac)
+                continue
+            for f in ac.next_batch(block=False):
+                c = by_key.pop(f.key, None)
+                if c is None:             # already recorded as a timeout
+                    continue
+                try:
+                    outcome = f.result()
+                except Exception as exc:      # KilledWorker, CancelledError, ...
+                    outcome = _lost(exc)
+                pending.pop(f.key, None)
+                starts.pop(f.key, None)
+                f.release()
+                if not record(c, outcome):
+                    break
+                nxt = submit_next()           # keep the window full, in design order
+                if nxt is not None:
+                    ac.add(nxt)
     finally:
         if pending and client is not None:      # interrupted: do not leave work queued
             try:
@@ -490,6 +590,32 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
                 o.close()
             except Exception:
                 pass
+
+
+def _hard_timeouts(client, pending, by_key, starts, limit, record, submit_next, ac):
+    """Cases running past limit + grace are stuck inside one FMU call (the run's own check
+    at each step would have stopped them): record a timeout row, cancel the task and
+    restart its worker, which frees it (a thread cannot be stopped inside a C call)."""
+    now = time.monotonic()
+    for key, (t0, worker) in list(starts.items()):
+        if now - t0 < limit + HARD_TIMEOUT_GRACE or key not in pending:
+            continue
+        f = pending.pop(key)
+        starts.pop(key, None)
+        c = by_key.pop(key)
+        try:
+            client.cancel([f])
+        except Exception:
+            pass
+        if worker:
+            try:
+                client.restart_workers([worker], raise_for_error=False)
+            except Exception:
+                pass
+        record(c, _timeout_outcome(limit, now - t0, worker))
+        nxt = submit_next()
+        if nxt is not None:
+            ac.add(nxt)
 
 
 def _check_builds(client, shas, fmus, restart_workers):
@@ -567,6 +693,17 @@ def _set_arg(text):
     return name, parse_scalar(value)
 
 
+def _case_timeout_arg(text):
+    try:
+        x = float(text)
+    except ValueError:
+        x = -1.0
+    if not (math.isfinite(x) and x >= 0):
+        raise argparse.ArgumentTypeError(f"--case-timeout expects seconds >= 0 (0: no limit), "
+                                         f"got {text!r}")
+    return x
+
+
 def _workers_arg(text):
     try:
         n = int(text)
@@ -592,6 +729,8 @@ A rerun of the same command resumes: cases already in OUT/sweep.csv are not run 
 
 
 def register(subparsers):
+    from orchestrator.checks import arg, finite_time
+
     p = subparsers.add_parser(
         "sweep", help="parameter study (grid / Monte Carlo) on Dask: one table of metrics",
         description=textwrap.fill(
@@ -617,15 +756,19 @@ def register(subparsers):
     g.add_argument("--set", type=_set_arg, action="append", default=[], metavar="NAME=VALUE",
                    help="a parameter held fixed for every case")
     s = p.add_argument_group("simulation of each case")
-    s.add_argument("--stop-time", type=float, default=None, help="[s] (default 20)")
-    s.add_argument("--step", type=float, default=None, help="base communication step [s] "
-                                                            "(default 1e-3)")
-    s.add_argument("--plant-step", type=float, default=None)
-    s.add_argument("--controller-step", type=float, default=None)
+    s.add_argument("--stop-time", type=arg(finite_time, "--stop-time"), default=None,
+                   help="[s] (default 20)")
+    s.add_argument("--step", type=arg(finite_time, "--step"), default=None,
+                   help="base communication step [s] (default 1e-3)")
+    s.add_argument("--plant-step", type=arg(finite_time, "--plant-step"), default=None)
+    s.add_argument("--controller-step", type=arg(finite_time, "--controller-step"),
+                   default=None)
     s.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), default=None)
-    s.add_argument("--output-interval", type=float, default=None,
+    s.add_argument("--output-interval", type=arg(finite_time, "--output-interval"),
+                   default=None,
                    help="recording interval [s] (default 1e-2)")
-    s.add_argument("--t-from", type=float, default=None,
+    s.add_argument("--t-from", type=arg(finite_time, "--t-from", positive=False),
+                   default=None,
                    help="start of the window of the RMS/max metrics [s] (default 2)")
     r = p.add_argument_group("execution and output")
     r.add_argument("--out", default=None, help="output folder (default sweep_results)")
@@ -637,6 +780,9 @@ def register(subparsers):
     r.add_argument("--restart-workers", action="store_true",
                    help="restart the cluster's workers if one has run another build of the "
                         "FMUs (a worker process keeps the first build's Python code)")
+    r.add_argument("--case-timeout", type=_case_timeout_arg, default=None, metavar="SECONDS",
+                   help="wall-time limit of one case; a case past it is a 'timeout' row and "
+                        "its worker is freed (default: max(60 s, 30 x stop time); 0: none)")
     r.add_argument("--retry-failed", action="store_true",
                    help="rerun the cases of the table whose status is not ok")
     r.add_argument("--overwrite", action="store_true",
@@ -726,6 +872,10 @@ def cmd_sweep(args):
         paths = fmu_paths(build_dir)
     fmus = {r: paths[r] for r in ROLES}
     out = Path(run.get("out") or "sweep_results")
+    if not args.dry_run:
+        from orchestrator.checks import output_dir
+
+        output_dir(out)
     plots = [] if args.no_plots else _split_list(run.get("plot") or list(DEFAULT_PLOTS))
     axes = _split_list(run.get("plot_axes")) if run.get("plot_axes") else None
     if args.dry_run:
@@ -738,12 +888,18 @@ def cmd_sweep(args):
                         retry_failed=args.retry_failed, overwrite=args.overwrite,
                         restart_workers=args.restart_workers,
                         progress=not args.no_progress, plots=plots, plot_axes=axes,
-                        parquet=bool(run.get("parquet")), run=not args.plot_only)
+                        parquet=bool(run.get("parquet")), run=not args.plot_only,
+                        case_timeout=args.case_timeout)
     except KeyboardInterrupt:
         print(f"\nspacerobot sweep: interrupted; the finished cases are in {out / TABLE}: "
               f"run the same command again to resume", file=sys.stderr)
         return 130
     c = res.counts
+    if res.interrupted:
+        print(f"spacerobot sweep: interrupted after {res.ran} case(s) of this run; "
+              f"{sum(c.values())} of {res.total} are in {res.table} (the interrupted ones are "
+              f"not recorded): run the same command again to resume", file=sys.stderr)
+        return 130
     print(f"sweep: {res.total} cases ({res.skipped} from an earlier run, {res.ran} run): "
           + ", ".join(f"{c[s]} {s}" for s in STATUSES if c[s]) + f" in {res.wall_time:.1f} s")
     missing = res.total - sum(c.values())

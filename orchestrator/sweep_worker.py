@@ -184,30 +184,49 @@ def metric_columns(t_from=None) -> list[str]:
 
     r = Result(time=np.array([0.0, 1.0, 2.0]), data=_Zeros(), units={}, complete=True)
     m = metrics.compute(r, **({} if t_from is None else {"t_from": t_from}))
-    return [k for k in _flatten(m) if k != "error"]
+    for k in metrics.NOT_COLUMNS:
+        m.pop(k, None)
+    return list(_flatten(m))
 
 
 def status_of(result) -> str:
-    if result.complete:
-        return "ok"
-    return "diverged" if result.diverged else "failed"
+    return result.status
 
 
-def run_case(parameters: dict, settings: dict, shas: dict) -> dict:
+START_TOPIC = "spacerobot-case-start"
+
+
+def _announce_start():
+    """Tell the client (Dask event topic) which task started on which worker and when:
+    the client's hard wall-time limit counts from here, not from submission."""
+    try:
+        from distributed import get_worker
+
+        w = get_worker()
+        w.log_event(START_TOPIC, {"key": w.get_current_task(), "worker": w.address})
+    except (ImportError, ValueError, AttributeError):
+        pass                        # not in a Dask worker (serial sweep)
+
+
+def run_case(parameters: dict, settings: dict, shas: dict,
+             wall_time_limit: float | None = None) -> dict:
     """Run one case; never raises for case failures. Returns the outcome columns.
 
     ``parameters``: 'plant.NAME' / 'controller.NAME' -> value; ``settings``: the
-    Settings fields; ``shas``: role ('plant', 'controller') -> sha256 of the FMU.
-    Outcome: status (ok / diverged / failed / error), error, metrics (flattened
+    Settings fields; ``shas``: role ('plant', 'controller') -> sha256 of the FMU;
+    ``wall_time_limit`` [s]: the run stops at the first step boundary past it (status
+    timeout). Outcome: status (ok / diverged / failed / error / timeout / interrupted:
+    a SIGINT stopped it, never recorded), error, metrics (flattened
     orchestrator.metrics.compute), wall_time [s] of the whole case, sim_wall_time [s]
     of Master.run, worker ('host:pid').
     """
+    _announce_start()
     t0 = time.perf_counter()
     out = dict(status="error", error=None, metrics={}, sim_wall_time=math.nan,
                worker=f"{socket.gethostname()}:{os.getpid()}")
     with _LOCK:
         try:
-            result = _simulate(parameters, settings, shas)
+            result = _simulate(parameters, settings, shas, wall_time_limit)
             out["status"] = status_of(result)
             out["error"] = result.error
             out["sim_wall_time"] = result.wall_time
@@ -227,11 +246,12 @@ def _metrics(result, t_from) -> dict:
         m = metrics.compute(result, **({} if t_from is None else {"t_from": t_from}))
     except Exception:           # e.g. a run that failed before its first sample
         return {}
-    m.pop("error", None)
+    for k in metrics.NOT_COLUMNS:
+        m.pop(k, None)
     return _flatten(m)
 
 
-def _simulate(parameters: dict, settings: dict, shas: dict):
+def _simulate(parameters: dict, settings: dict, shas: dict, wall_time_limit=None):
     from orchestrator.system import CONTROLLER, PLANT, Scenario, resolve_parameter
 
     entries = {role: cached(sha) for role, sha in shas.items()}
@@ -262,4 +282,5 @@ def _simulate(parameters: dict, settings: dict, shas: dict):
     master = Master(slaves, algorithm=sc.algorithm, base_step=sc.base_step)
     for e in entries.values():
         _RAN_MODELS[e.model] = e.sha256
-    return master.run(sc.stop_time, output_interval=sc.output_interval, bounds=sc.bounds)
+    return master.run(sc.stop_time, output_interval=sc.output_interval, bounds=sc.bounds,
+                      wall_time_limit=wall_time_limit)

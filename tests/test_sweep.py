@@ -202,7 +202,8 @@ def test_grid_sweep_on_local_cluster(built_fmus, client, tmp_path):
                fixed={"controller.enable_fast": "on"}, settings=FAST)
     res = run_sweep(d, built_fmus, tmp_path, client=client, progress=False,
                     plots=["joints.1.rms_e", "diverged"])
-    assert res.counts == {"ok": 4, "diverged": 0, "failed": 0, "error": 0} and res.ran == 4
+    assert res.counts == {"ok": 4, "diverged": 0, "failed": 0, "error": 0,
+                          "timeout": 0} and res.ran == 4
     rows = table(tmp_path)
     assert [r["case"] for r in rows] == ["0", "1", "2", "3"]            # design order
     assert [(float(r["plant.m_payload"]), float(r["plant.K1"])) for r in rows] == \
