@@ -116,10 +116,14 @@ def fmu_archive(path, what: str = "FMU") -> list[str]:
             if lib not in names:
                 return [f"{what} {p}: {lib} is missing (no binary for this platform)"]
             problems = []
-            if ext == ".so":
-                why = _elf_problem(z.read(lib))
-                if why:
-                    problems.append(f"{what} {p}: {lib} is not a whole shared library ({why})")
+            if ext == ".so":     # the model's library and any it loads from the same folder
+                for member in sorted(n for n in names if n.startswith(f"binaries/"
+                                                                      f"{fmpy_platform}/")
+                                     and n.endswith(".so")):
+                    why = _elf_problem(z.read(member))
+                    if why:
+                        problems.append(f"{what} {p}: {member} is not a whole shared library "
+                                        f"({why})")
             tool = (md.generationTool or "").lower()
             if "pythonfmu" in tool and not any(n.startswith("resources/") for n in names):
                 problems.append(f"{what} {p}: resources/ is missing (a pythonfmu FMU keeps its "

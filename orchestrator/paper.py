@@ -107,8 +107,10 @@ def _target_rows(m):
         for i in (1, 2):
             v = m["joints"][i][key]
             if v is None and key in WINDOWED and window:
-                rows.append(f"| {label}, joint {i} | <= {limit:g} {unit} | not measured: "
-                            f"{window} | n/a |")
+                end = m["window"]["to"]
+                why = "no samples" if end is None else f"the run ends at {end:g} s"
+                rows.append(f"| {label}, joint {i} | <= {limit:g} {unit} | not measured "
+                            f"({why}) | n/a |")
                 continue
             ok = v is not None and v <= limit
             shown = "never" if v is None else f"{v:.4g} {unit}"

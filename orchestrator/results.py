@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
 import platform
 import sys
@@ -10,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.master import Result
+from orchestrator.master import ConfigurationError, Result
 
 PACKAGES = ("spacerobot", "fmpy", "pythonfmu", "numpy", "matplotlib")
 
@@ -57,16 +58,44 @@ def _jsonable(x):
 
 
 def read_result(csv_path) -> Result:
-    """Read a CSV written by :func:`write_result` (and its JSON beside it, if present)."""
+    """Read a CSV written by :func:`write_result` (and its JSON beside it, if present).
+
+    ConfigurationError, naming the file and the line, for anything that is not such a
+    CSV: a folder without one, an empty or binary file, a header without data rows, a
+    row with the wrong number of values (a truncated file) or a non-number."""
     csv_path = Path(csv_path)
     if csv_path.is_dir():
         cands = sorted(csv_path.glob("*.csv"))
         if not cands:
-            raise FileNotFoundError(f"no result CSV in {csv_path}")
+            raise ConfigurationError(f"no result CSV in {csv_path}")
         csv_path = cands[0]
-    with open(csv_path, newline="") as f:
-        header = next(csv.reader(f))
-    arr = np.loadtxt(csv_path, delimiter=",", skiprows=1, ndmin=2)
+    if not csv_path.is_file():
+        raise ConfigurationError(f"{csv_path}: no such file")
+    try:
+        text = csv_path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ConfigurationError(f"{csv_path} is not a result CSV (not text)") from None
+    lines = list(csv.reader(io.StringIO(text, newline="")))
+    if not lines:
+        raise ConfigurationError(f"{csv_path} is empty")
+    header = lines[0]
+    if not header or not header[0].startswith("time"):
+        raise ConfigurationError(f"{csv_path} is not a result CSV (its first column is not "
+                                 f"'time [s]')")
+    rows = lines[1:]
+    if not rows:
+        raise ConfigurationError(f"{csv_path} has a header but no data rows")
+    width = len(header)
+    for k, row in enumerate(rows, start=2):
+        if len(row) != width:
+            raise ConfigurationError(f"{csv_path} line {k} has {len(row)} values, expected "
+                                     f"{width}: the file is truncated or corrupt")
+    try:
+        arr = np.array(rows, dtype=float).reshape(len(rows), width)
+    except ValueError:
+        bad = next(k for k, row in enumerate(rows, start=2) if not _numbers(row))
+        raise ConfigurationError(f"{csv_path} line {bad} holds a value that is not a "
+                                 f"number") from None
     names, units = [], {}
     for h in header[1:]:
         n, _, u = h.partition(" [")
@@ -75,9 +104,21 @@ def read_result(csv_path) -> Result:
     meta = {}
     jp = csv_path.with_suffix(".json")
     if jp.exists():
-        meta = json.loads(jp.read_text())
+        try:
+            meta = json.loads(jp.read_text())
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise ConfigurationError(f"{jp}: not valid JSON ({exc}); move it away to read "
+                                     f"the CSV alone") from None
     return Result(time=arr[:, 0], data={n: arr[:, i + 1] for i, n in enumerate(names)},
                   units=units, complete=meta.get("complete", True), error=meta.get("error"),
                   diverged=meta.get("diverged"), wall_time=meta.get("wall_time_s", 0.0),
                   meta=meta, stop_reason=meta.get("status") if meta.get("status") in
                   ("interrupted", "timeout") else None)
+
+
+def _numbers(row) -> bool:
+    try:
+        [float(x) for x in row]
+        return True
+    except ValueError:
+        return False
