@@ -81,7 +81,7 @@ def result_name(name, what: str = "--name") -> str:
     return text
 
 
-def fmu_archive(path, what: str = "FMU") -> list[str]:
+def fmu_archive(path, what: str = "FMU", shown=None) -> list[str]:
     """Problems that keep an FMU archive from loading, found without loading it: not a
     readable zip, no modelDescription.xml, no binary for this platform, a binary that is
     not a whole shared library (e.g. truncated), a pythonfmu FMU without its resources/.
@@ -89,6 +89,8 @@ def fmu_archive(path, what: str = "FMU") -> list[str]:
     from fmpy import platform as fmpy_platform, read_model_description
 
     p = Path(path)
+    if shown is not None:           # the name to print (e.g. the member of an SSP archive)
+        return [m.replace(str(p), str(shown)) for m in fmu_archive(p, what)]
     if not p.is_file():
         return [f"{what} {p}: file not found"]
     if p.stat().st_size == 0:

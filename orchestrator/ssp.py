@@ -328,6 +328,8 @@ def validate_ssp(path) -> list[str]:
     from fmpy import read_model_description
     from fmpy.ssp import ssd as fssd
 
+    from orchestrator.checks import fmu_archive
+
     path = Path(path)
     problems = []
     if not zipfile.is_zipfile(path):
@@ -355,6 +357,11 @@ def validate_ssp(path) -> list[str]:
                     md = read_model_description(str(fmu), validate=False)
                 except Exception as exc:  # noqa: BLE001
                     problems.append(f"component {cname}: cannot read {src}: {exc}")
+                    continue
+                # missing or cut parts that would crash a tool loading it
+                broken = fmu_archive(fmu, f"component {cname}:", shown=src)
+                if broken:
+                    problems += broken
                     continue
             mvars = {v.name: v for v in md.modelVariables}
             for con in comp.iterfind("ssd:Connectors/ssd:Connector", q):
