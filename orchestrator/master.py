@@ -705,9 +705,10 @@ class Master:
                     # initial exchange: always consistent; later: GS refreshes, Jacobi delays
                     self._feed(s, t, refresh=gs or n == 0)
                 if n % every == 0:
-                    if n:
-                        for s in self._extra:
-                            s.pull_extra(t)
+                    # also at t0: after the initial exchange, like the connected outputs
+                    # (before it, a feedthrough FMU's recorded-only outputs are stale)
+                    for s in self._extra:
+                        s.pull_extra(t)
                     row = buf[k_rec]
                     for j, (src, idx) in enumerate(rec_cols):
                         row[j] = src[idx]
