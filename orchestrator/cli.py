@@ -73,6 +73,7 @@ def ensure_built(build_dir: Path, force: bool = False) -> dict:
 def cmd_build(args):
     from spacerobot_build.build_fmus import build_all
 
+    output_dir(args.out)
     for p in build_all(args.out):
         print(f"built {p}")
     return 0

@@ -554,14 +554,15 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
             pass
         ac = as_completed(list(pending.values()))
         # poll (not block): a SIGINT only sets a flag, and hung cases must be seen
+        last_check = time.monotonic()
         while not ac.is_empty():
             if INTERRUPT.requested:
                 break
+            if limit and time.monotonic() - last_check > 0.5:
+                last_check = time.monotonic()
+                _hard_timeouts(client, pending, by_key, starts, limit, record, submit_next, ac)
             if not ac.has_ready():
                 time.sleep(0.05)
-                if limit:
-                    _hard_timeouts(client, pending, by_key, starts, limit, record,
-                                   submit_next, ac)
                 continue
             for f in ac.next_batch(block=False):
                 c = by_key.pop(f.key, None)
