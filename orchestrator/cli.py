@@ -28,8 +28,6 @@ def _on_off(value: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected on or off, got {value!r}")
 
 
-
-
 def _seconds(what):
     return arg(finite_time, what)
 
@@ -97,7 +95,7 @@ def scenario_from_args(args):
                     parameters=params)
 
 
-def finish_run(res, m, name: str) -> int:
+def finish_run(res, name: str) -> int:
     """The exit code of a finished run, with its one-line status on stderr (shared by
     simulate and run-ssp): 0 ok, 3 failed or diverged (the FMU's or the check's message),
     130 interrupted."""
@@ -113,7 +111,7 @@ def finish_run(res, m, name: str) -> int:
 def cmd_simulate(args):
     from orchestrator import metrics
     from orchestrator.results import write_result
-    from orchestrator.system import build_master
+    from orchestrator.system import run_scenario
 
     name = result_name(args.name)
     out = output_dir(args.out)
@@ -124,10 +122,8 @@ def cmd_simulate(args):
     if args.record:
         chosen = [n.strip() for item in args.record for n in item.split(",") if n.strip()]
         record = list(dict.fromkeys(chosen + list(metrics.REQUIRED) + list(sc.bounds)))
-    with INTERRUPT:
-        master = build_master(sc, build_dir)
-        res = master.run(sc.stop_time, output_interval=sc.output_interval, record=record,
-                         bounds=sc.bounds)
+    with INTERRUPT:       # a Ctrl-C from here on stops the run and still writes the result
+        res = run_scenario(sc, build_dir, record=record)
         m = metrics.compute(res)
         paths = write_result(res, out, name, extra={"scenario": sc.__dict__, "metrics": m})
     print(f"wrote {paths['csv']} and {paths['json']} ({len(res.time)} samples, "
@@ -135,7 +131,7 @@ def cmd_simulate(args):
     from orchestrator.report import metrics_table
 
     print(metrics_table({name: m}))
-    return finish_run(res, m, name)
+    return finish_run(res, name)
 
 
 def _load(path):
@@ -199,9 +195,8 @@ def cmd_report(args):
 def cmd_validate(args):
     from fmpy.validation import validate_fmu
 
-    from orchestrator.system import fmu_paths
-
     from orchestrator.checks import fmu_archive
+    from orchestrator.system import fmu_paths
 
     bad = 0
     for name, p in fmu_paths(args.build_dir).items():

@@ -930,7 +930,7 @@ def _cmd_run_ssp(args):
     print(f"{args.tool}: {len(res.time)} samples, {res.wall_time:.2f} s wall; wrote "
           f"{paths['csv']}")
     print(metrics_table({name: m}))
-    return finish_run(res, m, name)
+    return finish_run(res, name)
 
 
 def register(subparsers):
