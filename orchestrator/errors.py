@@ -26,3 +26,26 @@ class Divergence(SimulationFailure):
 
     def __str__(self):
         return f"diverged at t = {self.time:.6g} s: {self.detail}"
+
+
+class Stopped(SimulationFailure):
+    """The run was stopped between two steps from outside (no FMU failed).
+
+    ``reason`` is the Result status it gives: 'interrupted' (SIGINT) or 'timeout'
+    (the wall-time limit)."""
+
+    reason = "stopped"
+
+    def __init__(self, time: float, detail: str):
+        super().__init__("", time, "between steps", detail)
+
+    def __str__(self):
+        return f"{self.reason} at t = {self.time:.6g} s: {self.detail}"
+
+
+class Interrupted(Stopped):
+    reason = "interrupted"
+
+
+class TimedOut(Stopped):
+    reason = "timeout"

@@ -203,7 +203,8 @@ def test_grid_sweep_on_local_cluster(built_fmus, client, tmp_path):
                fixed={"controller.enable_fast": "on"}, settings=FAST)
     res = run_sweep(d, built_fmus, tmp_path, client=client, progress=False,
                     plots=["joints.1.rms_e", "diverged"])
-    assert res.counts == {"ok": 4, "diverged": 0, "failed": 0, "error": 0} and res.ran == 4
+    assert res.counts == {"ok": 4, "diverged": 0, "failed": 0, "error": 0,
+                          "timeout": 0} and res.ran == 4
     rows = table(tmp_path)
     assert [r["case"] for r in rows] == ["0", "1", "2", "3"]            # design order
     assert [(float(r["plant.m_payload"]), float(r["plant.K1"])) for r in rows] == \
@@ -340,7 +341,7 @@ def test_lost_case_is_an_error_row():
 
 
 def test_fmu_extraction_is_cached_per_process(built_fmus, tmp_path):
-    # orchestrator.master.Slave extracts per run and the shared libraries are never
+    # orchestrator.cosim.master.Slave extracts per run and the shared libraries are never
     # unloaded; the sweep's cache loads them once per process: no new maps per case
     def maps():
         with open("/proc/self/maps") as f:

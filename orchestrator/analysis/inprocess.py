@@ -10,7 +10,7 @@ the two FMU slaves do under the Gauss-Seidel master with equal steps:
 The controller's clock is the one the controller FMU keeps: t_0, then
 ``t_n + h`` after each step (one rounding of the master's grid t_0 + n h, never
 accumulated), so the two runs agree bit for bit. It returns a
-:class:`orchestrator.master.Result` with the master's column names.
+:class:`orchestrator.cosim.master.Result` with the master's column names.
 """
 from __future__ import annotations
 
@@ -49,7 +49,7 @@ def parameters_of(parameters: dict) -> tuple[dyn.PlantParams, laws.ControllerPar
 
 
 def run_inprocess(scenario) -> Result:
-    """Run a :class:`orchestrator.system.Scenario` (equal steps) with the pure functions."""
+    """Run a :class:`orchestrator.cosim.system.Scenario` (equal steps) with the pure functions."""
     if scenario.multiple(scenario.plant_step, "plant") != 1 or \
             scenario.multiple(scenario.controller_step, "controller") != 1:
         raise ConfigurationError("the in-process runner supports equal plant/controller steps only")

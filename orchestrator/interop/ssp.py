@@ -28,7 +28,7 @@ SSP 1.0 schemas shipped with fmpy. What each tool needs (their quirks):
   only when their *name* is passed to ``init(parameter_set=...)`` / ``--parameterSet``,
   so both sets share the name ``paper``). fmpy ignores the SSD's bindings; it
   applies only a ParameterSet passed by the caller, with names ``component.variable``
-  (see :func:`orchestrator.hosts.fmpy_parameter_set`).
+  (see :func:`orchestrator.interop.hosts.fmpy_parameter_set`).
 * fmpy wires every *input* connector to some connection (an unconnected input
   connector silently takes the previous input's source, or raises
   UnboundLocalError), so only connected inputs are declared as connectors (the
@@ -313,6 +313,8 @@ def validate_ssp(path) -> list[str]:
     from fmpy import read_model_description
     from fmpy.ssp import ssd as fssd
 
+    from orchestrator.checks import fmu_archive
+
     path = Path(path)
     problems = []
     if not zipfile.is_zipfile(path):
@@ -340,6 +342,11 @@ def validate_ssp(path) -> list[str]:
                     md = read_model_description(str(fmu), validate=False)
                 except Exception as exc:  # noqa: BLE001
                     problems.append(f"component {cname}: cannot read {src}: {exc}")
+                    continue
+                # missing or cut parts that would crash a tool loading it
+                broken = fmu_archive(fmu, f"component {cname}:", shown=src)
+                if broken:
+                    problems += broken
                     continue
             mvars = {v.name: v for v in md.modelVariables}
             for con in comp.iterfind("ssd:Connectors/ssd:Connector", q):

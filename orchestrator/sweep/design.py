@@ -42,7 +42,7 @@ DISTRIBUTIONS = ("uniform", "loguniform", "normal", "choice")
 
 @dataclass
 class Settings:
-    """Simulation settings shared by every case (the fields of orchestrator.system.Scenario)."""
+    """Simulation settings shared by every case (the fields of orchestrator.cosim.system.Scenario)."""
 
     stop_time: float = 20.0
     base_step: float = 1e-3
@@ -50,7 +50,7 @@ class Settings:
     controller_step: float | None = None
     algorithm: str = "gauss-seidel"
     output_interval: float = 1e-2
-    t_from: float | None = None          # metrics window start; None: orchestrator.metrics.T_FROM
+    t_from: float | None = None          # metrics window start; None: orchestrator.analysis.metrics.T_FROM
 
     def check(self):
         for name in ("stop_time", "base_step", "output_interval"):
