@@ -1,15 +1,12 @@
-"""Validation of user-given values before anything runs: one helper per kind of value.
+"""Checks of files and folders before anything runs: output folders, result names, FMUs.
 
-Each helper returns the checked value or raises
-:class:`orchestrator.cosim.master.ConfigurationError` with a one-line message naming what was
-given and what was expected. The command line uses them as argparse types (through
-:func:`arg`), the library calls them directly, so a bad value gives the same message
-both ways.
+Each helper returns the checked value (or a list of problems) or raises
+:class:`orchestrator.errors.ConfigurationError` with a one-line message naming what was
+given and what was expected. Values (numbers, Booleans, times, step multiples) are
+checked by :mod:`orchestrator.values`.
 """
 from __future__ import annotations
 
-import argparse
-import math
 import os
 import struct
 import tempfile
@@ -20,33 +17,6 @@ from orchestrator.errors import ConfigurationError
 
 # ELF header fields needed to see whether a shared library is whole (64/32-bit, LE/BE)
 _ELF_MAGIC = b"\x7fELF"
-
-
-def finite_time(value, what: str, *, positive: bool = True, minimum: float | None = 0.0):
-    """A finite time in seconds: > 0 (``positive``) or >= ``minimum`` (None: any finite)."""
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ConfigurationError(f"{what} must be a number of seconds, got {value!r}") from None
-    if not math.isfinite(x):
-        raise ConfigurationError(f"{what} must be finite, got {value!r}")
-    if positive and minimum is not None and not x > 0:
-        raise ConfigurationError(f"{what} must be > 0 s, got {value!r}")
-    if not positive and minimum is not None and x < minimum:
-        raise ConfigurationError(f"{what} must be >= {minimum:g} s, got {value!r}")
-    return x
-
-
-def arg(check, *a, **kw):
-    """An argparse ``type=`` from a checker: its ConfigurationError becomes argparse's
-    one-line error (exit 2)."""
-    def convert(text):
-        try:
-            return check(text, *a, **kw)
-        except ConfigurationError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from None
-    convert.__name__ = getattr(check, "__name__", "value")
-    return convert
 
 
 def output_dir(path, what: str = "--out") -> Path:

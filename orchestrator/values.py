@@ -11,8 +11,9 @@ not understood is an error naming the parameter.
 * Real: an int or float (not a Boolean), or a string that ``float()`` reads.
   Finiteness and bounds are the FMU's to judge (it names its own limits).
 
-:func:`step_multiple` is the one check that a step is an integer multiple of
-a base step.
+:func:`finite_time` checks a time in seconds (stop time, steps, intervals, limits);
+:func:`step_multiple` is the one check that a step is an integer multiple of a
+base step.
 """
 from __future__ import annotations
 
@@ -110,3 +111,18 @@ def step_multiple(value: float | None, base: float, what: str) -> int:
         raise ConfigurationError(f"{what} {value} s must be an integer multiple of the "
                                  f"base step {base} s")
     return int(round(m))
+
+
+def finite_time(value, what: str, *, positive: bool = True, minimum: float | None = 0.0):
+    """A finite time in seconds: > 0 (``positive``) or >= ``minimum`` (None: any finite)."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ConfigurationError(f"{what} must be a number of seconds, got {value!r}") from None
+    if not math.isfinite(x):
+        raise ConfigurationError(f"{what} must be finite, got {value!r}")
+    if positive and minimum is not None and not x > 0:
+        raise ConfigurationError(f"{what} must be > 0 s, got {value!r}")
+    if not positive and minimum is not None and x < minimum:
+        raise ConfigurationError(f"{what} must be >= {minimum:g} s, got {value!r}")
+    return x

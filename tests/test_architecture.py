@@ -4,7 +4,7 @@ Read from the sources with ``ast`` (every ``import`` and ``from ... import``,
 including the ones inside functions):
 - the FMU packages import nothing of ``orchestrator`` and the controller
   nothing of the plant;
-- no module outside ``orchestrator.cli.main`` imports the CLI;
+- no module outside ``orchestrator.cli`` imports the CLI;
 - the project's modules import each other without cycles;
 - ``import orchestrator.cli.main`` (what ``spacerobot --help`` runs) loads no
   Dask, matplotlib or libcosim.
@@ -66,7 +66,7 @@ def _graph() -> dict[str, set[str]]:
 
 def _without_package_inits(graph):
     """Drop edges to package __init__ modules that only hold a docstring."""
-    return {m: {t for t in ts if t not in PACKAGES or t == "orchestrator.cli.main"}
+    return {m: {t for t in ts if t not in PACKAGES}
             for m, ts in graph.items()}
 
 
@@ -81,8 +81,8 @@ def test_fmu_packages_import_no_orchestrator_and_controller_no_plant():
 
 def test_nothing_below_the_cli_imports_it():
     for mod, targets in _graph().items():
-        if not mod.startswith("orchestrator.cli.main"):
-            assert not any(t.startswith("orchestrator.cli.main") for t in targets), (mod, targets)
+        if not mod.startswith("orchestrator.cli"):
+            assert not any(t.startswith("orchestrator.cli") for t in targets), (mod, targets)
 
 
 def test_no_import_cycles():

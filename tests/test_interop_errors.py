@@ -6,7 +6,7 @@ import zipfile
 
 import pytest
 
-from orchestrator.cli.main import main as cli
+from orchestrator.cli import main as cli
 from orchestrator.cosim.master import Slave
 from orchestrator.errors import ConfigurationError
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.cli.main import main as cli
+from orchestrator.cli import main as cli
 from orchestrator.interop import hosts
 from orchestrator.interop import ssp
 from orchestrator.cosim.master import Master

@@ -9,7 +9,7 @@ import zipfile
 import pytest
 from lxml import etree
 
-from orchestrator.cli.main import main as cli
+from orchestrator.cli import main as cli
 from orchestrator.interop import hosts
 from orchestrator.interop import ssp
 from orchestrator.cosim.master import Slave

@@ -548,14 +548,12 @@ class Master:
         (status 'interrupted', see :data:`INTERRUPT`). ConfigurationError (nothing run) for
         bad times or a recording buffer above ``max_record_bytes``.
         """
-        from orchestrator.checks import finite_time
-
-        finite_time(stop_time, "stop time")
-        finite_time(start_time, "start time", minimum=None)
+        values.finite_time(stop_time, "stop time")
+        values.finite_time(start_time, "start time", minimum=None)
         if output_interval is not None:
-            finite_time(output_interval, "output interval", positive=True)
+            values.finite_time(output_interval, "output interval", positive=True)
         if wall_time_limit is not None:
-            finite_time(wall_time_limit, "wall-time limit", positive=True)
+            values.finite_time(wall_time_limit, "wall-time limit", positive=True)
         h = self.h
         n_total = (stop_time - start_time) / h
         N = int(round(n_total))

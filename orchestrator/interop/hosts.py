@@ -77,7 +77,7 @@ class HostError(RuntimeError):
 
 # ====================================================================== helpers
 def _steps(stop_time: float, step: float) -> int:
-    from orchestrator.checks import finite_time
+    from orchestrator.values import finite_time
 
     finite_time(step, "step")
     finite_time(stop_time, "stop time")
@@ -894,69 +894,6 @@ def run_tool(tool: str, ssp, stop_time: float, step: float, record=JUDGED,
     if res.stop_reason:             # interrupted: what was computed, judged; no row count
         return judge(res, bounds)
     return judge(res, bounds, expected_rows=_ROWS[tool](N))
-
-
-def _cmd_env(args):
-    try:
-        lines = env_lines()
-    except HostError as exc:
-        print(f"spacerobot env: error: {exc}", file=sys.stderr)
-        return 2
-    print("# environment for C/C++ FMI importers (ecos CLI, libcosim's cosim, FMPy's "
-          "fmusim, ...) loading the spacerobot FMUs")
-    for line in lines:
-        print(line)
-    return 0
-
-
-def _cmd_run_ssp(args):
-    from orchestrator.analysis import metrics
-    from orchestrator.checks import output_dir, result_name
-    from orchestrator.cli.main import finish_run
-    from orchestrator.output.report import metrics_table
-    from orchestrator.output.results import write_result
-
-    name = result_name(args.name or f"ssp_{args.tool}")
-    out = output_dir(args.out)
-    with INTERRUPT:
-        try:
-            res = run_tool(args.tool, args.ssp, args.stop_time, args.step)
-        except HostError as exc:
-            print(f"spacerobot run-ssp: error: {exc}", file=sys.stderr)
-            return 2
-        # hosts give no units; take them from nothing (the CSV keeps the names)
-        m = metrics.compute(res)
-        paths = write_result(res, out, name, extra={"tool": args.tool, "ssp": str(args.ssp),
-                                                    "metrics": m})
-    print(f"{args.tool}: {len(res.time)} samples, {res.wall_time:.2f} s wall; wrote "
-          f"{paths['csv']}")
-    print(metrics_table({name: m}))
-    return finish_run(res, name)
-
-
-def register(subparsers):
-    from orchestrator.checks import arg, finite_time
-
-    p = subparsers.add_parser(
-        "env", help="print the shell lines a C host needs to load the FMUs",
-        description="Print 'export' lines (LD_PRELOAD of libpython, PYTHONHOME, PYTHONPATH "
-                    "with numpy) for running the spacerobot FMUs in a non-Python FMI importer, "
-                    "e.g.: eval \"$(spacerobot env)\"; ecos simulate --path loop.ssp ...")
-    p.set_defaults(fn=_cmd_env)
-
-    p = subparsers.add_parser(
-        "run-ssp", help="run an exported SSP in libcosim, ecos, the ecos CLI or fmpy",
-        description="Run an SSP archive written by 'spacerobot export-ssp' in another "
-                    "co-simulation tool and write the result like 'simulate' does.")
-    p.add_argument("ssp", help=".ssp archive")
-    p.add_argument("--tool", choices=TOOLS, default="libcosim")
-    p.add_argument("--stop-time", type=arg(finite_time, "--stop-time"), default=20.0,
-                   help="[s]")
-    p.add_argument("--step", type=arg(finite_time, "--step"), default=1e-3,
-                   help="fixed step [s]")
-    p.add_argument("--out", default="results", help="output folder")
-    p.add_argument("--name", default=None, help="result file stem (default ssp_TOOL)")
-    p.set_defaults(fn=_cmd_run_ssp)
 
 
 if __name__ == "__main__":          # the child of run_libcosim_isolated

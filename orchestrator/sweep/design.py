@@ -33,10 +33,13 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from orchestrator import values
 from orchestrator.errors import ConfigurationError
 
 CASE_ID_VERSION = 1
 METHODS = ("mc", "lhs")
+# metric columns plotted when the sweep is given none
+DEFAULT_PLOTS = ("joints.1.rms_e", "joints.2.rms_e")
 DISTRIBUTIONS = ("uniform", "loguniform", "normal", "choice")
 
 
@@ -198,20 +201,6 @@ class Case:
 
 
 # ---------------------------------------------------------------- values and text specs
-def parse_scalar(text: str):
-    """'12' -> 12.0, 'true'/'on' -> True, 'false'/'off' -> False, else the stripped string."""
-    s = text.strip()
-    low = s.lower()
-    if low in ("true", "on", "yes"):
-        return True
-    if low in ("false", "off", "no"):
-        return False
-    try:
-        return float(s)
-    except ValueError:
-        return s
-
-
 def grid_values(name: str, spec) -> list:
     """Values of a grid axis from a list, a {start, stop, num[, log]} table or a text spec.
 
@@ -238,7 +227,7 @@ def grid_values(name: str, spec) -> list:
         if not s:
             raise ConfigurationError(f"grid axis {name}: empty specification")
         if "," in s:
-            return [parse_scalar(p) for p in s.split(",") if p.strip()]
+            return [values.parse_text(p) for p in s.split(",") if p.strip()]
         if ":" in s:
             parts = [p.strip() for p in s.split(":")]
             log = parts[-1].lower() == "log"
@@ -253,7 +242,7 @@ def grid_values(name: str, spec) -> list:
                 raise ConfigurationError(f"grid axis {name}: expected numbers in {spec!r}") \
                     from None
             return _spaced(name, lo, hi, num, log)
-        return [parse_scalar(s)]
+        return [values.parse_text(s)]
     return [spec]
 
 
@@ -296,9 +285,9 @@ def random_dist(name: str, spec) -> Dist:
     s = spec.strip()
     head, _, rest = s.partition(":")
     if head.lower() == "choice":
-        return Dist(name, "choice", tuple(parse_scalar(p) for p in rest.split(",") if p.strip()))
+        return Dist(name, "choice", tuple(values.parse_text(p) for p in rest.split(",") if p.strip()))
     if "," in s:
-        return Dist(name, "choice", tuple(parse_scalar(p) for p in s.split(",") if p.strip()))
+        return Dist(name, "choice", tuple(values.parse_text(p) for p in s.split(",") if p.strip()))
     parts = [p.strip() for p in s.split(":")]
     if parts[0].lower() in DISTRIBUTIONS:
         kind, nums = parts[0].lower(), parts[1:]
@@ -411,38 +400,18 @@ def resolve(design: Design, slaves) -> Design:
 
 
 def canonical(name: str, value, vtype: str, draw: bool = False):
-    """The value as the FMU variable's type: float (Real), int (Integer), bool (Boolean).
+    """The value as the FMU variable's type: float (Real), int (Integer), bool (Boolean),
+    read by :func:`orchestrator.values.coerce` (the same words mean the same everywhere).
 
     ``draw``: the value comes from a continuous distribution; an Integer is rounded.
     """
-    if vtype == "Boolean":
-        if isinstance(value, bool):
-            return value
-        if isinstance(value, str):
-            v = parse_scalar(value)
-            if isinstance(v, bool):
-                return v
-            value = v
-        if isinstance(value, (int, float)) and value in (0, 1):
-            return bool(value)
-        raise ConfigurationError(f"parameter {name} is Boolean: expected true/false/on/off/1/0, "
-                                 f"got {value!r}")
-    try:
-        if isinstance(value, str):
-            value = float(value.strip())
-        f = float(value)
-    except (TypeError, ValueError):
-        raise ConfigurationError(f"parameter {name} ({vtype}): expected a number, got "
-                                 f"{value!r}") from None
-    if not math.isfinite(f):
+    vtype = "Integer" if vtype == "Enumeration" else vtype
+    if vtype == "Integer" and draw:
+        value = round(values.to_real(value, name))
+    x = values.coerce(value, vtype, name)
+    if vtype == "Real" and not math.isfinite(x):
         raise ConfigurationError(f"parameter {name}: non-finite value {value!r}")
-    if vtype in ("Integer", "Enumeration"):
-        if draw:
-            return int(round(f))
-        if f != int(f):
-            raise ConfigurationError(f"parameter {name} is an Integer, got {value!r}")
-        return int(f)
-    return f
+    return x
 
 
 # ---------------------------------------------------------------- cases
