@@ -85,9 +85,8 @@ class SpaceRobotPlant(Fmi2Slave):
         assert out_vr == list(range(out_vr[0], out_vr[0] + len(out_vr))), "output order"
         self._out = slice(out_vr[0], out_vr[0] + len(out_vr))
         # outputs that are state components: (vr, index in the state tuple)
-        direct = {"q1": 1, "q2": 2, "dq1": 4, "dq2": 5, "theta1": 6, "theta2": 7,
-                  "dtheta1": 8, "dtheta2": 9}
-        self._direct = [(self._vr[n], i) for n, i in direct.items()]
+        self._direct = [(self._vr[n], i) for i, n in enumerate(dyn.STATE_NAMES)
+                        if n in self._vr]
         self._direct_vrs = frozenset(vr for vr, _ in self._direct)
         self._all_vrs = frozenset(range(len(self._names)))
         self._stale = False

@@ -31,7 +31,7 @@ from orchestrator.errors import ConfigurationError
 CATALOGUE = {PLANT: {v["name"]: (v["causality"], v["type"]) for v in plant_itf.VARIABLES},
              CONTROLLER: {v["name"]: (v["causality"], v["type"]) for v in ctrl_itf.VARIABLES}}
 # the controller's measurements, in its input order, as indices into the plant state
-_MEASURED = tuple(dyn.STATE_NAMES.index(v["name"]) for v in ctrl_itf.INPUTS)
+MEASURED = tuple(dyn.STATE_NAMES.index(v["name"]) for v in ctrl_itf.INPUTS)
 
 
 def parameters_of(parameters: dict) -> tuple[dyn.PlantParams, laws.ControllerParams]:
@@ -71,7 +71,7 @@ def run_inprocess(scenario) -> Result:
     for n in range(N + 1):
         t = n * h
         # plant outputs at t_n are functions of the state only; the measurements are a subset
-        meas = tuple(y[i] for i in _MEASURED)
+        meas = tuple(y[i] for i in MEASURED)
         out, sample = laws.evaluate(t_ctrl, meas, net, cp)
         if n % every == 0:
             buf[k, : len(dyn.OUTPUT_NAMES)] = dyn.output_values(y, rc, mdl)

@@ -24,6 +24,7 @@ import numpy as np
 
 from fmu_controller import laws
 from fmu_plant import dynamics as dyn
+from orchestrator.analysis.inprocess import MEASURED
 
 
 def joint_polynomial(D: float, Jm: float, K: float, B: float, Kv: float, Lam: float,
@@ -68,7 +69,9 @@ def joint_analysis(plant: dyn.PlantParams, ctrl: laws.ControllerParams, q) -> li
     return out
 
 
-_IDX = [1, 2, 4, 5, 6, 7, 8, 9]      # q1 q2 dq1 dq2 theta1 theta2 dtheta1 dtheta2 (q0, p0 drop)
+_S = {name: i for i, name in enumerate(dyn.STATE_NAMES)}
+# the states of the linearisation: all but q0 (cyclic) and p0 (conserved)
+_IDX = [i for name, i in _S.items() if name not in ("q0", "p0")]
 
 
 def frozen_time_eigenvalues(plant: dyn.PlantParams, ctrl: laws.ControllerParams, t: float,
@@ -87,16 +90,20 @@ def frozen_time_eigenvalues(plant: dyn.PlantParams, ctrl: laws.ControllerParams,
     q, dq = np.array(qd), np.array(dqd)
     z = dyn.slow_inertia(q, plant) @ np.array(ddqd) + dyn.slow_bias(q, dq, plant)
     theta = q + z / np.array([plant.K1, plant.K2])
-    x0 = np.array([0.0, q[0], q[1], 0.0, dq[0], dq[1], theta[0], theta[1], dq[0], dq[1]])
+    x0 = np.zeros(len(dyn.STATE_NAMES))
+    for name, value in (("q1", q[0]), ("q2", q[1]), ("dq1", dq[0]), ("dq2", dq[1]),
+                        ("theta1", theta[0]), ("theta2", theta[1]),
+                        ("dtheta1", dq[0]), ("dtheta2", dq[1])):
+        x0[_S[name]] = value
 
     def F(x):
-        meas = (x[1], x[2], x[4], x[5], x[8], x[9])
+        meas = tuple(x[i] for i in MEASURED)
         out, _ = laws.evaluate(t, meas, net, ctrl)
         return np.array(dyn.derivative(tuple(x), out.tau[0], out.tau[1], 0.0, 0.0, mdl))
 
-    J = np.zeros((8, 8))
+    J = np.zeros((len(_IDX), len(_IDX)))
     for j, k in enumerate(_IDX):
-        dx = np.zeros(10)
+        dx = np.zeros(len(dyn.STATE_NAMES))
         dx[k] = eps
         J[:, j] = (F(x0 + dx) - F(x0 - dx))[_IDX] / (2 * eps)
     return np.linalg.eigvals(J)

@@ -47,14 +47,16 @@ from pathlib import Path
 
 import numpy as np
 from fmpy import extract, read_model_description
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE,
-                       fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE)
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Discard, fmi2Error,
+                       fmi2Fatal, fmi2OK, fmi2Pending, fmi2Warning)
 
 from orchestrator import values
 from orchestrator.errors import (ConfigurationError, Divergence, Interrupted, SimulationFailure,
                                  Stopped, TimedOut)
 
-_STATUS = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
+_STATUS = {fmi2OK: "OK", fmi2Warning: "Warning", fmi2Discard: "Discard", fmi2Error: "Error",
+           fmi2Fatal: "Fatal", fmi2Pending: "Pending"}
 
 
 class _InterruptFlag:
@@ -135,7 +137,7 @@ _EXTRACTED: dict = {}     # sha256 -> folder: one extraction per FMU content and
 _EXTRACT_LOCK = threading.Lock()
 
 
-def _extract_once(path, digest: str) -> str:
+def extract_once(path, digest: str) -> str:
     """Extract an FMU once per process and content.
 
     The FMU's shared libraries are never really unloaded (pythonfmu's library has
@@ -173,7 +175,7 @@ class Slave:
     def __init__(self, name: str, path, parameters: dict | None = None, step_multiple: int = 1,
                  unzip_dir=None):
         """``unzip_dir``: an already extracted copy of the FMU to instantiate from (kept);
-        default: one extraction per FMU content (sha256) and process, see _extract_once."""
+        default: one extraction per FMU content (sha256) and process, see extract_once."""
         self.name = name
         self.path = Path(path)
         self.parameters = dict(parameters or {})
@@ -204,7 +206,7 @@ class Slave:
 
     # ------------------------------------------------------------ lifecycle
     def instantiate(self, start_time: float, stop_time: float, logging_on: bool = False):
-        folder = self.unzip_dir or _extract_once(self.path, self.sha256)
+        folder = self.unzip_dir or extract_once(self.path, self.sha256)
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=folder,
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
                              instanceName=self.name)
@@ -274,17 +276,17 @@ class Slave:
         try:
             return fn(*args, **kw)
         except Exception as exc:
-            if getattr(exc, "status", 0) >= 4:
+            if getattr(exc, "status", fmi2OK) >= fmi2Fatal:
                 self.fatal = True
             raise SimulationFailure(self.name, t, what, self._detail(str(exc))) from None
 
     def _detail(self, base: str) -> str:
-        errs = [m for s, m in self.messages if s >= 3] or [m for _, m in self.messages]
+        errs = [m for s, m in self.messages if s >= fmi2Error] or [m for _, m in self.messages]
         return base + (f" | FMU log: {errs[-1].strip()}" if errs else "")
 
     def check(self, status: int, what: str, t: float):
-        if status > 1:
-            if status >= 4:
+        if status > fmi2Warning:
+            if status >= fmi2Fatal:
                 self.fatal = True
             raise SimulationFailure(self.name, t, what, self._detail(
                 f"returned fmi2{_STATUS.get(status, status)}"))
@@ -595,15 +597,14 @@ class Master:
         k_rec = 0
         error = None
         diverged = None
-        t = start_time
         stop_reason = None
         flag = INTERRUPT
         with INTERRUPT:
             try:
-                k_rec, t = self._loop(N, h, start_time, stop_time, every, rec, record, bounds,
+                k_rec, _ = self._loop(N, h, start_time, stop_time, every, rec, record, bounds,
                                       buf, logging_on, flag, deadline)
             except _Done as done:
-                k_rec, t, exc = done.k_rec, done.t, done.exc
+                k_rec, exc = done.k_rec, done.exc
                 error = str(exc)
                 diverged = getattr(exc, "diverged", None)
                 if isinstance(exc, Stopped):

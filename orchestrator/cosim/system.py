@@ -6,7 +6,7 @@ multiples). The scenario switches map to controller parameters by name.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from orchestrator.cosim.master import Master, Slave
@@ -30,27 +30,42 @@ DEFAULT_BOUNDS = {"controller.e1": E_BOUND, "controller.e2": E_BOUND,
 
 
 @dataclass
-class Scenario:
-    """One closed-loop run: steps, algorithm, switches and parameter overrides.
+class RunSettings:
+    """How a closed-loop run is stepped and recorded: the one settings type of a run.
 
-    ``parameters`` maps 'plant.NAME' / 'controller.NAME' to values.
-    ``plant_step`` and ``controller_step`` must be integer multiples of ``base_step``
-    (default: both equal to it).
+    ``simulate`` and ``paper`` use it through :class:`Scenario`; a sweep holds one for
+    all its cases (:class:`orchestrator.sweep.design.Settings` adds the metrics window).
+    Times in s. ``plant_step`` and ``controller_step`` must be integer multiples of
+    ``base_step`` (default: both equal to it).
     """
 
-    name: str = "run"
     stop_time: float = 20.0
     base_step: float = 1e-3
     plant_step: float | None = None
     controller_step: float | None = None
     algorithm: str = "gauss-seidel"
     output_interval: float = 1e-2
-    parameters: dict = field(default_factory=dict)
-    bounds: dict = field(default_factory=lambda: dict(DEFAULT_BOUNDS))
 
     def multiple(self, step: float | None, who: str) -> int:
         """``step`` as an integer multiple of the base step (1 for None)."""
         return values.step_multiple(step, self.base_step, f"{who} step")
+
+    def run_settings(self) -> dict:
+        """The fields of :class:`RunSettings` only (what a sweep sends to its workers)."""
+        return {f.name: getattr(self, f.name) for f in fields(RunSettings)}
+
+
+@dataclass
+class Scenario(RunSettings):
+    """One closed-loop run: its settings, a name, parameter overrides and divergence bounds.
+
+    ``parameters`` maps 'plant.NAME' / 'controller.NAME' (or a NAME only one FMU has)
+    to values; ``bounds`` maps recorded names to the |value| that stops the run as diverged.
+    """
+
+    name: str = "run"
+    parameters: dict = field(default_factory=dict)
+    bounds: dict = field(default_factory=lambda: dict(DEFAULT_BOUNDS))
 
 
 def fmu_paths(build_dir) -> dict:

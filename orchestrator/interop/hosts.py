@@ -58,7 +58,9 @@ import numpy as np
 
 from orchestrator.cosim.master import (INTERRUPT, Master, Result, Slave, check_record_size,
                                        default_connections, judge)
-from orchestrator.cosim.system import CONTROLLER, DEFAULT_BOUNDS, PLANT
+from orchestrator import values
+from orchestrator.cosim.system import (CONTROLLER, DEFAULT_BOUNDS, PLANT, route_parameters,
+                                       variable_catalogue)
 from orchestrator.errors import ConfigurationError
 
 TOOLS = ("libcosim", "ecos", "ecos-cli", "fmpy")
@@ -77,10 +79,8 @@ class HostError(RuntimeError):
 
 # ====================================================================== helpers
 def _steps(stop_time: float, step: float) -> int:
-    from orchestrator.values import finite_time
-
-    finite_time(step, "step")
-    finite_time(stop_time, "stop time")
+    values.finite_time(step, "step")
+    values.finite_time(stop_time, "stop time")
     n = stop_time / step
     N = int(round(n))
     if N < 1 or abs(N - n) > 1e-9 * max(1.0, n):
@@ -117,14 +117,13 @@ def _split(name: str) -> tuple[str, str]:
 
 def loop_slaves(fmus: dict, parameters: dict | None = None, suffix: str = "") -> list[Slave]:
     """Plant and controller Slaves named 'plant'+suffix, 'controller'+suffix, with
-    parameters {'plant.NAME' | 'controller.NAME': value}."""
+    parameters {'plant.NAME' | 'controller.NAME' | NAME: value}, routed and typed as
+    for every other run (:func:`orchestrator.cosim.system.route_parameters`)."""
     slaves = [Slave(PLANT + suffix, fmus[PLANT]), Slave(CONTROLLER + suffix, fmus[CONTROLLER])]
-    by = {PLANT: slaves[0], CONTROLLER: slaves[1]}
-    for key, value in (parameters or {}).items():
-        fmu, var = _split(key)
-        if fmu not in by:
-            raise ConfigurationError(f"parameter '{key}': use {PLANT}.NAME or {CONTROLLER}.NAME")
-        by[fmu].parameters[var] = value
+    catalogue = dict(zip((PLANT, CONTROLLER), variable_catalogue(slaves).values()))
+    routed = route_parameters(parameters or {}, catalogue)
+    for role, s in zip((PLANT, CONTROLLER), slaves):
+        s.parameters.update(routed[role])
     return slaves
 
 
@@ -357,17 +356,11 @@ def _libcosim_initial(ex, index, slave, var, value, refs):
     elif v.type in ("Integer", "Enumeration"):
         ok = ex.integer_initial_value(index, vr, int(value))
     elif v.type == "Boolean":
-        ok = ex.boolean_initial_value(index, vr, _bool(value))
+        ok = ex.boolean_initial_value(index, vr, values.to_bool(value, f"{slave.name}.{var}"))
     else:
         raise ConfigurationError(f"{slave.name}.{var}: type {v.type} not supported")
     if not ok:
         raise HostError(f"libcosim: cannot set {slave.name}.{var} = {value!r}")
-
-
-def _bool(value) -> bool:
-    if isinstance(value, str):
-        return value.strip().lower() in ("1", "true", "on", "yes")
-    return bool(value)
 
 
 # ====================================================================== ecos
@@ -409,16 +402,15 @@ def run_ecos(ssp=None, fmus: dict | None = None, stop_time: float = 3.0, step: f
             structure.add_model(s.name, str(Path(s.path).resolve()))
         for c in loop_connections(slaves):
             structure.make_real_connection(f"{c.src}::{c.src_var}", f"{c.dst}::{c.dst_var}")
-        values = {}
+        starts = {}
         for s in slaves:
             for var, value in s.parameters.items():
                 v = s.vars[var]
-                values[f"{s.name}::{var}"] = (_bool(value) if v.type == "Boolean" else
-                                              int(value) if v.type == "Integer" else float(value))
+                starts[f"{s.name}::{var}"] = values.coerce(value, v.type, f"{s.name}.{var}")
         pset = None
-        if values:
+        if starts:
             pset = "api"
-            structure.add_parameter_set(pset, values)
+            structure.add_parameter_set(pset, starts)
         sim = EcosSimulation(structure=structure, step_size=step)
     ids = [f"{f}::{v}" for f, v in map(_split, record)]
     rows, times, error, stop_reason = [], [], None, None
@@ -628,7 +620,7 @@ def fmpy_parameter_set(ssp):
             for par in ps.parameters:
                 par.name = f"{comp.get('name')}.{par.name}"
                 if par.type == "Boolean":
-                    par.value = 1.0 if str(par.value).strip().lower() in ("1", "true") else 0.0
+                    par.value = float(values.to_bool(par.value, par.name))
                 out.parameters.append(par)
     return out
 

@@ -34,6 +34,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from orchestrator import values
+from orchestrator.cosim.system import RunSettings
 from orchestrator.errors import ConfigurationError
 
 CASE_ID_VERSION = 1
@@ -44,16 +45,11 @@ DISTRIBUTIONS = ("uniform", "loguniform", "normal", "choice")
 
 
 @dataclass
-class Settings:
-    """Simulation settings shared by every case (the fields of orchestrator.cosim.system.Scenario)."""
+class Settings(RunSettings):
+    """The run settings shared by every case (:class:`orchestrator.cosim.system.RunSettings`)
+    and the start of the metrics window ``t_from`` [s] (None: ``metrics.T_FROM``)."""
 
-    stop_time: float = 20.0
-    base_step: float = 1e-3
-    plant_step: float | None = None
-    controller_step: float | None = None
-    algorithm: str = "gauss-seidel"
-    output_interval: float = 1e-2
-    t_from: float | None = None          # metrics window start; None: orchestrator.analysis.metrics.T_FROM
+    t_from: float | None = None
 
     def check(self):
         for name in ("stop_time", "base_step", "output_interval"):

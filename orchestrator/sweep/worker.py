@@ -7,11 +7,11 @@ its sha256, extracts it once and parses its modelDescription once
 (:func:`install_fmu`). A case then builds fresh FMU instances from that folder
 (:class:`CachedSlave`): re-instantiation, never re-extraction.
 
-Why the extracted folder matters beyond speed: ``orchestrator.cosim.master.Slave`` extracts the
-FMU into a new temporary folder per run, so each run loads another copy of the FMU's
-shared libraries (they are not unloaded: about 12 new memory maps per run, found by
-counting /proc/self/maps). Over thousands of cases a worker would reach the kernel's
-map limit. Loading from one folder per process reuses the loaded library.
+Why one extracted folder per FMU matters beyond speed: the FMU's shared libraries are
+never unloaded, so instantiating from a new folder each run would load another copy
+(about 12 new memory maps per run, found by counting /proc/self/maps) until the worker
+reaches the kernel's map limit. The worker uses the master's extraction cache
+(:func:`orchestrator.cosim.master.extract_once`): one folder per FMU content and process.
 
 pythonfmu runs the slave class in the worker's interpreter and all its instances share
 ``sys.modules`` (pythonfmu issue #228): a process that has run one build of a model
@@ -30,12 +30,11 @@ import tempfile
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
-from fmpy import extract
-
-from orchestrator.cosim.master import Master, Slave, sha256 as file_sha256
+from orchestrator.cosim.master import Master, Slave, extract_once
+from orchestrator.cosim.master import sha256 as file_sha256
 from orchestrator.errors import ConfigurationError
 
 try:  # the plugin base class; the module also works without distributed (serial runs)
@@ -98,12 +97,9 @@ def install_fmu(sha256: str, filename: str, root, data: bytes | None = None,
         got = file_sha256(path)
         if got != sha256:
             raise ConfigurationError(f"FMU {filename}: sha256 {got} does not match {sha256}")
-        unzip = folder / "x"
-        if unzip.exists():
-            shutil.rmtree(unzip)
-        extract(str(path), str(unzip))
         proto = CachedSlave("proto", path)
-        proto.unzip_dir = str(unzip)
+        # the master's one extraction per FMU content and process
+        proto.unzip_dir = extract_once(path, sha256)
         e = _CACHE[sha256] = _Entry(sha256, path, proto)
         return e
 
@@ -253,8 +249,8 @@ def _metrics(result, t_from) -> dict:
 
 
 def _simulate(parameters: dict, settings: dict, shas: dict, wall_time_limit=None):
-    from orchestrator.cosim.system import (CONTROLLER, PLANT, Scenario, variable_catalogue,
-                                           route_parameters)
+    from orchestrator.cosim.system import (CONTROLLER, PLANT, RunSettings, Scenario,
+                                           route_parameters, variable_catalogue)
 
     entries = {role: cached(sha) for role, sha in shas.items()}
     for e in entries.values():
@@ -265,12 +261,8 @@ def _simulate(parameters: dict, settings: dict, shas: dict, wall_time_limit=None
                 f"another FMU build (sha256 {prev[:16]}); pythonfmu keeps a model's Python "
                 f"modules per process, so it would run the old code. Restart the workers "
                 f"(client.restart() or restart 'dask worker') to run build {e.sha256[:16]}")
-    sc = Scenario(name="case", stop_time=settings["stop_time"], base_step=settings["base_step"],
-                  plant_step=settings.get("plant_step"),
-                  controller_step=settings.get("controller_step"),
-                  algorithm=settings.get("algorithm", "gauss-seidel"),
-                  output_interval=settings.get("output_interval", 1e-2),
-                  parameters=dict(parameters))
+    run = {f.name: settings[f.name] for f in fields(RunSettings) if f.name in settings}
+    sc = Scenario(name="case", parameters=dict(parameters), **run)
     plant = entries[PLANT].proto.clone(PLANT, step_multiple=sc.multiple(sc.plant_step, "plant"))
     ctrl = entries[CONTROLLER].proto.clone(
         CONTROLLER, step_multiple=sc.multiple(sc.controller_step, "controller"))
