@@ -34,8 +34,11 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from fmu_controller import interface, laws  # noqa: E402
-from fmu_controller import trajectory  # noqa: E402
+from fmu_controller import (  # noqa: E402
+    interface,
+    laws,
+    trajectory,  # noqa: E402
+)
 
 TARGETS_US = {"in-process": 25.0, "fmpy": 40.0}
 INPUTS = [v["name"] for v in interface.INPUTS]

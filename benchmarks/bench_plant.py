@@ -28,7 +28,7 @@ def bench_inprocess(n):
     mdl = dyn.make_model(dyn.PlantParams())
     y = dyn.initial_state()
     t0 = time.perf_counter()
-    for k in range(n):
+    for _ in range(n):
         y = dyn.rk4_step(y, 1e-3, 1.0, -0.5, 0.0, 0.0, mdl)
     return (time.perf_counter() - t0) / n * 1e6
 

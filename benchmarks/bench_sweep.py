@@ -25,9 +25,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from orchestrator.sweep.run import local_cluster, run_sweep  # noqa: E402
-from orchestrator.sweep.design import Design, Dist, Settings  # noqa: E402
 from orchestrator.cosim.system import fmu_paths  # noqa: E402
+from orchestrator.sweep.design import Design, Dist, Settings  # noqa: E402
+from orchestrator.sweep.run import local_cluster, run_sweep  # noqa: E402
 
 
 def design(cases, stop, seed=1):

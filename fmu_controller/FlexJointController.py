@@ -50,6 +50,7 @@ from fmu_controller.pythonfmu_compat import drop_duplicate_paths, first_definiti
 
 try:
     import numpy as np
+
     from fmu_controller import laws, rbf
     from fmu_controller.rbf import Network
 except ImportError as _exc:  # numpy missing in the host's Python: reported by __init__

@@ -44,11 +44,10 @@ from . import rbf
 from .rbf import Network
 from .trajectory import TRAJECTORIES, desired
 
-
 _PY_TYPES = {"Real": float, "Integer": int, "Boolean": bool}
 
 
-def _validate(self) -> "ControllerParams":
+def _validate(self) -> ControllerParams:
     """Raise ValueError naming the first invalid parameter; return self.
 
     Each FMU parameter must have its table type (:data:`interface.PARAMETERS`)

@@ -31,8 +31,8 @@ import math
 import sys
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
-from pythonfmu.enums import Fmi2Status
 from pythonfmu.default_experiment import DefaultExperiment
+from pythonfmu.enums import Fmi2Status
 
 from fmu_plant import interface as itf
 from fmu_plant.pythonfmu_compat import drop_duplicate_paths, first_definition

@@ -62,7 +62,7 @@ N_STATE = 10
 STATE_NAMES = ("q0", "q1", "q2", "p0", "dq1", "dq2", "theta1", "theta2", "dtheta1", "dtheta2")
 
 
-def _validate(self) -> "PlantParams":
+def _validate(self) -> PlantParams:
     """Raise ValueError naming the first invalid parameter; return self.
 
     Every parameter must be a finite number within the bounds of its entry in

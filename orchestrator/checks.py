@@ -56,7 +56,8 @@ def fmu_archive(path, what: str = "FMU", shown=None) -> list[str]:
     readable zip, no modelDescription.xml, no binary for this platform, a binary that is
     not a whole shared library (e.g. truncated), a pythonfmu FMU without its resources/.
     Empty list: loadable as far as can be seen from outside."""
-    from fmpy import platform as fmpy_platform, read_model_description
+    from fmpy import platform as fmpy_platform
+    from fmpy import read_model_description
 
     p = Path(path)
     if shown is not None:           # the name to print (e.g. the member of an SSP archive)

@@ -9,11 +9,11 @@ import numpy as np
 
 from orchestrator.analysis import metrics, stability
 from orchestrator.analysis.inprocess import parameters_of
+from orchestrator.cosim.master import INTERRUPT
+from orchestrator.cosim.system import E_BOUND, TAU_BOUND, Scenario, run_scenario
 from orchestrator.output import plots
 from orchestrator.output.report import metrics_table
 from orchestrator.output.results import package_versions, write_result
-from orchestrator.cosim.master import INTERRUPT
-from orchestrator.cosim.system import E_BOUND, TAU_BOUND, Scenario, run_scenario
 
 # (key, title, parameters)
 CASES = [
@@ -132,7 +132,8 @@ def write_report(out: Path, results, table, verdicts, stab_text, build_dir, stop
         "## Acceptance targets (tau_f on)", "",
         "| target | limit | measured | |", "|---|---|---|---|", *_target_rows(on), "",
         "## tau_f off on the paper's model", "",
-        f"- Simulation: {'diverged, stopped at t = ' + format(off['diverged_at'], '.3g') + ' s' if off['diverged'] else 'did not diverge within ' + format(stop_time, 'g') + ' s'}"
+        "- Simulation: " + (f"diverged, stopped at t = {off['diverged_at']:.3g} s" if off["diverged"]
+                            else f"did not diverge within {stop_time:g} s")
         + (f" ({off['error']})" if off["error"] else "") + ".",
         f"- Linear analysis: {'unstable' if not verdicts.get('tauf_off', True) else 'stable'}"
         " (details below). The paper's Figs 5-6 (tau_f off still tracks) cannot hold on its "

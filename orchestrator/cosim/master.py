@@ -47,13 +47,29 @@ from pathlib import Path
 
 import numpy as np
 from fmpy import extract, read_model_description
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Discard, fmi2Error,
-                       fmi2Fatal, fmi2OK, fmi2Pending, fmi2Warning)
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    fmi2Discard,
+    fmi2Error,
+    fmi2Fatal,
+    fmi2OK,
+    fmi2Pending,
+    fmi2Warning,
+)
 
 from orchestrator import values
-from orchestrator.errors import (ConfigurationError, Divergence, Interrupted, SimulationFailure,
-                                 Stopped, TimedOut)
+from orchestrator.errors import (
+    ConfigurationError,
+    Divergence,
+    Interrupted,
+    SimulationFailure,
+    Stopped,
+    TimedOut,
+)
 
 _STATUS = {fmi2OK: "OK", fmi2Warning: "Warning", fmi2Discard: "Discard", fmi2Error: "Error",
            fmi2Fatal: "Fatal", fmi2Pending: "Pending"}

@@ -9,8 +9,8 @@ import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from orchestrator.cosim.master import Master, Slave
 from orchestrator import values
+from orchestrator.cosim.master import Master, Slave
 from orchestrator.errors import ConfigurationError
 
 PLANT = "plant"

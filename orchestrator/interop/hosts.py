@@ -56,11 +56,17 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.cosim.master import (INTERRUPT, Master, Result, Slave, check_record_size,
-                                       default_connections, judge)
 from orchestrator import values
-from orchestrator.cosim.system import (CONTROLLER, DEFAULT_BOUNDS, PLANT, route_parameters,
-                                       variable_catalogue)
+from orchestrator.cosim.master import (
+    INTERRUPT,
+    Master,
+    Result,
+    Slave,
+    check_record_size,
+    default_connections,
+    judge,
+)
+from orchestrator.cosim.system import CONTROLLER, DEFAULT_BOUNDS, PLANT, route_parameters, variable_catalogue
 from orchestrator.errors import ConfigurationError
 
 TOOLS = ("libcosim", "ecos", "ecos-cli", "fmpy")
@@ -603,8 +609,8 @@ def fmpy_parameter_set(ssp):
     """The SSP's component parameter sets as one fmpy ParameterSet, the form
     ``fmpy.ssp.simulation.simulate_ssp(parameter_set=...)`` applies: names
     'component.variable', Booleans as 1.0/0.0 (fmpy sets ``value != 0.0``)."""
-    from lxml import etree
     from fmpy.ssp.ssd import ParameterSet, read_ssv
+    from lxml import etree
 
     from orchestrator.interop.ssp import NS
 

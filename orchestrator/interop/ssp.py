@@ -48,11 +48,10 @@ import zipfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-from orchestrator.cosim.master import Slave, default_connections
-from orchestrator.errors import ConfigurationError
 from orchestrator import values
-from orchestrator.cosim.system import (CONTROLLER, PLANT, fmu_paths, variable_catalogue,
-                                       route_parameters)
+from orchestrator.cosim.master import Slave, default_connections
+from orchestrator.cosim.system import CONTROLLER, PLANT, fmu_paths, route_parameters, variable_catalogue
+from orchestrator.errors import ConfigurationError
 
 SSD_NAME = "SystemStructure.ssd"
 PARAMETER_SET = "paper"
@@ -190,14 +189,17 @@ def ssd_document(slaves, connections, sources: dict, ssv_sources: dict, units: d
                       f"            <ssc:Real{_a(unit=unit)}/>",
                       "          </ssd:Connector>"]
         lines.append("        </ssd:Connectors>")
+        binding = _a(type="application/x-ssp-parameter-set", source=ssv_sources[s.name])
         lines += ["        <ssd:ParameterBindings>",
-                  f"          <ssd:ParameterBinding{_a(type='application/x-ssp-parameter-set', source=ssv_sources[s.name])}/>",
+                  f"          <ssd:ParameterBinding{binding}/>",
                   "        </ssd:ParameterBindings>",
                   "      </ssd:Component>"]
     lines.append("    </ssd:Elements>")
     lines.append("    <ssd:Connections>")
     for c in connections:
-        lines.append(f"      <ssd:Connection{_a(startElement=c.src, startConnector=c.src_var, endElement=c.dst, endConnector=c.dst_var)}/>")
+        ends = _a(startElement=c.src, startConnector=c.src_var, endElement=c.dst,
+                  endConnector=c.dst_var)
+        lines.append(f"      <ssd:Connection{ends}/>")
     lines.append("    </ssd:Connections>")
     lines.append("  </ssd:System>")
     lines += _units_xml(units, used, "  ", "ssd")
@@ -309,9 +311,9 @@ def validate_ssp(path) -> list[str]:
     """Problems of an SSP archive: SSP 1.0 schema (fmpy's XSDs) for the SSD and every
     bound SSV, fmpy's reader, the referenced FMUs, and connectors vs. the FMUs'
     variables (name, causality, type). Empty list: valid."""
-    from lxml import etree
     from fmpy import read_model_description
     from fmpy.ssp import ssd as fssd
+    from lxml import etree
 
     from orchestrator.checks import fmu_archive
 

@@ -343,7 +343,7 @@ def design_from_toml(data: dict) -> tuple[Design, dict]:
 # ---------------------------------------------------------------- resolution against FMUs
 def resolve(design: Design, slaves) -> Design:
     """The design with 'fmu.NAME' names and values checked against the FMUs' variables."""
-    from orchestrator.cosim.system import variable_catalogue, resolve_parameter
+    from orchestrator.cosim.system import resolve_parameter, variable_catalogue
 
     catalogue = variable_catalogue(slaves)
 

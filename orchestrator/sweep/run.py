@@ -35,11 +35,18 @@ from pathlib import Path
 
 from orchestrator.cosim.master import INTERRUPT
 from orchestrator.errors import ConfigurationError
-from orchestrator.sweep.design import (DEFAULT_PLOTS, Design, Settings, cases as design_cases,
-                                       resolve)
+from orchestrator.sweep.design import DEFAULT_PLOTS, Design, Settings, resolve
+from orchestrator.sweep.design import cases as design_cases
 from orchestrator.sweep.table import Table, read, rewrite, write_parquet
-from orchestrator.sweep.worker import (START_TOPIC, FMUPlugin, file_sha256, install_fmu,
-                                       metric_columns, run_case, _local_root)
+from orchestrator.sweep.worker import (
+    START_TOPIC,
+    FMUPlugin,
+    _local_root,
+    file_sha256,
+    install_fmu,
+    metric_columns,
+    run_case,
+)
 
 TABLE = "sweep.csv"
 META = "sweep.json"

@@ -249,8 +249,14 @@ def _metrics(result, t_from) -> dict:
 
 
 def _simulate(parameters: dict, settings: dict, shas: dict, wall_time_limit=None):
-    from orchestrator.cosim.system import (CONTROLLER, PLANT, RunSettings, Scenario,
-                                           route_parameters, variable_catalogue)
+    from orchestrator.cosim.system import (
+        CONTROLLER,
+        PLANT,
+        RunSettings,
+        Scenario,
+        route_parameters,
+        variable_catalogue,
+    )
 
     entries = {role: cached(sha) for role, sha in shas.items()}
     for e in entries.values():
