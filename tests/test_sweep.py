@@ -22,7 +22,7 @@ from orchestrator.cli.main import main  # noqa: E402
 from orchestrator.cosim.master import Slave  # noqa: E402
 from orchestrator.errors import ConfigurationError  # noqa: E402
 from orchestrator.sweep.run import NONDETERMINISTIC, TABLE, local_cluster, run_sweep  # noqa: E402
-from orchestrator.sweep.design import (Axis, Design, Dist, Settings, case_id, cases,  # noqa: E402
+from orchestrator.sweep.design import (Axis, Design, Dist, Settings, canonical, case_id, cases,  # noqa: E402
                                        design_from_toml, draws, grid_values, random_dist,
                                        resolve)
 from orchestrator.sweep.table import Table, read  # noqa: E402
@@ -56,7 +56,12 @@ def test_grid_and_random_specs():
     assert grid_values("a", "0:20:5") == [0.0, 5.0, 10.0, 15.0, 20.0]
     assert grid_values("a", "1:100:3:log") == pytest.approx([1.0, 10.0, 100.0])
     assert grid_values("a", "50,200,1000") == [50.0, 200.0, 1000.0]
-    assert grid_values("a", "on,off") == [True, False]
+    # words stay text until the parameter's FMI type is known (orchestrator.values): 'on'
+    # is True for a Boolean and an error for a Real, on every path
+    assert grid_values("a", "on,off") == ["on", "off"]
+    assert [canonical("a", v, "Boolean") for v in grid_values("a", "on,off")] == [True, False]
+    with pytest.raises(ConfigurationError, match="parameter a: expected a real number"):
+        canonical("a", "on", "Real")
     assert grid_values("a", {"start": 0, "stop": 1, "num": 3}) == [0.0, 0.5, 1.0]
     assert grid_values("a", [1, 2]) == [1, 2]
     d = random_dist("K", "50:1000:log")
