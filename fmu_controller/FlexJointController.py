@@ -40,13 +40,12 @@ Semantics (docs/design.md, section 5, a sampled-data controller):
 import base64
 import json
 import math
-import sys
 
 from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
 
 from fmu_controller import interface
-from fmu_controller.pythonfmu_compat import drop_duplicate_paths, first_definition
+from fmu_controller.pythonfmu_compat import drop_duplicate_paths, first_definition, missing_dependency
 
 try:
     import numpy as np
@@ -75,17 +74,6 @@ _INPUT_UNITS = tuple(v["unit"] for v in interface.INPUTS)
 _PHASES = (_INSTANTIATED, _INIT, _STEP, _FAILED, _TERMINATED)
 
 
-def _missing_dependency(exc, resources):
-    """The message for a Python that lacks a package of resources/requirements.txt."""
-    return (f"{interface.MODEL_NAME}: the Python that runs this FMU (Python "
-            f"{sys.version.split()[0]}, prefix {sys.prefix}) cannot import "
-            f"{getattr(exc, 'name', None) or 'numpy'} ({exc}); install the packages "
-            f"listed in {resources}/requirements.txt into it, e.g. 'python3 -m pip "
-            f"install -r {resources}/requirements.txt' or 'pythonfmu deploy -f "
-            f"{interface.MODEL_NAME}.fmu'; a C host may instead set PYTHONPATH to a "
-            f"site-packages that has it (see documentation/externalDependencies.txt)")
-
-
 @first_definition
 class FlexJointController(Fmi2Slave):
     """Adaptive RBF-NN + robust + VDFC controller (Zhou); see the module docstring."""
@@ -99,7 +87,7 @@ class FlexJointController(Fmi2Slave):
         self.modelName = interface.MODEL_NAME
         if _IMPORT_ERROR is not None:
             self._phase = _FAILED
-            self.log(_missing_dependency(_IMPORT_ERROR, self.resources), Fmi2Status.error)
+            self.log(missing_dependency(interface.MODEL_NAME, _IMPORT_ERROR, self.resources), Fmi2Status.error)
             return
         for v in interface.PARAMETERS:
             setattr(self, v["name"], v["start"])

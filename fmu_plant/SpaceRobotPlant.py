@@ -28,14 +28,13 @@ The physics lives in :mod:`fmu_plant.dynamics`; the variable table in
 """
 import json
 import math
-import sys
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
 from fmu_plant import interface as itf
-from fmu_plant.pythonfmu_compat import drop_duplicate_paths, first_definition
+from fmu_plant.pythonfmu_compat import drop_duplicate_paths, first_definition, missing_dependency
 
 try:
     from fmu_plant import dynamics as dyn
@@ -47,17 +46,6 @@ else:
 _PARAM_FIELDS = tuple(v["name"] for v in itf.PARAMETERS)
 _STATE_FORMAT = f"{itf.MODEL_NAME}-state-2"
 _INSTANTIATED, _INIT, _STEP, _FAILED = "instantiated", "initialization", "step", "failed"
-
-
-def _missing_dependency(exc, resources):
-    """The message for a Python that lacks a package of resources/requirements.txt."""
-    return (f"{itf.MODEL_NAME}: the Python that runs this FMU (Python "
-            f"{sys.version.split()[0]}, prefix {sys.prefix}) cannot import "
-            f"{getattr(exc, 'name', None) or 'numpy'} ({exc}); install the packages "
-            f"listed in {resources}/requirements.txt into it, e.g. 'python3 -m pip "
-            f"install -r {resources}/requirements.txt' or 'pythonfmu deploy -f "
-            f"{itf.MODEL_NAME}.fmu'; a C host may instead set PYTHONPATH to a "
-            f"site-packages that has it (see documentation/externalDependencies.txt)")
 
 
 @first_definition
@@ -72,7 +60,7 @@ class SpaceRobotPlant(Fmi2Slave):
         self.modelName = itf.MODEL_NAME
         self._phase = _INSTANTIATED
         if _IMPORT_ERROR is not None:
-            self._error(_missing_dependency(_IMPORT_ERROR, self.resources))
+            self._error(missing_dependency(itf.MODEL_NAME, _IMPORT_ERROR, self.resources))
             return
         self._names = [v["name"] for v in itf.VARIABLES]
         self._vr = {n: i for i, n in enumerate(self._names)}

@@ -1,4 +1,5 @@
-"""Work-arounds for pythonfmu 0.7.0's native library (no FMI import, no model code).
+"""Work-arounds for pythonfmu 0.7.0's native library, and the missing-dependency message
+(no FMI import, no model code).
 
 The same file is in ``fmu_plant`` and ``fmu_controller`` (each FMU bundles only its own
 package; tests/test_fmu_robustness.py checks that the copies are identical).
@@ -50,3 +51,18 @@ def drop_duplicate_paths():
     """
     seen = set()
     sys.path[:] = [p for p in sys.path if not (p in seen or seen.add(p))]
+
+
+def missing_dependency(model_name, exc, resources):
+    """The message for a Python that lacks a package of ``resources/requirements.txt``.
+
+    Both slaves import numpy (through their pure functions) in a ``try`` and report
+    this from ``__init__`` instead of failing with a bare ModuleNotFoundError.
+    """
+    return (f"{model_name}: the Python that runs this FMU (Python "
+            f"{sys.version.split()[0]}, prefix {sys.prefix}) cannot import "
+            f"{getattr(exc, 'name', None) or 'numpy'} ({exc}); install the packages "
+            f"listed in {resources}/requirements.txt into it, e.g. 'python3 -m pip "
+            f"install -r {resources}/requirements.txt' or 'pythonfmu deploy -f "
+            f"{model_name}.fmu'; a C host may instead set PYTHONPATH to a "
+            f"site-packages that has it (see documentation/externalDependencies.txt)")

@@ -288,22 +288,8 @@ def run_libcosim_isolated(ssp, stop_time: float = 3.0, step: float = 1e-3,
     cmd = [sys.executable, "-m", "orchestrator.interop.hosts", "--libcosim-child", json.dumps(spec)]
     t_wall = _time.perf_counter()
     try:
-        with INTERRUPT:
-            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                    text=True, start_new_session=True)
-            sent = False
-            while True:
-                try:
-                    out, err = proc.communicate(timeout=0.2)
-                    break
-                except subprocess.TimeoutExpired:
-                    pass
-                if INTERRUPT.requested and not sent:
-                    proc.send_signal(signal.SIGINT)
-                    sent = True
-                if timeout is not None and _time.perf_counter() - t_wall > timeout:
-                    proc.kill()
-        rc = proc.returncode
+        done, _ = _run_interruptibly(cmd, None, None, timeout, raise_on_timeout=False)
+        rc, err = done.returncode, done.stderr
         width = len(record) + 1
         flat = np.fromfile(rows_path, dtype=np.float64) if rows_path.is_file() else np.zeros(0)
         flat = flat[: flat.size // width * width].reshape(-1, width)
@@ -547,9 +533,11 @@ def run_ecos_cli(ssp, stop_time: float = 3.0, step: float = 1e-3, workdir=None,
             shutil.rmtree(work, ignore_errors=True)
 
 
-def _run_interruptibly(cmd, cwd, env, timeout):
+def _run_interruptibly(cmd, cwd, env, timeout, raise_on_timeout=True):
     """subprocess.run that a SIGINT (inside :data:`INTERRUPT`) stops: the child gets the
-    SIGINT too. Returns (CompletedProcess, interrupted)."""
+    SIGINT too, and is killed if it has not ended 5 s later. Past ``timeout`` [s] the child
+    is killed: HostError, or (``raise_on_timeout=False``) the killed process's result.
+    Returns (CompletedProcess, interrupted)."""
     import signal
 
     with INTERRUPT:
@@ -569,7 +557,7 @@ def _run_interruptibly(cmd, cwd, env, timeout):
             elif (sent and _time.perf_counter() - t0 > 5) or (
                     timeout is not None and _time.perf_counter() - t0 > timeout):
                 proc.kill()
-                if not sent:
+                if not sent and raise_on_timeout:
                     out, err = proc.communicate()
                     raise HostError(f"{Path(cmd[0]).name} did not finish within {timeout:g} s")
     return subprocess.CompletedProcess(cmd, proc.returncode, out, err), sent
