@@ -29,8 +29,9 @@ from __future__ import annotations
 
 import os
 
-#: Cases one worker process may run before it is replaced (~20 MB of pythonfmu leak).
-CASES_PER_PROCESS = 5000
+#: Cases one worker process may run before it is replaced (~20 MB of pythonfmu leak);
+#: the environment variable SPACEROBOT_CASES_PER_PROCESS overrides it (tests use it).
+CASES_PER_PROCESS = int(os.environ.get("SPACEROBOT_CASES_PER_PROCESS", "5000"))
 
 #: Growth of the resident set [bytes] after which a worker should be replaced anyway.
 MAX_RSS_GROWTH = 64 * 2**20

@@ -578,10 +578,15 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
                 except Exception as exc:      # KilledWorker, CancelledError, ...
                     outcome = _lost(exc)
                 pending.pop(f.key, None)
-                starts.pop(f.key, None)
+                _, worker = starts.pop(f.key, (None, None))
                 f.release()
                 if not record(c, outcome):
                     break
+                if outcome.get("recycle") and worker:   # worker.run_case: memory.should_recycle
+                    try:
+                        client.restart_workers([worker], raise_for_error=False)
+                    except Exception:
+                        pass
                 nxt = submit_next()           # keep the window full, in design order
                 if nxt is not None:
                     ac.add(nxt)

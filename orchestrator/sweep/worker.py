@@ -33,6 +33,7 @@ from collections import deque
 from dataclasses import dataclass, fields
 from pathlib import Path
 
+from orchestrator.cosim import memory
 from orchestrator.cosim.master import Master, Slave, extract_once
 from orchestrator.cosim.master import sha256 as file_sha256
 from orchestrator.errors import ConfigurationError
@@ -233,7 +234,22 @@ def run_case(parameters: dict, settings: dict, shas: dict,
         except Exception as exc:  # a bug or an unexpected failure: recorded, not raised
             out["error"] = f"{type(exc).__name__}: {exc}"
     out["wall_time"] = time.perf_counter() - t0
+    out["recycle"] = _count_case()
     return out
+
+
+_DONE = {"cases": 0, "rss_at_start": None}     # this process's cases, for recycling
+
+
+def _count_case() -> bool:
+    """Count a finished case; True when this process should be replaced by a fresh one
+    (:func:`orchestrator.cosim.memory.should_recycle`: what pythonfmu's C++ leaks per
+    instance adds up). The sweep then restarts this Dask worker once the case is recorded."""
+    _DONE["cases"] += 1
+    if _DONE["rss_at_start"] is None:          # after the first case: the warm-up is done
+        _DONE["rss_at_start"] = memory.rss_bytes()
+        return False
+    return memory.should_recycle(_DONE["cases"], _DONE["rss_at_start"])
 
 
 def _metrics(result, t_from) -> dict:
