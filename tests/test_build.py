@@ -18,17 +18,15 @@ import threading
 import zipfile
 from pathlib import Path
 
-import fmpy
 import numpy as np
 import pytest
+import pythonfmu
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE,
-                       fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
-                       fmi2CallbackLoggerTYPE, fmi2Error, fmi2OK, free)
+from fmpy.fmi2 import FMU2Slave, fmi2Error, fmi2OK
 from fmpy.validation import validate_fmu
+from fmu_host import FmuHost
 
-import pythonfmu
 from spacerobot_build import build_fmus
 from spacerobot_build.build_fmus import BuildError, build_fmu, parse_unit
 
@@ -136,28 +134,8 @@ def probe_fmu_no_shim(probe_dir, tmp_path_factory) -> Path:
 @contextlib.contextmanager
 def instance(fmu: Path, unzip_dir: Path, name: str = "probe", logging_on: bool = False):
     """An instantiated FMU2Slave and the list of (status, message) it logs."""
-    if not unzip_dir.exists():
-        extract(str(fmu), unzipdir=str(unzip_dir))
-    md = read_model_description(str(fmu))
-    messages = []
-
-    def logger(environment, instance_name, status, category, message):
-        messages.append((status, message.decode()))
-
-    # No fmpy.logging.addLoggerProxy here: it keeps the logger in a C global that
-    # would dangle after this instance and crash later users of fmpy's default
-    # callbacks. So the logger sees the message as sent: a printf format.
-    callbacks = fmi2CallbackFunctions()
-    callbacks.logger = fmi2CallbackLoggerTYPE(logger)
-    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=str(unzip_dir),
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-    slave.instantiate(callbacks=callbacks, loggingOn=logging_on)
-    try:
-        yield slave, messages
-    finally:
-        slave.freeInstance()
+    with FmuHost(fmu, unzip_dir, name, logging_on=logging_on) as host:
+        yield host.fmu, host.messages
 
 
 def initialize(slave: FMU2Slave, gain: float = 1.0) -> None:

@@ -11,14 +11,11 @@ import numpy as np
 import pytest
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 from fmpy.validation import validate_fmu
+from fmu_host import FmuHost
 
 from fmu_controller import interface, laws, trajectory
-
-fmpy = pytest.importorskip("fmpy")
-from fmpy import calloc, free  # noqa: E402
+from fmu_plant import dynamics as dyn
 
 INPUTS = [v["name"] for v in interface.INPUTS]
 OUTPUTS = [v["name"] for v in interface.OUTPUTS]
@@ -36,74 +33,21 @@ def md(controller_fmu):
     return read_model_description(str(controller_fmu))
 
 
-class Ctrl:
-    """An FMU2Slave instance of the controller that records its log messages."""
-
-    def __init__(self, md, fmu_dir, name="ctrl"):
-        self.md = md
-        self.vr = {v.name: v.valueReference for v in md.modelVariables}
-        self.type = {v.name: v.type for v in md.modelVariables}
-        self.messages = []
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(self._log)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self._cb = cb
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=fmu_dir,
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-        self.fmu.instantiate(callbacks=cb)
-        self.in_vrs = [self.vr[n] for n in INPUTS]
-        self.out_vrs = [self.vr[n] for n in OUTPUTS]
-
-    def _log(self, env, instance, status, category, message):
-        self.messages.append((status, message.decode("utf-8", "replace")))
-
-    def set_param(self, name, value):
-        t = self.type[name]
-        if t == "Real":
-            self.fmu.setReal([self.vr[name]], [float(value)])
-        elif t == "Integer":
-            self.fmu.setInteger([self.vr[name]], [int(value)])
-        else:
-            self.fmu.setBoolean([self.vr[name]], [bool(value)])
-
-    def init(self, t0=0.0, **params):
-        self.fmu.setupExperiment(startTime=t0)
-        self.fmu.enterInitializationMode()
-        for k, v in params.items():
-            self.set_param(k, v)
-        self.fmu.exitInitializationMode()
-        return self
-
-    def set_inputs(self, u):
-        self.fmu.setReal(self.in_vrs, list(map(float, u)))
-
-    def outputs(self):
-        return self.fmu.getReal(self.out_vrs)
-
-    def get(self, name):
-        return self.fmu.getReal([self.vr[name]])[0]
-
-    def free(self):
-        self.fmu.terminate()
-        self.fmu.freeInstance()
-
-
 @pytest.fixture
-def make(md, fmu_dir):
+def make(fmu_dir):
     made = []
 
     def _make(name="ctrl"):
-        c = Ctrl(md, fmu_dir, name)
+        c = FmuHost(fmu_dir, name=name)
         made.append(c)
         return c
 
     yield _make
     for c in made:
         try:
-            c.free()
-        except Exception:  # noqa: BLE001 - an instance in an error state may refuse terminate
-            c.fmu.freeInstance()
+            c.close()                # terminate, then freeInstance even if terminate fails
+        except FMICallException:     # an instance in an error state may refuse terminate
+            pass
 
 
 def measurements(t):
@@ -128,8 +72,8 @@ def run_fmu(c, n, h, t0=0.0, k0=0):
     rows = []
     for k in range(k0, k0 + n):
         t = t0 + k * h
-        c.set_inputs(measurements(t))
-        rows.append(c.outputs())
+        c.set_values(INPUTS, measurements(t))
+        rows.append(c.get(*OUTPUTS))
         c.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
     return np.array(rows)
 
@@ -190,11 +134,11 @@ def test_outputs_are_the_laws_of_the_latest_inputs_without_delay(make):
     # a new input is seen at once by the next read (same communication point, no delay)
     t = t_fmu
     u = list(measurements(t))
-    c.set_inputs(u)
-    first = c.outputs()
+    c.set_values(INPUTS, u)
+    first = c.get(*OUTPUTS)
     u[0] += 0.01
-    c.set_inputs(u)
-    second = c.outputs()
+    c.set_values(INPUTS, u)
+    second = c.get(*OUTPUTS)
     assert second == flat(laws.evaluate(t, u, net, P)[0]) and second[0] != first[0]
     assert second[OUTPUTS.index("e1")] == pytest.approx(first[OUTPUTS.index("e1")] - 0.01)
     # the exact arrays inside the FMU equal the in-process replica
@@ -210,8 +154,8 @@ def test_halving_the_communication_step_converges(make):
     for h in (4e-3, 2e-3, 1e-3, 5e-4):
         c = make(f"h{h}").init()
         run_fmu(c, int(round(T / h)), h)
-        c.set_inputs(measurements(T))
-        finals.append(np.array([c.get("w_norm"), c.get("tau_nn1"), c.get("tau_nn2"), c.get("tau1")]))
+        c.set_values(INPUTS, measurements(T))
+        finals.append(np.array([c.value("w_norm"), c.value("tau_nn1"), c.value("tau_nn2"), c.value("tau1")]))
     d = [np.abs(finals[i] - finals[i + 1]).max() for i in range(3)]
     ratios = [d[0] / d[1], d[1] / d[2]]
     assert all(1.6 < r < 2.5 for r in ratios), (d, ratios)
@@ -289,7 +233,7 @@ def test_invalid_parameter_gives_error_at_initialization_naming_it(make, name, v
     c = make()
     c.fmu.setupExperiment(startTime=0.0)
     c.fmu.enterInitializationMode()
-    c.set_param(name, value)
+    c.set(**{name: value})
     with pytest.raises(FMICallException) as info:
         c.fmu.exitInitializationMode()
     assert info.value.status == 3
@@ -315,13 +259,13 @@ def test_non_positive_step_gives_error(make, h):
 def test_fixed_parameter_cannot_change_after_initialization(make):
     c = make().init()
     with pytest.raises(FMICallException) as info:
-        c.set_param("Kv1", 3.0)
+        c.set(Kv1=3.0)
     assert info.value.status == 3
     assert c.fmu.getReal([c.vr["Kv1"]]) == [25.0]
     with pytest.raises(FMICallException):
-        c.set_param("n_hidden", 3)
+        c.set(n_hidden=3)
     with pytest.raises(FMICallException):
-        c.set_param("enable_nn", False)
+        c.set(enable_nn=False)
 
 
 def test_switches_through_the_fmu(make):
@@ -335,8 +279,8 @@ def test_switches_through_the_fmu(make):
     rows = run_fmu(lim, 50, 1e-3)
     assert np.abs(rows[:, [i["tau1"], i["tau2"]]]).max() == pytest.approx(3.0)
     p2p = make("p2p").init(trajectory=2, q1_target=1.1, q2_target=0.3, move_time=2.0)
-    p2p.set_inputs(measurements(0.0))
-    assert (p2p.get("qd1"), p2p.get("qd2")) == pytest.approx((0.2, 1.4))
+    p2p.set_values(INPUTS, measurements(0.0))
+    assert (p2p.value("qd1"), p2p.value("qd2")) == pytest.approx((0.2, 1.4))
 
 
 # ----------------------------------------------------------------------------- standalone use
@@ -373,15 +317,8 @@ def test_fmpy_simulate_runs_alone_with_input_csv(controller_fmu, tmp_path):
 def test_gauss_seidel_loop_with_the_plant_fmu_matches_the_in_process_loop(plant_fmu, make, tmp_path):
     """Plant outputs -> controller inputs -> controller tau -> plant inputs -> step both:
     no one-step delay, so the FMU loop reproduces the in-process sampled-data loop."""
-    dyn = pytest.importorskip("fmu_plant.dynamics")
-    pmd = read_model_description(str(plant_fmu))
-    pvr = {v.name: v.valueReference for v in pmd.modelVariables}
-    plant = FMU2Slave(guid=pmd.guid, unzipDirectory=extract(str(plant_fmu), str(tmp_path / "p")),
-                      modelIdentifier=pmd.coSimulation.modelIdentifier, instanceName="plant")
-    plant.instantiate()
-    plant.setupExperiment(startTime=0.0)
-    plant.enterInitializationMode()
-    plant.exitInitializationMode()
+    plant = FmuHost(plant_fmu, tmp_path / "p", "plant").init()
+    pvr = plant.vr
     ctrl = make().init()
     meas_vrs = [pvr[n] for n in INPUTS]                  # controller inputs = plant outputs by name
     tau_vrs = [pvr["tau1"], pvr["tau2"]]
@@ -389,14 +326,13 @@ def test_gauss_seidel_loop_with_the_plant_fmu_matches_the_in_process_loop(plant_
     e_fmu = []
     for k in range(n):
         t = k * h
-        ctrl.set_inputs(plant.getReal(meas_vrs))
+        ctrl.set_values(INPUTS, plant.fmu.getReal(meas_vrs))
         tau = ctrl.fmu.getReal([ctrl.vr["tau1"], ctrl.vr["tau2"]])
-        e_fmu.append((ctrl.get("e1"), ctrl.get("e2")))
-        plant.setReal(tau_vrs, tau)
+        e_fmu.append((ctrl.value("e1"), ctrl.value("e2")))
+        plant.fmu.setReal(tau_vrs, tau)
         ctrl.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-        plant.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-    plant.terminate()
-    plant.freeInstance()
+        plant.step(t, h)
+    plant.close()
     # the same loop in-process (controller time as the FMU keeps it: t_k = t_{k-1} + h)
     mdl = dyn.make_model(dyn.PlantParams())
     y = dyn.initial_state()

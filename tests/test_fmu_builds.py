@@ -26,13 +26,13 @@ from html.parser import HTMLParser
 from pathlib import Path
 
 import pytest
+from c_host import compile_c_host, run_c_host
 from fmpy import extract, read_model_description
 from fmpy.validation import validate_fmu
+from fmu_host import FmuHost
 
 from orchestrator.interop.hosts import c_host_env
 from spacerobot_build import build_fmus
-
-from c_host import compile_c_host, run_c_host
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -148,21 +148,12 @@ def test_rename_package_rewrites_names_not_strings():
 
 @pytest.mark.parametrize("key", ["plant", "controller"])
 def test_wrong_guid_is_refused_by_fmpy_host(built_fmus, variants, key, tmp_path):
-    from fmpy.fmi2 import FMU2Slave
-
     md = read_model_description(str(built_fmus[key]))
     other = read_model_description(str(variants[key])).guid
-    messages = []
-    slave = FMU2Slave(guid=other, unzipDirectory=extract(str(built_fmus[key]), str(tmp_path)),
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="x")
-    from fmpy.fmi2 import (calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free)
-    cb = fmi2CallbackFunctions()
-    cb.logger = fmi2CallbackLoggerTYPE(lambda e, n, s, c, m: messages.append(m.decode()))
-    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    host = FmuHost(built_fmus[key], tmp_path, "x", guid=other, instantiate=False)
     with pytest.raises(Exception, match="instantiate"):
-        slave.instantiate(callbacks=cb)
+        host.instantiate()
+    messages = [text for _, text in host.messages]
     assert len(messages) == 1 and other in messages[0] and md.guid in messages[0]
 
 

@@ -13,32 +13,18 @@ import sys
 import textwrap
 
 import pytest
-from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE,
-                       fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
-                       fmi2CallbackLoggerTYPE, fmi2Error, free)
+from fmpy.fmi2 import fmi2Error
+from fmu_host import FmuHost
 
 UNKNOWN_VR = 10_000
 
 
 @contextlib.contextmanager
 def instance(fmu, tmp_path):
-    md = read_model_description(str(fmu))
-    messages = []
-    cb = fmi2CallbackFunctions()
-    cb.logger = fmi2CallbackLoggerTYPE(
-        lambda env, name, status, category, message: messages.append(
-            (status, (category or b"").decode(), message.decode())))
-    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu), str(tmp_path / "x")),
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="inst")
-    slave.instantiate(callbacks=cb, loggingOn=True)
-    try:
-        yield slave, md, messages
-    finally:
-        slave.freeInstance()
+    """An instantiated FMU2Slave, its model description and the (status, category, message) it logs."""
+    with FmuHost(fmu, tmp_path / "x", "inst", logging_on=True) as host:
+        yield host.fmu, host.md, host.records
 
 
 def fails(call, messages, *words):

@@ -16,10 +16,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import calloc, extract, free, read_model_description
-from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+from fmpy import extract, read_model_description
+from fmu_host import FmuHost
 
 from fmu_controller import interface as ctrl_itf
 from fmu_plant import interface as plant_itf
@@ -27,53 +25,6 @@ from fmu_plant import interface as plant_itf
 FMI2_OK, FMI2_ERROR = 0, 3
 REPO = Path(__file__).resolve().parent.parent
 H = 1e-3
-
-
-class Slave:
-    """One FMU2Slave instance with a logger that records (status, message)."""
-
-    def __init__(self, path, fmu_dir, name="x"):
-        self.md = read_model_description(str(path))
-        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-        self.messages = []
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(
-            lambda env, inst, status, cat, msg: self.messages.append(
-                (status, msg.decode("utf-8", "replace"))))
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self._cb = cb
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=fmu_dir,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier,
-                             instanceName=name)
-        self.fmu.instantiate(callbacks=cb)
-
-    def init(self, t0=0.0, **params):
-        self.fmu.setupExperiment(startTime=t0)
-        self.fmu.enterInitializationMode()
-        for k, v in params.items():
-            self.fmu.setReal([self.vr[k]], [float(v)])
-        self.fmu.exitInitializationMode()
-        return self
-
-    def set(self, **kw):
-        self.fmu.setReal([self.vr[k] for k in kw], [float(v) for v in kw.values()])
-
-    def get(self, *names):
-        return self.fmu.getReal([self.vr[n] for n in names])
-
-    def error(self, call, *args, **kwargs):
-        """Call ``call(*args, **kwargs)``, expect fmi2Error; return the messages it logged."""
-        n = len(self.messages)
-        with pytest.raises(FMICallException) as info:
-            call(*args, **kwargs)
-        assert info.value.status == FMI2_ERROR, info.value
-        new = [m for s, m in self.messages[n:] if s == FMI2_ERROR]
-        assert new, "fmi2Error without a message"
-        return " ".join(new)
-
-    def close(self):
-        self.fmu.freeInstance()
 
 
 @pytest.fixture(scope="module")
@@ -87,12 +38,12 @@ def make(built_fmus, dirs):
     made = []
 
     def _make(kind, name="x"):
-        s = Slave(built_fmus[kind], dirs[kind], name)
+        s = FmuHost(dirs[kind], name=name)
         made.append(s)
         return s
     yield _make
     for s in made:
-        s.close()
+        s.close(terminate=False)
 
 
 PLANT_OUT = [v["name"] for v in plant_itf.OUTPUTS]

@@ -1,15 +1,14 @@
 """The built SpaceRobotPlant.fmu, loaded with fmpy: interface, semantics, errors, FMU state."""
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import extract, read_model_description, simulate_fmu
+from fmpy import read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
+from fmu_host import FmuHost
 
 from fmu_plant import dynamics as dyn
 from fmu_plant import interface as itf
@@ -17,55 +16,7 @@ from fmu_plant import interface as itf
 FMI2_ERROR = 3
 
 
-class Plant:
-    """Small helper around FMU2Slave with a message-capturing logger."""
-
-    def __init__(self, path, params=None, instance="plant"):
-        from fmpy.fmi2 import (fmi2CallbackFunctions, fmi2CallbackLoggerTYPE,
-                               fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE)
-        import ctypes
-
-        self.md = read_model_description(str(path))
-        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-        self.dir = extract(str(path))
-        self.messages = []
-        libc = ctypes.CDLL(None)
-        libc.calloc.restype = ctypes.c_void_p
-        libc.calloc.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
-        libc.free.argtypes = [ctypes.c_void_p]
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(
-            lambda env, name, status, cat, msg: self.messages.append((status, msg.decode())))
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(lambda n, s: libc.calloc(n, s))
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(lambda p: libc.free(p))
-        self._cb = cb
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier,
-                             instanceName=instance)
-        self.fmu.instantiate(callbacks=cb, loggingOn=False)
-        self.fmu.setupExperiment(startTime=0.0)
-        self.fmu.enterInitializationMode()
-        for k, v in (params or {}).items():
-            self.fmu.setReal([self.vr[k]], [v])
-
-    def init(self):
-        self.fmu.exitInitializationMode()
-        return self
-
-    def set(self, **kw):
-        self.fmu.setReal([self.vr[k] for k in kw], list(kw.values()))
-
-    def get(self, *names):
-        return self.fmu.getReal([self.vr[n] for n in names])
-
-    def outputs(self):
-        names = [v["name"] for v in itf.OUTPUTS]
-        return dict(zip(names, self.get(*names)))
-
-    def close(self):
-        self.fmu.terminate()
-        self.fmu.freeInstance()
-        shutil.rmtree(self.dir, ignore_errors=True)
+OUTPUTS = [v["name"] for v in itf.OUTPUTS]
 
 
 def test_validate_fmu_reports_zero_problems(plant_fmu):
@@ -93,7 +44,7 @@ def test_model_description_interface(plant_fmu):
 
 def test_fmu_matches_pure_functions_bitwise(plant_fmu):
     """Each communication step equals dynamics.advance with the same held inputs."""
-    p = Plant(plant_fmu, {"m_payload": 3.0, "B1": 0.5}).init()
+    p = FmuHost(plant_fmu, name="plant").enter_init(**{"m_payload": 3.0, "B1": 0.5}).init()
     mdl = dyn.make_model(dyn.PlantParams(m_payload=3.0, B1=0.5))
     y = dyn.initial_state()
     rc = dyn.centre_of_mass(y, (0.0, 0.0), mdl)
@@ -107,7 +58,7 @@ def test_fmu_matches_pure_functions_bitwise(plant_fmu):
         t += h
         y = dyn.advance(y, h, 1e-3, *u, mdl)
     ref = dyn.outputs(y, rc, mdl)
-    got = p.outputs()
+    got = p.named(*OUTPUTS)
     for k, v in ref.items():
         assert got[k] == float(v), k
     p.close()
@@ -142,22 +93,22 @@ def test_simulate_fmu_api_runs_default_experiment(plant_fmu):
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
 def test_non_finite_torque_gives_error_and_keeps_state(plant_fmu, bad):
-    p = Plant(plant_fmu).init()
+    p = FmuHost(plant_fmu, name="plant").enter_init().init()
     p.set(tau1=2.0, tau2=1.0)
     p.fmu.doStep(0.0, 1e-3)
-    before = p.outputs()
+    before = p.named(*OUTPUTS)
     with pytest.raises(FMICallException) as ei:
         p.set(tau1=bad)
     assert ei.value.status == FMI2_ERROR
     assert any("tau1" in m for s, m in p.messages if s == FMI2_ERROR)
-    assert p.outputs() == before
+    assert p.named(*OUTPUTS) == before
     # the previous input is held and the instance keeps working
     p.fmu.doStep(1e-3, 1e-3)
-    q = Plant(plant_fmu, instance="ref").init()
+    q = FmuHost(plant_fmu, name="ref").enter_init().init()
     q.set(tau1=2.0, tau2=1.0)
     q.fmu.doStep(0.0, 1e-3)
     q.fmu.doStep(1e-3, 1e-3)
-    assert p.outputs() == q.outputs()
+    assert p.named(*OUTPUTS) == q.named(*OUTPUTS)
     p.close()
     q.close()
 
@@ -167,7 +118,7 @@ def test_non_finite_torque_gives_error_and_keeps_state(plant_fmu, bad):
                                         ("m_payload", -1.0), ("Jm1", 0.0),
                                         ("max_substep", 0.0), ("max_substep", -1e-3)])
 def test_invalid_parameter_fails_initialisation_naming_it(plant_fmu, name, value):
-    p = Plant(plant_fmu, {name: value})
+    p = FmuHost(plant_fmu, name="plant").enter_init(**{name: value})
     with pytest.raises(FMICallException) as ei:
         p.init()
     assert ei.value.status == FMI2_ERROR
@@ -179,18 +130,18 @@ def test_invalid_parameter_fails_initialisation_naming_it(plant_fmu, name, value
 
 @pytest.mark.parametrize("h", [0.0, -1e-3])
 def test_non_positive_communication_step_gives_error(plant_fmu, h):
-    p = Plant(plant_fmu).init()
-    before = p.outputs()
+    p = FmuHost(plant_fmu, name="plant").enter_init().init()
+    before = p.named(*OUTPUTS)
     with pytest.raises(FMICallException) as ei:
         p.fmu.doStep(0.0, h)
     assert ei.value.status == FMI2_ERROR
-    assert p.outputs() == before
+    assert p.named(*OUTPUTS) == before
     p.fmu.doStep(0.0, 1e-3)                                  # still usable
     p.close()
 
 
 def test_fmu_state_restore_is_bit_identical(plant_fmu):
-    p = Plant(plant_fmu, {"m_payload": 2.0}).init()
+    p = FmuHost(plant_fmu, name="plant").enter_init(**{"m_payload": 2.0}).init()
     t = 0.0
     for k in range(50):
         p.set(tau1=np.sin(k), tau2=np.cos(k))
@@ -204,7 +155,7 @@ def test_fmu_state_restore_is_bit_identical(plant_fmu):
         for k in range(50):
             p.set(tau1=0.3 * k, tau2=-0.1 * k, d1=0.2)
             p.fmu.doStep(t + k * 1e-3, 1e-3)
-            rows.append(list(p.outputs().values()))
+            rows.append(list(p.named(*OUTPUTS).values()))
         return rows
 
     first = run(p, t)
@@ -212,7 +163,7 @@ def test_fmu_state_restore_is_bit_identical(plant_fmu):
     second = run(p, t)
     assert first == second
     # serialised state into a fresh instance
-    q = Plant(plant_fmu, instance="other").init()
+    q = FmuHost(plant_fmu, name="other").enter_init().init()
     q.fmu.setFMUstate(q.fmu.deSerializeFMUstate(blob))
     third = run(q, t)
     assert first == third
