@@ -26,8 +26,6 @@ from orchestrator.cosim.master import Master
 from orchestrator.cosim.system import E_BOUND, Scenario, run_scenario
 
 SPACEROBOT = str(Path(sys.executable).with_name("spacerobot"))
-HAVE = {m: __import__("importlib").util.find_spec(m) is not None
-        for m in ("libcosimpy", "ecospy", "distributed")}
 
 
 def run(*args, timeout=300, cwd=None):
@@ -293,10 +291,7 @@ def archives(built_fmus, tmp_path_factory):
     return d
 
 
-NEEDS = {"libcosim": "libcosimpy", "ecos": "ecospy", "ecos-cli": "ecospy"}
-TOOLS = [pytest.param(t, marks=pytest.mark.skipif(t in NEEDS and not HAVE[NEEDS[t]],
-                                                  reason=f"{NEEDS.get(t)} not installed"))
-         for t in ("libcosim", "ecos", "ecos-cli", "fmpy")]
+TOOLS = ["libcosim", "ecos", "ecos-cli", "fmpy"]     # libcosimpy and ecospy come with '.[test]'
 
 
 @pytest.mark.parametrize("kind,needle", [("half", "not an SSP archive"),
@@ -408,8 +403,7 @@ def _rows(table: Path):
         return list(csv.DictReader(f))
 
 
-@pytest.mark.parametrize("workers", [0, pytest.param(2, marks=pytest.mark.skipif(
-    not HAVE["distributed"], reason="dask.distributed not installed"))])
+@pytest.mark.parametrize("workers", [0, 2])
 def test_sweep_ctrl_c_records_no_interrupted_case_and_resumes(build_dir, tmp_path, workers):
     args = ["sweep", "--grid", "m_payload=0:20:6", "--stop-time", "4", "--workers", workers,
             "--out", tmp_path, "--build-dir", build_dir, "--no-plots", "--no-progress"]
@@ -500,7 +494,6 @@ class HangingPlant(Fmi2Slave):
 '''
 
 
-@pytest.mark.skipif(not HAVE["distributed"], reason="dask.distributed not installed")
 def test_sweep_frees_a_worker_stuck_inside_one_fmu_call(built_fmus, tmp_path):
     """A case stuck inside a single doStep (the between-steps check cannot stop it) is a
     timeout row after the limit + grace; its worker is restarted and the sweep finishes."""

@@ -14,8 +14,7 @@ import numpy as np
 import pytest
 
 from fmu_controller import laws
-
-dyn = pytest.importorskip("fmu_plant.dynamics")
+from fmu_plant import dynamics as dyn
 
 H = 1e-3
 T_END = 20.0

@@ -32,10 +32,10 @@ NOT_TAU = [r for r in hosts.RECORD if ".tau" not in r]
 
 
 def _need(module):
-    """Skip when the tool is not installed at all (pip install -e '.[test]' installs it);
-    a broken installation (e.g. ecospy without libtbb12) fails in the test."""
+    """The tool's Python package; pip install -e '.[test]' installs it, so a missing
+    one fails the test (as does a broken installation, e.g. ecospy without libtbb12)."""
     if importlib.util.find_spec(module) is None:
-        pytest.skip(f"{module} is not installed (pip install -e '.[test]')")
+        pytest.fail(f"{module} is not installed (pip install -e '.[test]')", pytrace=False)
 
 
 @pytest.fixture(scope="module")

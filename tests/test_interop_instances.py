@@ -4,7 +4,6 @@ results to separate runs -- in one Master (4 slaves, explicit connections), in t
 Masters running concurrently in two threads, and in one libcosim execution."""
 from __future__ import annotations
 
-import importlib.util
 import threading
 
 import numpy as np
@@ -91,8 +90,6 @@ def test_two_masters_in_two_threads(built_fmus, separate):
 
 
 def test_two_loops_in_one_libcosim_execution(built_fmus):
-    if importlib.util.find_spec("libcosimpy") is None:
-        pytest.skip("libcosimpy is not installed (pip install -e '.[test]')")
     both = hosts.run_libcosim(fmus=built_fmus, stop_time=T, step=1e-3,
                               instances=[(s, {"plant.m_payload": p}) for s, p in PAYLOADS.items()],
                               record=_names("_a") + _names("_b"))

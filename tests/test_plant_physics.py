@@ -27,7 +27,7 @@ def random_params(rng, payload=True):
 @pytest.fixture(scope="module")
 def sympy_model():
     """Mass matrix and velocity terms of the full 5-DOF model from sympy.physics.mechanics."""
-    sp = pytest.importorskip("sympy")
+    import sympy as sp
     from sympy.physics.mechanics import (LagrangesMethod, Lagrangian, Particle, Point,
                                          ReferenceFrame, RigidBody, dynamicsymbols, inertia)
 

@@ -12,21 +12,19 @@ import signal
 from pathlib import Path
 from types import SimpleNamespace
 
+import pyarrow.parquet as pq
 import pytest
+from distributed import Client
 
-pytest.importorskip("distributed")
-
-from distributed import Client  # noqa: E402
-
-from orchestrator.cli.main import main  # noqa: E402
-from orchestrator.cosim.master import Slave  # noqa: E402
-from orchestrator.errors import ConfigurationError  # noqa: E402
-from orchestrator.sweep.run import NONDETERMINISTIC, TABLE, local_cluster, run_sweep  # noqa: E402
-from orchestrator.sweep.design import (Axis, Design, Dist, Settings, case_id, cases,  # noqa: E402
+from orchestrator.cli.main import main
+from orchestrator.cosim.master import Slave
+from orchestrator.errors import ConfigurationError
+from orchestrator.sweep.run import NONDETERMINISTIC, TABLE, local_cluster, run_sweep
+from orchestrator.sweep.design import (Axis, Design, Dist, Settings, case_id, cases,
                                        design_from_toml, draws, grid_values, random_dist,
                                        resolve)
-from orchestrator.sweep.table import Table, read  # noqa: E402
-from orchestrator.sweep.worker import metric_columns, run_case  # noqa: E402
+from orchestrator.sweep.table import Table, read
+from orchestrator.sweep.worker import metric_columns, run_case
 
 STOP = 0.5
 FAST = Settings(stop_time=STOP, output_interval=1e-2)
@@ -404,8 +402,7 @@ def test_cli_errors(built_fmus, tmp_path, capsys):
         assert rc == 2 and msg in err, (argv, err)
 
 
-def test_parquet_when_pyarrow_is_installed(built_fmus, tmp_path):
-    pq = pytest.importorskip("pyarrow.parquet")
+def test_parquet_table(built_fmus, tmp_path):
     d = Design(grid=[Axis("m_payload", [0, 1])], settings=Settings(stop_time=0.1))
     res = run_sweep(d, built_fmus, tmp_path, workers=0, progress=False, plots=[], parquet=True)
     t = pq.read_table(res.parquet)
