@@ -122,8 +122,10 @@ def test_communication_point_that_does_not_continue_is_refused(make, kind, t):
 def test_first_step_starts_at_the_start_time(make, kind):
     s = make(kind).init(t0=5.0)
     s.error(s.fmu.doStep, 0.0, H)
-    s.fmu.doStep(5.0, H)
+    n = len(s.messages)
+    s.fmu.doStep(5.0, H)                 # fmpy raises on a status other than fmi2OK
     s.fmu.doStep(5.0 + H, H)
+    assert not s.errors(n), s.errors(n)
 
 
 @pytest.mark.parametrize("kind", ["plant", "controller"])
@@ -133,7 +135,8 @@ def test_a_master_computing_t_as_n_h_is_accepted(make, kind):
     if kind == "controller":
         s.set(**SANE)
     for n in range(300):
-        s.fmu.doStep(0.1 + n * 3e-4, 3e-4)
+        s.fmu.doStep(0.1 + n * 3e-4, 3e-4)   # fmpy raises on a status other than fmi2OK
+    assert not s.errors(), s.errors()
 
 
 # ------------------------------------------------------------------ after terminate
