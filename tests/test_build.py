@@ -113,6 +113,10 @@ def write_probe(root: Path, interface: str = PROBE_INTERFACE) -> Path:
     return package
 
 
+# pytest-xdist (--dist loadgroup): the probe FMUs (module fixtures) are built once.
+pytestmark = pytest.mark.xdist_group("build")
+
+
 @pytest.fixture(scope="module")
 def probe_dir(tmp_path_factory) -> Path:
     package = write_probe(tmp_path_factory.mktemp("probe_src"))

@@ -14,6 +14,10 @@ from fmu_plant.dynamics import PlantParams
 SPACEROBOT = str(Path(sys.executable).with_name("spacerobot"))
 
 
+# pytest-xdist (--dist loadgroup): one worker runs the paper job once (module fixture paper_out) for all its tests.
+pytestmark = pytest.mark.xdist_group("cli_paper")
+
+
 @pytest.fixture(scope="module")
 def build_dir(built_fmus):
     return str(built_fmus["plant"].parent)

@@ -45,6 +45,10 @@ VARIANTS = {
 }
 
 
+# pytest-xdist (--dist loadgroup): the variant FMUs (module fixture) are built once.
+pytestmark = pytest.mark.xdist_group("fmu_builds")
+
+
 @pytest.fixture(scope="module")
 def variants(tmp_path_factory):
     """Per FMU: a build of a copy of the package with one default changed."""

@@ -42,6 +42,10 @@ FOLDERS = {
 }
 
 
+# pytest-xdist (--dist loadgroup): the C host (module fixture) is compiled once.
+pytestmark = pytest.mark.xdist_group("fmu_instantiate")
+
+
 def _uri_forms(resources: Path) -> dict[str, str]:
     """Legal URIs of one resources folder, by form."""
     encoded = resources.as_uri()                       # file:///... percent-encoded

@@ -31,6 +31,10 @@ TOL = 1e-9
 NOT_TAU = [r for r in hosts.RECORD if ".tau" not in r]
 
 
+# pytest-xdist (--dist loadgroup): the SSP archive and the Jacobi reference run (module fixtures) are made once.
+pytestmark = pytest.mark.xdist_group("interop_hosts")
+
+
 def _need(module):
     """The tool's Python package; pip install -e '.[test]' installs it, so a missing
     one fails the test (as does a broken installation, e.g. ecospy without libtbb12)."""

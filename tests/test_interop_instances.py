@@ -18,6 +18,10 @@ T = 1.0
 PAYLOADS = {"_a": 0.0, "_b": 5.0}
 
 
+# pytest-xdist (--dist loadgroup): the single-loop reference runs (module fixture) are made once.
+pytestmark = pytest.mark.xdist_group("interop_instances")
+
+
 def _names(suffix):
     return [r.replace("plant.", f"plant{suffix}.").replace("controller.", f"controller{suffix}.")
             for r in hosts.RECORD]

@@ -14,6 +14,10 @@ from orchestrator.cosim.system import E_BOUND, Scenario, build_master, run_scena
 from spacerobot_build.build_fmus import build_fmu
 
 
+# pytest-xdist (--dist loadgroup): the faulty FMU (module fixture) is built once.
+pytestmark = pytest.mark.xdist_group("master")
+
+
 @pytest.fixture(scope="module")
 def build_dir(built_fmus):
     d = built_fmus["plant"].parent

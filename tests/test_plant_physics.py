@@ -14,6 +14,10 @@ from fmu_plant import dynamics as dyn
 RNG = np.random.default_rng(20261212)
 
 
+# pytest-xdist (--dist loadgroup): the sympy derivation (module fixture) is built once.
+pytestmark = pytest.mark.xdist_group("plant_physics")
+
+
 def random_params(rng, payload=True):
     base = dyn.PlantParams()
     scale = lambda v: float(v * rng.uniform(0.5, 1.5))

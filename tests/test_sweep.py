@@ -30,6 +30,10 @@ STOP = 0.5
 FAST = Settings(stop_time=STOP, output_interval=1e-2)
 
 
+# pytest-xdist (--dist loadgroup): one Dask LocalCluster (module fixture) serves all its tests.
+pytestmark = pytest.mark.xdist_group("sweep")
+
+
 @pytest.fixture(scope="module")
 def client():
     cluster = local_cluster(2)
