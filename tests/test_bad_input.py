@@ -20,10 +20,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.interop import hosts
-from orchestrator.interop import ssp
 from orchestrator.cosim.master import Master
 from orchestrator.cosim.system import E_BOUND, Scenario, run_scenario
+from orchestrator.interop import hosts, ssp
 
 SPACEROBOT = str(Path(sys.executable).with_name("spacerobot"))
 
@@ -265,10 +264,10 @@ def test_broken_fmu_is_rejected_before_loading(built_fmus, tmp_path, kind):
 def archives(built_fmus, tmp_path_factory):
     d = tmp_path_factory.mktemp("ssp")
     good = ssp.export_ssp(d / "ok.ssp", None, stop_time=4.0, fmus=built_fmus)
-    k1 = ssp.export_ssp(d / "k1.ssp", None, stop_time=4.0, fmus=built_fmus,
-                        parameters={"plant.K1": -1.0})
-    off = ssp.export_ssp(d / "off.ssp", None, stop_time=4.0, fmus=built_fmus,
-                         parameters={"controller.enable_fast": False})
+    ssp.export_ssp(d / "k1.ssp", None, stop_time=4.0, fmus=built_fmus,
+                   parameters={"plant.K1": -1.0})
+    ssp.export_ssp(d / "off.ssp", None, stop_time=4.0, fmus=built_fmus,
+                   parameters={"controller.enable_fast": False})
     data = good.read_bytes()
     (d / "half.ssp").write_bytes(data[: len(data) // 2])
     for kind in ("bad_ssd", "bad_fmu", "truncated_library"):
@@ -497,10 +496,8 @@ class HangingPlant(Fmi2Slave):
 def test_sweep_frees_a_worker_stuck_inside_one_fmu_call(built_fmus, tmp_path):
     """A case stuck inside a single doStep (the between-steps check cannot stop it) is a
     timeout row after the limit + grace; its worker is restarted and the sweep finishes."""
-    from spacerobot_build.build_fmus import build_fmu
-
     from orchestrator.sweep.run import HARD_TIMEOUT_GRACE
-    from orchestrator.sweep.design import Axis, Design, Settings
+    from spacerobot_build.build_fmus import build_fmu
 
     root = tmp_path / "src" / "fmu_hanging"
     root.mkdir(parents=True)

@@ -6,15 +6,16 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.cli.main import main
-from orchestrator.analysis import stability
 from fmu_controller.laws import ControllerParams
 from fmu_plant.dynamics import PlantParams
+from orchestrator.analysis import stability
+from orchestrator.cli.main import main
 
 SPACEROBOT = str(Path(sys.executable).with_name("spacerobot"))
 
 
-# pytest-xdist (--dist loadgroup): one worker runs the paper job once (module fixture paper_out) for all its tests.
+# pytest-xdist (--dist loadgroup): one worker runs the paper job once (module fixture
+# paper_out) for all its tests.
 pytestmark = pytest.mark.xdist_group("cli_paper")
 
 

@@ -94,7 +94,8 @@ def test_flexible_closed_loop_with_vdfc_tracks_and_nn_helps():
 
 
 def test_flexible_closed_loop_without_vdfc_and_without_damping_diverges():
-    """docs/design.md, section 3: with tau_f off and B = 0 the loop is unstable; with B = 5 it tracks again."""
+    """docs/design.md, section 3: with tau_f off and B = 0 the loop is unstable; with B = 5 it
+    tracks again."""
     p = replace(laws.ControllerParams(), enable_fast=False)
     ts, es, _, _ = run_flexible(p, t_end=10.0)
     assert ts[-1] < 9.9 or np.abs(es[-1]).max() > 1.0

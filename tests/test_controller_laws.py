@@ -243,7 +243,7 @@ def test_leakage_keeps_weights_bounded():
     for lam in (P.lam, 0.0):
         net = rbf.initial_network(n_hidden, 2)
         peak = 0.0
-        for k in range(20000):
+        for _ in range(20000):
             x = _LO + (_HI - _LO) * rng.random(8)
             s = np.array([20.0, -10.0]) + 30.0 * rng.normal(size=2)      # biased, persistent
             phi_, Z = rbf.gaussian(x, net.c, net.sigma)

@@ -195,7 +195,7 @@ def _nobody_env() -> tuple[list[str], dict] | None:
                                "== tuple(map(int, sys.argv[1].split('.'))), sys.base_prefix, "
                                "sysconfig.get_config_var('LIBDIR'), "
                                "sysconfig.get_config_var('INSTSONAME'))",
-                               "%d.%d" % sys.version_info[:2]], capture_output=True, text=True)
+                               "{}.{}".format(*sys.version_info[:2])], capture_output=True, text=True)
         same, prefix, libdir, soname = info.stdout.split()
         if same == "True" and Path(libdir, soname).is_file():
             candidates.append(dict(LD_PRELOAD=str(Path(libdir, soname)), PYTHONHOME=prefix,

@@ -22,11 +22,10 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from c_host import compile_c_host, run_c_host
 from fmpy import extract, read_model_description
 
 from orchestrator.interop.hosts import c_host_env
-
-from c_host import compile_c_host, run_c_host
 
 FMI2_OK, FMI2_ERROR = 0, 3
 N_STEPS = 20

@@ -19,11 +19,9 @@ import numpy as np
 import pytest
 
 from orchestrator.cli import main as cli
-from orchestrator.interop import hosts
-from orchestrator.interop import ssp
 from orchestrator.cosim.master import Master
 from orchestrator.errors import ConfigurationError
-
+from orchestrator.interop import hosts, ssp
 
 T = 3.0          # s; tracking is checked over [2 s, T]
 H = 1e-3
@@ -31,7 +29,8 @@ TOL = 1e-9
 NOT_TAU = [r for r in hosts.RECORD if ".tau" not in r]
 
 
-# pytest-xdist (--dist loadgroup): the SSP archive and the Jacobi reference run (module fixtures) are made once.
+# pytest-xdist (--dist loadgroup): the SSP archive and the Jacobi reference run (module
+# fixtures) are made once.
 pytestmark = pytest.mark.xdist_group("interop_hosts")
 
 

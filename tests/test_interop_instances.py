@@ -9,10 +9,9 @@ import threading
 import numpy as np
 import pytest
 
-from orchestrator.interop import hosts
 from orchestrator.cosim.master import Master
 from orchestrator.errors import ConfigurationError
-
+from orchestrator.interop import hosts
 
 T = 1.0
 PAYLOADS = {"_a": 0.0, "_b": 5.0}

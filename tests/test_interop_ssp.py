@@ -10,11 +10,9 @@ import pytest
 from lxml import etree
 
 from orchestrator.cli import main as cli
-from orchestrator.interop import hosts
-from orchestrator.interop import ssp
 from orchestrator.cosim.master import Slave
 from orchestrator.errors import ConfigurationError
-
+from orchestrator.interop import hosts, ssp
 
 NS = ssp.NS
 

@@ -8,11 +8,10 @@ import pytest
 from orchestrator.analysis import metrics
 from orchestrator.analysis.inprocess import run_inprocess
 from orchestrator.cosim.master import Connection, Master, Slave
+from orchestrator.cosim.system import E_BOUND, Scenario, build_master, run_scenario
 from orchestrator.errors import ConfigurationError
 from orchestrator.output.results import read_result, write_result
-from orchestrator.cosim.system import E_BOUND, Scenario, build_master, run_scenario
 from spacerobot_build.build_fmus import build_fmu
-
 
 # pytest-xdist (--dist loadgroup): the faulty FMU (module fixture) is built once.
 pytestmark = pytest.mark.xdist_group("master")

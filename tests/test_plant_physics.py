@@ -20,7 +20,10 @@ pytestmark = pytest.mark.xdist_group("plant_physics")
 
 def random_params(rng, payload=True):
     base = dyn.PlantParams()
-    scale = lambda v: float(v * rng.uniform(0.5, 1.5))
+
+    def scale(v):
+        return float(v * rng.uniform(0.5, 1.5))
+
     kw = {f: scale(getattr(base, f)) for f in dyn.PlantParams._POSITIVE}
     kw["m_payload"] = float(rng.uniform(0.0, 20.0)) if payload else 0.0
     kw["B1"], kw["B2"] = (float(x) for x in rng.uniform(0.0, 5.0, 2))
@@ -32,8 +35,16 @@ def random_params(rng, payload=True):
 def sympy_model():
     """Mass matrix and velocity terms of the full 5-DOF model from sympy.physics.mechanics."""
     import sympy as sp
-    from sympy.physics.mechanics import (LagrangesMethod, Lagrangian, Particle, Point,
-                                         ReferenceFrame, RigidBody, dynamicsymbols, inertia)
+    from sympy.physics.mechanics import (
+        LagrangesMethod,
+        Lagrangian,
+        Particle,
+        Point,
+        ReferenceFrame,
+        RigidBody,
+        dynamicsymbols,
+        inertia,
+    )
 
     x0, y0, q0, q1, q2 = dynamicsymbols("x0 y0 q0 q1 q2")
     coords = [x0, y0, q0, q1, q2]

@@ -19,10 +19,20 @@ from distributed import Client
 from orchestrator.cli.main import main
 from orchestrator.cosim.master import Slave
 from orchestrator.errors import ConfigurationError
+from orchestrator.sweep.design import (
+    Axis,
+    Design,
+    Dist,
+    Settings,
+    case_id,
+    cases,
+    design_from_toml,
+    draws,
+    grid_values,
+    random_dist,
+    resolve,
+)
 from orchestrator.sweep.run import NONDETERMINISTIC, TABLE, local_cluster, run_sweep
-from orchestrator.sweep.design import (Axis, Design, Dist, Settings, case_id, cases,
-                                       design_from_toml, draws, grid_values, random_dist,
-                                       resolve)
 from orchestrator.sweep.table import Table, read
 from orchestrator.sweep.worker import metric_columns, run_case
 
@@ -332,8 +342,8 @@ def test_killed_worker_loses_no_finished_case(built_fmus, tmp_path, monkeypatch)
 def test_lost_case_is_an_error_row():
     from distributed.scheduler import KilledWorker
 
-    from orchestrator.sweep.run import _lost, _row
     from orchestrator.sweep.design import Case
+    from orchestrator.sweep.run import _lost, _row
 
     row = _row(Case(3, "abc", {"plant.m_payload": 1.0}),
                _lost(KilledWorker("spacerobot-case-abc", SimpleNamespace(address="tcp://w"), 3)),

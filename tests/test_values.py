@@ -11,8 +11,7 @@ import pytest
 from orchestrator import values
 from orchestrator.analysis.inprocess import CATALOGUE, parameters_of
 from orchestrator.cosim.master import Slave
-from orchestrator.cosim.system import (CONTROLLER, PLANT, variable_catalogue,
-                                       route_parameters)
+from orchestrator.cosim.system import CONTROLLER, PLANT, route_parameters, variable_catalogue
 from orchestrator.errors import ConfigurationError
 
 
