@@ -20,14 +20,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.interop import hosts
-from orchestrator.interop import ssp
 from orchestrator.cosim.master import Master
 from orchestrator.cosim.system import E_BOUND, Scenario, run_scenario
+from orchestrator.interop import hosts, ssp
 
 SPACEROBOT = str(Path(sys.executable).with_name("spacerobot"))
-HAVE = {m: __import__("importlib").util.find_spec(m) is not None
-        for m in ("libcosimpy", "ecospy", "distributed")}
 
 
 def run(*args, timeout=300, cwd=None):
@@ -267,10 +264,10 @@ def test_broken_fmu_is_rejected_before_loading(built_fmus, tmp_path, kind):
 def archives(built_fmus, tmp_path_factory):
     d = tmp_path_factory.mktemp("ssp")
     good = ssp.export_ssp(d / "ok.ssp", None, stop_time=4.0, fmus=built_fmus)
-    k1 = ssp.export_ssp(d / "k1.ssp", None, stop_time=4.0, fmus=built_fmus,
-                        parameters={"plant.K1": -1.0})
-    off = ssp.export_ssp(d / "off.ssp", None, stop_time=4.0, fmus=built_fmus,
-                         parameters={"controller.enable_fast": False})
+    ssp.export_ssp(d / "k1.ssp", None, stop_time=4.0, fmus=built_fmus,
+                   parameters={"plant.K1": -1.0})
+    ssp.export_ssp(d / "off.ssp", None, stop_time=4.0, fmus=built_fmus,
+                   parameters={"controller.enable_fast": False})
     data = good.read_bytes()
     (d / "half.ssp").write_bytes(data[: len(data) // 2])
     for kind in ("bad_ssd", "bad_fmu", "truncated_library"):
@@ -293,10 +290,7 @@ def archives(built_fmus, tmp_path_factory):
     return d
 
 
-NEEDS = {"libcosim": "libcosimpy", "ecos": "ecospy", "ecos-cli": "ecospy"}
-TOOLS = [pytest.param(t, marks=pytest.mark.skipif(t in NEEDS and not HAVE[NEEDS[t]],
-                                                  reason=f"{NEEDS.get(t)} not installed"))
-         for t in ("libcosim", "ecos", "ecos-cli", "fmpy")]
+TOOLS = ["libcosim", "ecos", "ecos-cli", "fmpy"]     # libcosimpy and ecospy come with '.[test]'
 
 
 @pytest.mark.parametrize("kind,needle", [("half", "not an SSP archive"),
@@ -408,8 +402,7 @@ def _rows(table: Path):
         return list(csv.DictReader(f))
 
 
-@pytest.mark.parametrize("workers", [0, pytest.param(2, marks=pytest.mark.skipif(
-    not HAVE["distributed"], reason="dask.distributed not installed"))])
+@pytest.mark.parametrize("workers", [0, 2])
 def test_sweep_ctrl_c_records_no_interrupted_case_and_resumes(build_dir, tmp_path, workers):
     args = ["sweep", "--grid", "m_payload=0:20:6", "--stop-time", "4", "--workers", workers,
             "--out", tmp_path, "--build-dir", build_dir, "--no-plots", "--no-progress"]
@@ -500,14 +493,11 @@ class HangingPlant(Fmi2Slave):
 '''
 
 
-@pytest.mark.skipif(not HAVE["distributed"], reason="dask.distributed not installed")
 def test_sweep_frees_a_worker_stuck_inside_one_fmu_call(built_fmus, tmp_path):
     """A case stuck inside a single doStep (the between-steps check cannot stop it) is a
     timeout row after the limit + grace; its worker is restarted and the sweep finishes."""
-    from spacerobot_build.build_fmus import build_fmu
-
     from orchestrator.sweep.run import HARD_TIMEOUT_GRACE
-    from orchestrator.sweep.design import Axis, Design, Settings
+    from spacerobot_build.build_fmus import build_fmu
 
     root = tmp_path / "src" / "fmu_hanging"
     root.mkdir(parents=True)

@@ -14,8 +14,7 @@ import numpy as np
 import pytest
 
 from fmu_controller import laws
-
-dyn = pytest.importorskip("fmu_plant.dynamics")
+from fmu_plant import dynamics as dyn
 
 H = 1e-3
 T_END = 20.0
@@ -95,7 +94,8 @@ def test_flexible_closed_loop_with_vdfc_tracks_and_nn_helps():
 
 
 def test_flexible_closed_loop_without_vdfc_and_without_damping_diverges():
-    """docs/design.md, section 3: with tau_f off and B = 0 the loop is unstable; with B = 5 it tracks again."""
+    """docs/design.md, section 3: with tau_f off and B = 0 the loop is unstable; with B = 5 it
+    tracks again."""
     p = replace(laws.ControllerParams(), enable_fast=False)
     ts, es, _, _ = run_flexible(p, t_end=10.0)
     assert ts[-1] < 9.9 or np.abs(es[-1]).max() > 1.0

@@ -22,11 +22,10 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from c_host import compile_c_host, run_c_host
 from fmpy import extract, read_model_description
 
 from orchestrator.interop.hosts import c_host_env
-
-from c_host import compile_c_host, run_c_host
 
 FMI2_OK, FMI2_ERROR = 0, 3
 N_STEPS = 20
@@ -40,6 +39,10 @@ FOLDERS = {
     "Ünïcødé €": "UTF-8 escapes",
     "latin1-\udce9": "a byte that is not UTF-8 (%E9; pythonfmu's Python call needs UTF-8)",
 }
+
+
+# pytest-xdist (--dist loadgroup): the C host (module fixture) is compiled once.
+pytestmark = pytest.mark.xdist_group("fmu_instantiate")
 
 
 def _uri_forms(resources: Path) -> dict[str, str]:

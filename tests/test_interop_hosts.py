@@ -19,11 +19,9 @@ import numpy as np
 import pytest
 
 from orchestrator.cli import main as cli
-from orchestrator.interop import hosts
-from orchestrator.interop import ssp
 from orchestrator.cosim.master import Master
 from orchestrator.errors import ConfigurationError
-
+from orchestrator.interop import hosts, ssp
 
 T = 3.0          # s; tracking is checked over [2 s, T]
 H = 1e-3
@@ -31,11 +29,16 @@ TOL = 1e-9
 NOT_TAU = [r for r in hosts.RECORD if ".tau" not in r]
 
 
+# pytest-xdist (--dist loadgroup): the SSP archive and the Jacobi reference run (module
+# fixtures) are made once.
+pytestmark = pytest.mark.xdist_group("interop_hosts")
+
+
 def _need(module):
-    """Skip when the tool is not installed at all (pip install -e '.[test]' installs it);
-    a broken installation (e.g. ecospy without libtbb12) fails in the test."""
+    """The tool's Python package; pip install -e '.[test]' installs it, so a missing
+    one fails the test (as does a broken installation, e.g. ecospy without libtbb12)."""
     if importlib.util.find_spec(module) is None:
-        pytest.skip(f"{module} is not installed (pip install -e '.[test]')")
+        pytest.fail(f"{module} is not installed (pip install -e '.[test]')", pytrace=False)
 
 
 @pytest.fixture(scope="module")

@@ -14,9 +14,16 @@ from fmu_plant import dynamics as dyn
 RNG = np.random.default_rng(20261212)
 
 
+# pytest-xdist (--dist loadgroup): the sympy derivation (module fixture) is built once.
+pytestmark = pytest.mark.xdist_group("plant_physics")
+
+
 def random_params(rng, payload=True):
     base = dyn.PlantParams()
-    scale = lambda v: float(v * rng.uniform(0.5, 1.5))
+
+    def scale(v):
+        return float(v * rng.uniform(0.5, 1.5))
+
     kw = {f: scale(getattr(base, f)) for f in dyn.PlantParams._POSITIVE}
     kw["m_payload"] = float(rng.uniform(0.0, 20.0)) if payload else 0.0
     kw["B1"], kw["B2"] = (float(x) for x in rng.uniform(0.0, 5.0, 2))
@@ -27,9 +34,17 @@ def random_params(rng, payload=True):
 @pytest.fixture(scope="module")
 def sympy_model():
     """Mass matrix and velocity terms of the full 5-DOF model from sympy.physics.mechanics."""
-    sp = pytest.importorskip("sympy")
-    from sympy.physics.mechanics import (LagrangesMethod, Lagrangian, Particle, Point,
-                                         ReferenceFrame, RigidBody, dynamicsymbols, inertia)
+    import sympy as sp
+    from sympy.physics.mechanics import (
+        LagrangesMethod,
+        Lagrangian,
+        Particle,
+        Point,
+        ReferenceFrame,
+        RigidBody,
+        dynamicsymbols,
+        inertia,
+    )
 
     x0, y0, q0, q1, q2 = dynamicsymbols("x0 y0 q0 q1 q2")
     coords = [x0, y0, q0, q1, q2]

@@ -12,24 +12,37 @@ import signal
 from pathlib import Path
 from types import SimpleNamespace
 
+import pyarrow.parquet as pq
 import pytest
+from distributed import Client
 
-pytest.importorskip("distributed")
-
-from distributed import Client  # noqa: E402
-
-from orchestrator.cli.main import main  # noqa: E402
-from orchestrator.cosim.master import Slave  # noqa: E402
-from orchestrator.errors import ConfigurationError  # noqa: E402
-from orchestrator.sweep.run import NONDETERMINISTIC, TABLE, local_cluster, run_sweep  # noqa: E402
-from orchestrator.sweep.design import (Axis, Design, Dist, Settings, canonical, case_id, cases,  # noqa: E402
-                                       design_from_toml, draws, grid_values, random_dist,
-                                       resolve)
-from orchestrator.sweep.table import Table, read  # noqa: E402
-from orchestrator.sweep.worker import metric_columns, run_case  # noqa: E402
+from orchestrator.cli.main import main
+from orchestrator.cosim.master import Slave
+from orchestrator.errors import ConfigurationError
+from orchestrator.sweep.design import (
+    Axis,
+    Design,
+    Dist,
+    Settings,
+    canonical,
+    case_id,
+    cases,
+    design_from_toml,
+    draws,
+    grid_values,
+    random_dist,
+    resolve,
+)
+from orchestrator.sweep.run import NONDETERMINISTIC, TABLE, local_cluster, run_sweep
+from orchestrator.sweep.table import Table, read
+from orchestrator.sweep.worker import metric_columns, run_case
 
 STOP = 0.5
 FAST = Settings(stop_time=STOP, output_interval=1e-2)
+
+
+# pytest-xdist (--dist loadgroup): one Dask LocalCluster (module fixture) serves all its tests.
+pytestmark = pytest.mark.xdist_group("sweep")
 
 
 @pytest.fixture(scope="module")
@@ -335,8 +348,8 @@ def test_killed_worker_loses_no_finished_case(built_fmus, tmp_path, monkeypatch)
 def test_lost_case_is_an_error_row():
     from distributed.scheduler import KilledWorker
 
-    from orchestrator.sweep.run import _lost, _row
     from orchestrator.sweep.design import Case
+    from orchestrator.sweep.run import _lost, _row
 
     row = _row(Case(3, "abc", {"plant.m_payload": 1.0}),
                _lost(KilledWorker("spacerobot-case-abc", SimpleNamespace(address="tcp://w"), 3)),
@@ -409,8 +422,7 @@ def test_cli_errors(built_fmus, tmp_path, capsys):
         assert rc == 2 and msg in err, (argv, err)
 
 
-def test_parquet_when_pyarrow_is_installed(built_fmus, tmp_path):
-    pq = pytest.importorskip("pyarrow.parquet")
+def test_parquet_table(built_fmus, tmp_path):
     d = Design(grid=[Axis("m_payload", [0, 1])], settings=Settings(stop_time=0.1))
     res = run_sweep(d, built_fmus, tmp_path, workers=0, progress=False, plots=[], parquet=True)
     t = pq.read_table(res.parquet)
