@@ -82,6 +82,7 @@ class SpaceRobotPlant(Fmi2Slave):
         self._terminated = False
         self._time = 0.0                      # expected next communication point
         self._model = None
+        self._checked_step = None
         self._y = None
         self._rc = (0.0, 0.0)
         for i, v in enumerate(itf.VARIABLES):
@@ -129,6 +130,7 @@ class SpaceRobotPlant(Fmi2Slave):
         y = dyn.initial_state(q=(p.q1_0, p.q2_0), theta=(p.theta1_0, p.theta2_0), q0=p.q0_0)
         self._model = mdl
         self._max_substep = p.max_substep
+        self._checked_step = None            # the step size whose sub-step count is checked
         self._y = y
         self._rc = dyn.centre_of_mass(y, (p.x0_0, p.y0_0), mdl)
         self._publish()
@@ -244,7 +246,8 @@ class SpaceRobotPlant(Fmi2Slave):
         self._terminated = True
 
     def do_step(self, current_time, step_size):
-        if self._refused_after_terminate(f"doStep at t={current_time}"):
+        if self._terminated:                 # (the message is only formatted when needed)
+            self._refused_after_terminate(f"doStep at t={current_time}")
             return True
         if not self._initialized:
             why = ("invalid parameters at exitInitializationMode" if self._phase == _FAILED
@@ -260,12 +263,15 @@ class SpaceRobotPlant(Fmi2Slave):
             self._error(f"{itf.MODEL_NAME}: doStep refused: communication point {current_time!r} s "
                         f"does not continue the previous step (expected {expected!r} s)")
             return True
-        n = dyn.substeps(step_size, self._max_substep)[0]
-        if n > itf.MAX_SUBSTEPS:
-            self._error(f"{itf.MODEL_NAME}: doStep refused: a step of {step_size!r} s needs {n} "
-                        f"RK4 sub-steps of at most max_substep = {self._max_substep!r} s, more "
-                        f"than the limit of {itf.MAX_SUBSTEPS}; use shorter communication steps")
-            return True
+        if step_size != self._checked_step:  # bounded work, checked once per step size
+            n = dyn.substeps(step_size, self._max_substep)[0]
+            if n > itf.MAX_SUBSTEPS:
+                self._error(f"{itf.MODEL_NAME}: doStep refused: a step of {step_size!r} s needs "
+                            f"{n} RK4 sub-steps of at most max_substep = {self._max_substep!r} s, "
+                            f"more than the limit of {itf.MAX_SUBSTEPS}; use shorter "
+                            f"communication steps")
+                return True
+            self._checked_step = step_size
         vals = self._vals
         tau1, tau2, d1, d2 = (vals[vr] for vr in self._in_vr)
         y = dyn.advance(self._y, step_size, self._max_substep, tau1, tau2, d1, d2, self._model)
