@@ -164,7 +164,8 @@ class FlexJointController(Fmi2Slave):
                     self._net, self._net_key = laws.initial_network(p), key
             out, self._sample = laws.evaluate(self._time, self._u, self._net, p)
             self._y = y = laws.flatten(out)
-            if not all(map(math.isfinite, y)):
+            # a finite sum means every output is finite (the cheap test of the normal case)
+            if not math.isfinite(sum(y)) and not all(map(math.isfinite, y)):
                 self._sample = None
                 self._dirty = True             # every read fails until the inputs change
                 names = ", ".join(n for n, v in zip(_OUTPUT_NAMES, y) if not math.isfinite(v))
