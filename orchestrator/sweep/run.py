@@ -1,6 +1,6 @@
 """Parameter studies on Dask: grid sweeps and Monte Carlo over plant and controller parameters.
 
-``spacerobot sweep`` (see :func:`register`) and :func:`run_sweep` run every case of a
+``spacerobot sweep`` (orchestrator/cli/sweep.py) and :func:`run_sweep` run every case of a
 :class:`~orchestrator.sweep.design.Design` as a co-simulation through the two FMUs in
 Dask worker processes: a ``LocalCluster`` (one thread per worker process: the FMUs run
 Python in the worker's interpreter, so threads would share one GIL) or an existing
