@@ -51,6 +51,7 @@ scalars for speed; a test checks it against :func:`chain_inertia` /
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, make_dataclass
 
@@ -195,20 +196,29 @@ def bias_full(p: PlantParams, qfull, dqfull) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 # Reduced (barycentric) 3-DOF chain and the paper's joint-space quantities (eqs 2, 4, 8).
 # --------------------------------------------------------------------------------------
-def reduced_inertia(p: PlantParams, q: np.ndarray) -> np.ndarray:
-    """Inertia H (3, 3) of the angles (q0, q1, q2) with the CoM eliminated [kg m^2]."""
+@functools.lru_cache(maxsize=32)
+def _reduced_chain(p: PlantParams) -> tuple[np.ndarray, np.ndarray]:
+    """Constants ``(W, J)`` of the reduced chain, ``W = u' diag(m) u``: a pure function of
+    p (a frozen, hashable dataclass), so computed once per parameter set; read-only arrays."""
     m, J, _ = lever_arms(p)
     _, u = barycentric_arms(p)
+    W = chain_matrix(m, u)
+    W.flags.writeable = J.flags.writeable = False
+    return W, J
+
+
+def reduced_inertia(p: PlantParams, q: np.ndarray) -> np.ndarray:
+    """Inertia H (3, 3) of the angles (q0, q1, q2) with the CoM eliminated [kg m^2]."""
+    W, J = _reduced_chain(p)
     phi = absolute_angles(0.0, np.asarray(q, float))
-    return T_REL.T @ chain_inertia(chain_matrix(m, u), J, phi) @ T_REL
+    return T_REL.T @ chain_inertia(W, J, phi) @ T_REL
 
 
 def reduced_bias(p: PlantParams, q: np.ndarray, dq_rel: np.ndarray) -> np.ndarray:
     """Velocity terms (3,) of the reduced chain in (q0, q1, q2); dq_rel = (dq0, dq1, dq2)."""
-    m, _, _ = lever_arms(p)
-    _, u = barycentric_arms(p)
+    W, _ = _reduced_chain(p)
     phi = absolute_angles(0.0, np.asarray(q, float))
-    return T_REL.T @ chain_bias(chain_matrix(m, u), phi, T_REL @ np.asarray(dq_rel, float))
+    return T_REL.T @ chain_bias(W, phi, T_REL @ np.asarray(dq_rel, float))
 
 
 def base_rate_zero_momentum(p: PlantParams, q, dq) -> float:
