@@ -1,4 +1,5 @@
-"""Shared pytest fixtures: the project's FMUs, built once per test session.
+"""Shared pytest fixtures: the project's FMUs, built once per test run (shared by the
+xdist workers), and the order in which the work units run.
 
 ``built_fmus`` gives ``{"plant": Path, "controller": Path}``; ``plant_fmu`` and
 ``controller_fmu`` give one path each. A fixture fails with the build message
@@ -10,7 +11,10 @@ The build module is imported as ``spacerobot_build.build_fmus`` (the package
 """
 from __future__ import annotations
 
+import fcntl
 import importlib.util
+import json
+import os
 import sys
 from pathlib import Path
 
@@ -32,22 +36,43 @@ except ImportError:
 from spacerobot_build import build_fmus  # noqa: E402
 
 
-@pytest.fixture(scope="session")
-def _project_fmus(tmp_path_factory) -> dict[str, tuple[str, Path | str]]:
-    """Build each project FMU once: key -> ("built", path) | ("failed", why).
+def _build_project_fmus(out_dir: Path) -> dict[str, tuple[str, str]]:
+    """Build each project FMU into out_dir: key -> ("built", path) | ("failed", why).
 
     The packages are built one by one with ``build_fmu`` (which is all that
     ``build_all`` does), so that a broken package does not block the tests of
     the other one.
     """
-    out_dir = tmp_path_factory.mktemp("fmus")
+    out_dir.mkdir(parents=True, exist_ok=True)
     results = {}
     for key, package in build_fmus.PACKAGES.items():
         try:
-            results[key] = ("built", build_fmus.build_fmu(package, out_dir))
+            results[key] = ("built", str(build_fmus.build_fmu(package, out_dir)))
         except build_fmus.BuildError as exc:
             results[key] = ("failed", f"building {package} failed: {exc}")
     return results
+
+
+@pytest.fixture(scope="session")
+def _project_fmus(tmp_path_factory) -> dict[str, tuple[str, Path | str]]:
+    """The project FMUs, built once per test run: key -> ("built", path) | ("failed", why).
+
+    Under pytest-xdist the workers of one run share them: the first worker to take the
+    lock builds into the run's common temporary folder and records the outcome, the others
+    wait for it and read the record. The tests only read the FMUs.
+    """
+    if os.environ.get("PYTEST_XDIST_WORKER") is None:
+        results = _build_project_fmus(tmp_path_factory.mktemp("fmus"))
+    else:
+        root = tmp_path_factory.getbasetemp().parent      # common to this run's workers
+        record = root / "project_fmus.json"
+        with open(root / "project_fmus.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            if not record.exists():
+                record.write_text(json.dumps(_build_project_fmus(root / "project_fmus")))
+            results = json.loads(record.read_text())
+    return {key: (status, Path(value) if status == "built" else value)
+            for key, (status, value) in results.items()}
 
 
 def _project_fmu(results, key: str) -> Path:
@@ -74,3 +99,35 @@ def plant_fmu(_project_fmus) -> Path:
 def controller_fmu(_project_fmus) -> Path:
     """The FlexJointController FMU."""
     return _project_fmu(_project_fmus, "controller")
+
+
+# --------------------------------------------------------------------------- scheduling
+# pytest-xdist runs the work units (an xdist_group, or one test) in collection order
+# (pyproject: --dist loadgroup --no-loadscope-reorder). The longest units go first, so that
+# the two workers finish together instead of one waiting for the other's long tail.
+# tests/durations.json holds measured CPU seconds per test (tests of 1 s or more, serial
+# run); a test not listed counts as DEFAULT_COST. The file only orders the tests: a stale
+# entry makes the run less balanced, never different.
+DEFAULT_COST = 0.5
+
+
+def _unit_of(item) -> str:
+    group = item.get_closest_marker("xdist_group")
+    if group is not None:
+        return "group:" + (group.args[0] if group.args else group.kwargs.get("name", ""))
+    return item.nodeid
+
+
+def pytest_collection_modifyitems(config, items):
+    path = Path(__file__).with_name("durations.json")
+    costs = json.loads(path.read_text()) if path.exists() else {}
+    unit_cost: dict[str, float] = {}
+    for item in items:
+        unit = _unit_of(item)
+        unit_cost[unit] = unit_cost.get(unit, 0.0) + costs.get(item.nodeid, DEFAULT_COST)
+    order = {id(item): k for k, item in enumerate(items)}
+    first = {}
+    for item in items:
+        first.setdefault(_unit_of(item), order[id(item)])
+    # longest unit first; a unit's tests stay together and in their own order
+    items.sort(key=lambda it: (-unit_cost[_unit_of(it)], first[_unit_of(it)], order[id(it)]))
