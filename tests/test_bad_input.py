@@ -1,9 +1,15 @@
 """Bad input never crashes, hangs or lies (issue 10): the command line as a user meets it.
 
-Every case runs ``spacerobot`` as a child process (real exit codes, real SIGINT, real
-stderr) and asserts a clean outcome: exit 2 and a one-line message for bad input, exit 3
+Each case asserts a clean outcome: exit 2 and a one-line message for bad input, exit 3
 and the FMU's own message with ``complete: false`` for a run that failed, exit 130 and an
 ``interrupted`` result for Ctrl-C, and never a traceback or a signal death.
+
+Where the case is about the process (Ctrl-C, a stuck or crashing tool, a broken shared
+library, the console script's own exit codes) it runs ``spacerobot`` as a child process
+(``run``). The other cases call ``orchestrator.cli.main.main`` in this process (``cli``):
+that is all the console script does (``sys.exit(main())``), so its return value is the
+exit code and the captured stdout/stderr are what the user sees; an exception escaping
+``main`` would fail the test just as a traceback on stderr does.
 """
 from __future__ import annotations
 
@@ -20,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from orchestrator.cli.main import main
 from orchestrator.cosim.master import Master
 from orchestrator.cosim.system import E_BOUND, Scenario, run_scenario
 from orchestrator.interop import hosts, ssp
@@ -33,6 +40,25 @@ def run(*args, timeout=300, cwd=None):
     assert "Traceback" not in r.stderr and "Traceback" not in r.stdout, r.stderr[-3000:]
     assert r.returncode >= 0, f"killed by signal {-r.returncode}: {r.stderr[-2000:]}"
     return r
+
+
+@pytest.fixture
+def cli(capfd, monkeypatch):
+    """``cli(*args, cwd=None)``: ``spacerobot ARGS`` through ``main`` in this process, as a
+    CompletedProcess (returncode, stdout, stderr), with the same checks as ``run``."""
+    def call(*args, cwd=None):
+        argv = [str(a) for a in args]
+        if cwd is not None:
+            monkeypatch.chdir(cwd)
+        capfd.readouterr()                      # drop what came before
+        try:
+            rc = main(argv)
+        except SystemExit as exc:               # argparse's own errors (and --help)
+            rc = 0 if exc.code is None else exc.code
+        out, err = capfd.readouterr()
+        assert "Traceback" not in err and "Traceback" not in out, err[-3000:]
+        return subprocess.CompletedProcess(["spacerobot", *argv], rc, out, err)
+    return call
 
 
 def last_line(r) -> str:
@@ -94,32 +120,32 @@ def after(seconds):
     (["--name", ".."], ["--name"]),
     (["--set", "K1=5"], ["ambiguous"]),
 ])
-def test_simulate_bad_arguments(build_dir, tmp_path, args, needles):
+def test_simulate_bad_arguments(cli, build_dir, tmp_path, args, needles):
     out = tmp_path / "deep" / "out"
-    r = run("simulate", "--stop-time", "0.1", "--build-dir", build_dir, "--out", out, *args)
+    r = cli("simulate", "--stop-time", "0.1", "--build-dir", build_dir, "--out", out, *args)
     bad_input(r, *needles)
     # nothing ran: no result anywhere, also not where ../../x would have pointed
     assert not list(tmp_path.rglob("*.csv")) and not list(tmp_path.rglob("*.json"))
 
 
-def test_out_that_is_a_file_or_cannot_be_created(build_dir, tmp_path):
+def test_out_that_is_a_file_or_cannot_be_created(cli, build_dir, tmp_path):
     f = tmp_path / "afile"
     f.write_text("x")
     t0 = time.monotonic()
-    bad_input(run("simulate", "--stop-time", "20", "--build-dir", build_dir, "--out", f),
+    bad_input(cli("simulate", "--stop-time", "20", "--build-dir", build_dir, "--out", f),
               "is a file")
     assert time.monotonic() - t0 < 30          # refused up front, not after a 20 s run
-    bad_input(run("simulate", "--build-dir", build_dir, "--out", f / "sub"), "--out")
-    bad_input(run("simulate", "--build-dir", build_dir, "--out", "/proc/spacerobot-out"),
+    bad_input(cli("simulate", "--build-dir", build_dir, "--out", f / "sub"), "--out")
+    bad_input(cli("simulate", "--build-dir", build_dir, "--out", "/proc/spacerobot-out"),
               "cannot create")
-    bad_input(run("paper", "--build-dir", build_dir, "--out", f), "is a file")
-    bad_input(run("plot", "x.csv", "--out", f), "x.csv")
+    bad_input(cli("paper", "--build-dir", build_dir, "--out", f), "is a file")
+    bad_input(cli("plot", "x.csv", "--out", f), "x.csv")
     assert f.read_text() == "x"
 
 
-def test_recording_that_would_not_fit_in_memory_is_refused_up_front(build_dir, tmp_path):
+def test_recording_that_would_not_fit_in_memory_is_refused_up_front(cli, build_dir, tmp_path):
     t0 = time.monotonic()
-    r = run("simulate", "--stop-time", "1e6", "--output-interval", "0.001", "--build-dir",
+    r = cli("simulate", "--stop-time", "1e6", "--output-interval", "0.001", "--build-dir",
             build_dir, "--out", tmp_path)
     line = bad_input(r, "GiB", "limit")
     assert "1,000,000,001 samples" in line
@@ -140,10 +166,22 @@ def test_recording_that_would_not_fit_in_memory_is_refused_up_front(build_dir, t
     (["sweep", "--grid", "m_payload=0:1:2", "--t-from", "5", "--stop-time", "1"],
      ["t_from"]),
 ])
-def test_other_commands_bad_arguments(build_dir, tmp_path, args, needles):
+def test_other_commands_bad_arguments(cli, build_dir, tmp_path, args, needles):
     extra = ["--build-dir", build_dir, "--out", tmp_path / "o"] \
         if args[0] in ("paper", "sweep") else []
-    bad_input(run(*args, *extra, cwd=tmp_path), *needles)
+    bad_input(cli(*args, *extra, cwd=tmp_path), *needles)
+
+
+def test_the_console_script_gives_the_same_exit_codes_and_lines(build_dir, tmp_path):
+    """The cases above call main() in-process; the installed ``spacerobot`` script gives the
+    same exit code and one-line message, for an argparse error and for a run that fails."""
+    bad_input(run("simulate", "--stop-time", "nan", "--build-dir", build_dir, "--out",
+                  tmp_path / "o"), "--stop-time", "finite")
+    r = run("simulate", "--set", "plant.K1=-1", "--stop-time", "0.5", "--build-dir", build_dir,
+            "--out", tmp_path, "--name", "rej")
+    assert r.returncode == 3, r.stderr
+    line = last_line(r)
+    assert line.startswith("INCOMPLETE:") and "parameter K1 must be > 0" in line, line
 
 
 # ================================================================ FMU rejects a parameter
@@ -153,9 +191,9 @@ def test_other_commands_bad_arguments(build_dir, tmp_path, args, needles):
     ("plant.m0=inf", "m0"),
     ("controller.n_hidden=0", "n_hidden"),
 ])
-def test_fmu_rejecting_a_parameter_gives_exit_3_and_its_message(build_dir, tmp_path, setting,
-                                                                 message):
-    r = run("simulate", "--set", setting, "--stop-time", "0.5", "--build-dir", build_dir,
+def test_fmu_rejecting_a_parameter_gives_exit_3_and_its_message(cli, build_dir, tmp_path,
+                                                                 setting, message):
+    r = cli("simulate", "--set", setting, "--stop-time", "0.5", "--build-dir", build_dir,
             "--out", tmp_path, "--name", "rej")
     assert r.returncode == 3, r.stderr
     line = last_line(r)
@@ -166,7 +204,7 @@ def test_fmu_rejecting_a_parameter_gives_exit_3_and_its_message(build_dir, tmp_p
     header = (tmp_path / "rej.csv").read_text().splitlines()
     assert header[0].startswith("time [s],") and len(header) == 1       # what exists: none
     # and the tools that read results say so instead of crashing
-    bad_input(run("report", tmp_path / "rej.csv"), "no data rows")
+    bad_input(cli("report", tmp_path / "rej.csv"), "no data rows")
 
 
 # ================================================================ result files
@@ -188,9 +226,8 @@ def _bad_csvs(tmp_path, good_csv: Path) -> dict:
 @pytest.fixture(scope="module")
 def good_result(build_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("good")
-    r = run("simulate", "--stop-time", "0.3", "--build-dir", build_dir, "--out", out,
-            "--name", "good")
-    assert r.returncode == 0, r.stderr
+    assert main(["simulate", "--stop-time", "0.3", "--build-dir", str(build_dir), "--out",
+                 str(out), "--name", "good"]) == 0
     return out / "good.csv"
 
 
@@ -201,18 +238,18 @@ def good_result(build_dir, tmp_path_factory):
                                          ("foreign", "not a result CSV"),
                                          ("other_columns", "no column(s) plant.q1")])
 @pytest.mark.parametrize("command", ["plot", "report", "animate"])
-def test_plot_report_animate_on_bad_csv(good_result, tmp_path, kind, needle, command):
+def test_plot_report_animate_on_bad_csv(cli, good_result, tmp_path, kind, needle, command):
     path = _bad_csvs(tmp_path, good_result)[kind]
     extra = ["--out", tmp_path / "o.gif"] if command == "animate" else \
         ["--out", tmp_path / "o"] if command == "plot" else []
-    bad_input(run(command, path, *extra), needle)
+    bad_input(cli(command, path, *extra), needle)
     assert not (tmp_path / "o.gif").exists() and not (tmp_path / "o").exists()
 
 
-def test_plot_report_animate_on_a_good_csv_still_work(good_result, tmp_path):
-    assert run("report", good_result).returncode == 0
-    assert run("plot", good_result, "--out", tmp_path).returncode == 0
-    assert run("animate", good_result, "--out", tmp_path / "r.gif", "--fps", "5")\
+def test_plot_report_animate_on_a_good_csv_still_work(cli, good_result, tmp_path):
+    assert cli("report", good_result).returncode == 0
+    assert cli("plot", good_result, "--out", tmp_path).returncode == 0
+    assert cli("animate", good_result, "--out", tmp_path / "r.gif", "--fps", "5")\
         .returncode == 0
     assert (tmp_path / "fig_joints.png").exists() and (tmp_path / "r.gif").exists()
 
@@ -543,9 +580,8 @@ def test_divergence_is_not_a_bound_on_q(build_dir):
     assert np.all(np.abs(res["plant.q1"] - 60.0) < 0.5)
 
 
-def test_paper_short_run_says_the_window_does_not_fit(build_dir, tmp_path):
-    r = run("paper", "--stop-time", "0.5", "--build-dir", build_dir, "--out", tmp_path,
-            timeout=600)
+def test_paper_short_run_says_the_window_does_not_fit(cli, build_dir, tmp_path):
+    r = cli("paper", "--stop-time", "0.5", "--build-dir", build_dir, "--out", tmp_path)
     assert r.returncode == 0, r.stderr
     s = json.loads((tmp_path / "summary.json").read_text())
     on = s["metrics"]["tauf_on"]
