@@ -31,7 +31,9 @@ def paper_out(build_dir, tmp_path_factory):
     return out
 
 
-def test_every_command_has_help():
+def test_every_command_has_help(capsys):
+    """The installed script's --help lists every command; each command's --help (main() in
+    this process, which is what the script runs) exits 0 with its usage line."""
     r = subprocess.run([SPACEROBOT, "--help"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0
     from orchestrator.cli.main import make_parser
@@ -42,9 +44,11 @@ def test_every_command_has_help():
             "env", "sweep"} <= set(cmds)
     for c in cmds:
         assert c in r.stdout
-        rc = subprocess.run([SPACEROBOT, c, "--help"], capture_output=True, text=True,
-                            timeout=60)
-        assert rc.returncode == 0 and "usage: spacerobot " + c in rc.stdout, c
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as exit_:
+            main([c, "--help"])
+        assert exit_.value.code == 0, c
+        assert "usage: spacerobot " + c in capsys.readouterr().out, c
 
 
 def test_paper_targets_tau_f_on(paper_out):
