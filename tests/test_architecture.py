@@ -6,8 +6,9 @@ including the ones inside functions):
   nothing of the plant;
 - no module outside ``orchestrator.cli`` imports the CLI;
 - the project's modules import each other without cycles;
-- ``import orchestrator.cli.main`` (what ``spacerobot --help`` runs) loads no
-  Dask, matplotlib or libcosim.
+- ``import orchestrator.cli.main`` (what ``spacerobot --help`` runs) and every
+  ``spacerobot COMMAND --help`` load none of the commands' dependencies (numpy, fmpy,
+  Dask, matplotlib, libcosim, ...): they load when a command runs.
 """
 from __future__ import annotations
 
@@ -108,10 +109,35 @@ def test_no_import_cycles():
     assert len(graph) > 30                          # the graph was really read
 
 
-def test_cli_import_loads_no_heavy_dependency():
-    code = ("import sys, orchestrator.cli.main as m; m.make_parser(); "
-            "print(','.join(sorted(k for k in ('dask', 'distributed', 'matplotlib', "
-            "'libcosimpy', 'ecospy') if k in sys.modules)))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+# what `spacerobot --help` and every `spacerobot COMMAND --help` must not load: the
+# sub-commands' dependencies (numpy and fmpy included: parsing needs neither, and they are
+# most of a command's start-up), imported only when a command runs (issue 13)
+HEAVY = ("numpy", "fmpy", "lxml", "pythonfmu", "dask", "distributed", "matplotlib", "pyarrow",
+         "libcosimpy", "ecospy", "sympy", "spacerobot_build", "orchestrator.cosim.master")
+
+
+def _loaded_after(code: str) -> list[str]:
+    probe = (f"import sys\n{code}\n"
+             f"print(','.join(k for k in {HEAVY!r} if k in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
                          cwd=REPO, check=True).stdout.strip()
-    assert out == ""
+    return [k for k in out.split(",") if k]
+
+
+def test_cli_import_loads_no_heavy_dependency():
+    assert _loaded_after("import orchestrator.cli.main as m; m.make_parser()") == []
+
+
+def test_every_command_help_loads_no_heavy_dependency():
+    from orchestrator.cli.main import make_parser
+
+    sub = next(a for a in make_parser()._actions if a.dest == "command")
+    assert len(sub.choices) >= 10
+    for cmd in sub.choices:
+        code = ("import contextlib, io, orchestrator.cli.main as m\n"
+                "with contextlib.redirect_stdout(io.StringIO()):\n"
+                "    try:\n"
+                f"        m.main([{cmd!r}, '--help'])\n"
+                "    except SystemExit as e:\n"
+                "        assert e.code == 0, e.code")
+        assert _loaded_after(code) == [], cmd

@@ -6,10 +6,9 @@ from pathlib import Path
 
 from orchestrator.checks import output_dir, result_name
 from orchestrator.cli.common import assignment, finish_run, on_off, seconds
-from orchestrator.cosim.master import INTERRUPT
 from orchestrator.errors import ConfigurationError
 from orchestrator.fmus import DEFAULT_BUILD
-from orchestrator.interop.hosts import TOOLS  # the tools themselves load when they run
+from orchestrator.interop import TOOLS  # their names; the tools load when they run
 
 
 def _cmd_export(args):
@@ -89,6 +88,7 @@ def _cmd_env(args):
 
 def _cmd_run_ssp(args):
     from orchestrator.analysis import metrics
+    from orchestrator.cosim.master import INTERRUPT
     from orchestrator.interop.hosts import HostError, run_tool
     from orchestrator.output.report import metrics_table
     from orchestrator.output.results import write_result

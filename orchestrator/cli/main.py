@@ -32,15 +32,21 @@ def _one_line(text) -> str:
     return " | ".join(line.strip() for line in str(text).splitlines() if line.strip())
 
 
+def _build_errors() -> tuple:
+    """The build script's BuildError if a command loaded the build script (a command
+    that never built cannot raise it; importing the script would cost every command
+    fmpy's import)."""
+    mod = sys.modules.get("spacerobot_build.build_fmus")
+    return (mod.BuildError,) if mod is not None else ()
+
+
 def main(argv=None) -> int:
     """Run a command. Bad input ends with a one-line message and exit 2 (argparse's own
     errors too); no traceback reaches the user unless SPACEROBOT_TRACEBACK=1."""
     args = make_parser().parse_args(argv)
-    from spacerobot_build.build_fmus import BuildError  # after parsing: --help skips it
-
     try:
         return args.fn(args)
-    except (ConfigurationError, BuildError) as exc:
+    except (ConfigurationError, *_build_errors()) as exc:
         print(f"spacerobot {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_CONFIG
     except OSError as exc:         # a file or folder that cannot be read or written

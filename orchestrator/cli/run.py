@@ -20,7 +20,6 @@ from orchestrator.cli.common import (
     on_off,
     seconds,
 )
-from orchestrator.cosim.master import INTERRUPT
 from orchestrator.errors import ConfigurationError
 from orchestrator.fmus import DEFAULT_BUILD, ensure_built
 
@@ -65,6 +64,7 @@ def scenario_from_args(args):
 
 def cmd_simulate(args):
     from orchestrator.analysis import metrics
+    from orchestrator.cosim.master import INTERRUPT
     from orchestrator.cosim.system import run_scenario
     from orchestrator.output.results import write_result
 
@@ -172,6 +172,7 @@ def cmd_validate(args):
 
 
 def cmd_paper(args):
+    from orchestrator.cosim.master import INTERRUPT
     from orchestrator.paper import run_paper
 
     out = output_dir(args.out)

@@ -8,10 +8,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from orchestrator import values
-from orchestrator.cosim.master import Master, Slave
 from orchestrator.errors import ConfigurationError
+
+if TYPE_CHECKING:  # the master (numpy, fmpy) loads when a master is built, not with the
+    # settings types: the command line parses its arguments without it
+    from orchestrator.cosim.master import Master, Slave
 
 PLANT = "plant"
 CONTROLLER = "controller"
@@ -126,6 +130,8 @@ def route_parameters(parameters: dict, catalogue: dict) -> dict[str, dict]:
 
 def build_master(scenario: Scenario, build_dir) -> Master:
     """Slaves + default (equal-name) connections for the plant/controller loop."""
+    from orchestrator.cosim.master import Master, Slave
+
     paths = fmu_paths(build_dir)
     plant = Slave(PLANT, paths[PLANT], step_multiple=scenario.multiple(scenario.plant_step,
                                                                           "plant"))

@@ -68,8 +68,8 @@ from orchestrator.cosim.master import (
 )
 from orchestrator.cosim.system import CONTROLLER, DEFAULT_BOUNDS, PLANT, route_parameters, variable_catalogue
 from orchestrator.errors import ConfigurationError
+from orchestrator.interop import TOOLS
 
-TOOLS = ("libcosim", "ecos", "ecos-cli", "fmpy")
 RECORD = ("plant.q1", "plant.q2", "plant.dq1", "plant.dq2", "plant.theta1", "plant.theta2",
           "plant.dtheta1", "plant.dtheta2", "plant.q0", "controller.tau1", "controller.tau2",
           "controller.qd1", "controller.qd2", "controller.w_norm")

@@ -31,8 +31,6 @@ import math
 import statistics
 from dataclasses import asdict, dataclass, field
 
-import numpy as np
-
 from orchestrator import values
 from orchestrator.cosim.system import RunSettings
 from orchestrator.errors import ConfigurationError
@@ -249,6 +247,8 @@ def _spaced(name, lo, hi, num, log):
     num = int(float(num))
     if not (math.isfinite(lo) and math.isfinite(hi)):
         raise ConfigurationError(f"grid axis {name}: non-finite bound")
+    import numpy as np  # here, not at module level: the command line's parser needs none
+
     if log:
         if lo <= 0 or hi <= 0:
             raise ConfigurationError(f"grid axis {name}: a log-spaced axis needs bounds > 0")
@@ -415,6 +415,8 @@ def draws(design: Design) -> list[tuple]:
     """The ``samples`` random draws, one tuple (in ``design.random`` order) each."""
     if not design.random:
         return [()]
+    import numpy as np
+
     n, k = design.samples, len(design.random)
     rng = np.random.default_rng(design.seed)
     if design.method == "mc":
