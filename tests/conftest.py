@@ -105,8 +105,8 @@ def controller_fmu(_project_fmus) -> Path:
 # pytest-xdist runs the work units (an xdist_group, or one test) in collection order
 # (pyproject: --dist loadgroup --no-loadscope-reorder). The longest units go first, so that
 # the two workers finish together instead of one waiting for the other's long tail.
-# tests/durations.json holds measured CPU seconds per test (tests of 1 s or more, serial
-# run); a test not listed counts as DEFAULT_COST. The file only orders the tests: a stale
+# tests/durations.json holds measured CPU seconds per test (tests of 1 s or more, from a
+# full run); a test not listed counts as DEFAULT_COST. It only orders the tests: a stale
 # entry makes the run less balanced, never different.
 DEFAULT_COST = 0.5
 
