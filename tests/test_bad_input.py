@@ -101,9 +101,29 @@ def interrupt(proc, when, timeout=60):
     return proc.returncode, out, err, time.monotonic() - t1
 
 
-def after(seconds):
-    t0 = time.monotonic()
-    return lambda: time.monotonic() - t0 > seconds
+def tree_cpu(pid: int) -> float:
+    """CPU seconds (user + system) used so far by process ``pid`` and its descendants."""
+    parent, ticks = {}, {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:                 # the process ended meanwhile
+            continue
+        me = int(stat.parent.name)
+        parent[me], ticks[me] = int(fields[1]), int(fields[11]) + int(fields[12])
+    total, todo = 0, [pid]
+    while todo:
+        p = todo.pop()
+        total += ticks.get(p, 0)
+        todo.extend(c for c, pp in parent.items() if pp == p)
+    return total / os.sysconf("SC_CLK_TCK")
+
+
+def after_cpu(proc, seconds):
+    """True once the child's process tree has used ``seconds`` of CPU: the same progress on a
+    quiet and on a loaded machine (a wall-clock wait is not: under load the child may still be
+    importing when it runs out)."""
+    return lambda: tree_cpu(proc.pid) > seconds
 
 
 # ================================================================ arguments and paths
@@ -394,7 +414,7 @@ def test_judge_matches_the_master_on_the_same_values(built_fmus):
 def test_simulate_ctrl_c_keeps_the_samples_and_exits_130(build_dir, tmp_path):
     p = start("simulate", "--stop-time", "300", "--output-interval", "0.1", "--build-dir",
               build_dir, "--out", tmp_path, "--name", "int")
-    rc, out, err, took = interrupt(p, after(5))
+    rc, out, err, took = interrupt(p, after_cpu(p, 5), timeout=300)
     assert rc == 130, err
     assert took < 10
     assert "INTERRUPTED" in err and "fmi2Fatal" not in err and "failed" not in err
@@ -463,7 +483,7 @@ def test_sweep_ctrl_c_records_no_interrupted_case_and_resumes(build_dir, tmp_pat
 def test_run_ssp_ctrl_c_in_every_tool(archives, tmp_path, tool):
     p = start("run-ssp", archives / "ok.ssp", "--tool", tool, "--stop-time", "60", "--out",
               tmp_path, "--name", "int")
-    rc, out, err, took = interrupt(p, after(8))
+    rc, out, err, took = interrupt(p, after_cpu(p, 8), timeout=300)
     assert rc == 130, err
     assert took < 10
     meta = json.loads((tmp_path / "int.json").read_text())
