@@ -51,17 +51,20 @@ def result_name(name, what: str = "--name") -> str:
     return text
 
 
-def fmu_archive(path, what: str = "FMU", shown=None) -> list[str]:
+def fmu_archive(path, what: str = "FMU", shown=None, interface: str = "co-simulation") -> list[str]:
     """Problems that keep an FMU archive from loading, found without loading it: not a
-    readable zip, no modelDescription.xml, no binary for this platform, a binary that is
-    not a whole shared library (e.g. truncated), a pythonfmu FMU without its resources/.
+    readable zip, no modelDescription.xml, no ``interface`` ("co-simulation" or "model
+    exchange"), no binary for this platform (FMI 2.0 or 3.0 folder), a binary that is not a
+    whole shared library (e.g. truncated), a pythonfmu FMU without its resources/.
     Empty list: loadable as far as can be seen from outside."""
     from fmpy import platform as fmpy_platform
     from fmpy import read_model_description
 
+    from orchestrator.cosim.fmi import binary_folder
+
     p = Path(path)
     if shown is not None:           # the name to print (e.g. the member of an SSP archive)
-        return [m.replace(str(p), str(shown)) for m in fmu_archive(p, what)]
+        return [m.replace(str(p), str(shown)) for m in fmu_archive(p, what, interface=interface)]
     if not p.is_file():
         return [f"{what} {p}: file not found"]
     if p.stat().st_size == 0:
@@ -80,18 +83,19 @@ def fmu_archive(path, what: str = "FMU", shown=None) -> list[str]:
                 md = read_model_description(str(p), validate=False)
             except Exception as exc:  # noqa: BLE001 - fmpy raises many types
                 return [f"{what} cannot read modelDescription.xml of {p}: {exc}"]
-            if md.coSimulation is None:
-                return [f"{what} {p}: not a co-simulation FMU"]
-            ident = md.coSimulation.modelIdentifier
+            kind = md.modelExchange if interface == "model exchange" else md.coSimulation
+            if kind is None:
+                return [f"{what} {p}: not a {interface} FMU"]
+            ident = kind.modelIdentifier
             suffix = {"linux": ".so", "darwin": ".dylib", "win": ".dll"}
             ext = next((v for k, v in suffix.items() if fmpy_platform.startswith(k)), ".so")
-            lib = f"binaries/{fmpy_platform}/{ident}{ext}"
+            folder = binary_folder(md)
+            lib = f"{folder}/{ident}{ext}"
             if lib not in names:
                 return [f"{what} {p}: {lib} is missing (no binary for this platform)"]
             problems = []
             if ext == ".so":     # the model's library and any it loads from the same folder
-                for member in sorted(n for n in names if n.startswith(f"binaries/"
-                                                                      f"{fmpy_platform}/")
+                for member in sorted(n for n in names if n.startswith(f"{folder}/")
                                      and n.endswith(".so")):
                     why = _elf_problem(z.read(member))
                     if why:
@@ -135,8 +139,8 @@ def _elf_problem(data: bytes) -> str | None:
     return None
 
 
-def require_fmu(path, what: str = "FMU"):
+def require_fmu(path, what: str = "FMU", interface: str = "co-simulation"):
     """ConfigurationError listing :func:`fmu_archive`'s problems, if any."""
-    problems = fmu_archive(path, what)
+    problems = fmu_archive(path, what, interface=interface)
     if problems:
         raise ConfigurationError("; ".join(problems))

@@ -47,21 +47,9 @@ from pathlib import Path
 
 import numpy as np
 from fmpy import extract, read_model_description
-from fmpy.fmi2 import (
-    FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-    fmi2Discard,
-    fmi2Error,
-    fmi2Fatal,
-    fmi2OK,
-    fmi2Pending,
-    fmi2Warning,
-)
 
 from orchestrator import values
+from orchestrator.cosim.fmi import api_for, canonical_type
 from orchestrator.errors import (
     ConfigurationError,
     Divergence,
@@ -70,9 +58,6 @@ from orchestrator.errors import (
     Stopped,
     TimedOut,
 )
-
-_STATUS = {fmi2OK: "OK", fmi2Warning: "Warning", fmi2Discard: "Discard", fmi2Error: "Error",
-           fmi2Fatal: "Fatal", fmi2Pending: "Pending"}
 
 
 class _InterruptFlag:
@@ -186,7 +171,9 @@ def sha256(path) -> str:
 
 
 class Slave:
-    """One FMU instance driven through fmpy's FMU2Slave (raw ctypes on the hot path)."""
+    """One FMU instance, FMI 2.0 or FMI 3.0 co-simulation, driven through fmpy's FMU2Slave or
+    FMU3Slave (raw ctypes on the hot path). The version's specifics are ``self.api``
+    (:mod:`orchestrator.cosim.fmi`); ``self.types`` holds each variable's canonical type."""
 
     def __init__(self, name: str, path, parameters: dict | None = None, step_multiple: int = 1,
                  unzip_dir=None):
@@ -209,13 +196,16 @@ class Slave:
         except Exception as exc:  # fmpy raises various types for broken archives
             raise ConfigurationError(f"FMU '{name}': cannot read modelDescription.xml of "
                                      f"{self.path}: {exc}") from None
-        if self.md.fmiVersion != "2.0" or self.md.coSimulation is None:
-            raise ConfigurationError(f"FMU '{name}': {self.path} is not an FMI 2.0 "
-                                     f"co-simulation FMU")
+        self.api = api_for(self.md, f"FMU '{name}': {self.path}")
         self.vars = {v.name: v for v in self.md.modelVariables}
+        self.types = {n: canonical_type(v.type) for n, v in self.vars.items()}
         self.sha256 = sha256(self.path)
         self.unzip_dir = None if unzip_dir is None else str(unzip_dir)
-        self.feedthrough = any(u.dependencies for u in self.md.outputs)
+        # an output without a dependencies attribute depends on every input (FMI 2.0 and
+        # 3.0 alike); an empty list means none
+        has_inputs = any(v.causality == "input" for v in self.md.modelVariables)
+        self.feedthrough = any(u.dependencies if u.dependencies is not None else has_inputs
+                               for u in self.md.outputs)
         self.messages: deque = deque(maxlen=200)
         self.fmu = None
         self.fatal = False
@@ -223,25 +213,17 @@ class Slave:
     # ------------------------------------------------------------ lifecycle
     def instantiate(self, start_time: float, stop_time: float, logging_on: bool = False):
         folder = self.unzip_dir or extract_once(self.path, self.sha256)
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=folder,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier,
-                             instanceName=self.name)
+        self.fmu = self.api.open(self.md, folder, self.name)
+        self.stop_time = stop_time
+        self.api.instantiate(self, start_time, stop_time, logging_on)
 
-        def _log(env, instance, status, category, message):
-            text = message.decode("utf-8", "replace") if message else ""
-            self.messages.append((int(status), text))
-
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(_log)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(_calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(_free)
-        self._callbacks = cb  # keep alive
-        self.call("instantiate", self.fmu.instantiate, callbacks=cb, loggingOn=logging_on)
-        self.call("setupExperiment", self.fmu.setupExperiment, startTime=start_time,
-                  stopTime=stop_time)
+    def log(self, status, message):
+        """The FMU's logger callback: keep (status, text)."""
+        text = message.decode("utf-8", "replace") if message else ""
+        self.messages.append((int(status), text))
 
     def initialize(self, t: float):
-        self.call("enterInitializationMode", self.fmu.enterInitializationMode, t=t)
+        self.api.enter_initialization(self, t, self.stop_time)
         self.apply_parameters(t)
         self.call("exitInitializationMode", self.fmu.exitInitializationMode, t=t)
 
@@ -256,12 +238,13 @@ class Slave:
             if v.causality not in ("parameter", "input"):
                 raise ConfigurationError(f"FMU '{self.name}': {n} is an {v.causality}, not a "
                                          f"parameter")
-            setter = _SETTERS.get(v.type)
+            setter = self.api.setter(v.type)
             if setter is None:
                 raise ConfigurationError(f"FMU '{self.name}': parameter {n} of type {v.type} "
                                          f"is not supported")
+            kind = self.types[n]
             try:
-                value = values.coerce(value, "Integer" if v.type == "Enumeration" else v.type, n)
+                value = values.coerce(value, "Integer" if kind == "Enumeration" else kind, n)
             except ConfigurationError as exc:
                 raise ConfigurationError(f"FMU '{self.name}': {exc}") from None
             args = (setter, getattr(self.fmu, setter), [v.valueReference], [value])
@@ -271,9 +254,9 @@ class Slave:
         if self.fmu is None:
             return
         if self.fatal:
-            # After fmi2Fatal only fmi2FreeInstance is allowed, and pythonfmu 0.7.0 has
-            # already released the Python object: freeing it again corrupts the heap.
-            # The instance (and its library) are deliberately leaked instead.
+            # After a Fatal status only FreeInstance is allowed, and pythonfmu 0.7.0 /
+            # pythonfmu3 have already released the Python object: freeing it again corrupts
+            # the heap. The instance (and its library) are deliberately leaked instead.
             self.fmu = None
             return
         try:
@@ -292,32 +275,33 @@ class Slave:
         try:
             return fn(*args, **kw)
         except Exception as exc:
-            if getattr(exc, "status", fmi2OK) >= fmi2Fatal:
+            if getattr(exc, "status", self.api.OK) >= self.api.FATAL:
                 self.fatal = True
             raise SimulationFailure(self.name, t, what, self._detail(str(exc))) from None
 
     def _detail(self, base: str) -> str:
-        errs = [m for s, m in self.messages if s >= fmi2Error] or [m for _, m in self.messages]
+        errs = ([m for s, m in self.messages if s >= self.api.ERROR]
+                or [m for _, m in self.messages])
         return base + (f" | FMU log: {errs[-1].strip()}" if errs else "")
 
     def check(self, status: int, what: str, t: float):
-        if status > fmi2Warning:
-            if status >= fmi2Fatal:
+        if status > self.api.WARNING:
+            if status >= self.api.FATAL:
                 self.fatal = True
             raise SimulationFailure(self.name, t, what, self._detail(
-                f"returned fmi2{_STATUS.get(status, status)}"))
+                f"returned {self.api.status_name(status)}"))
 
     # ------------------------------------------------------------ hot path
     def bind(self, inputs: list[str], outputs: list[str], n_connected: int | None = None):
-        """Prepare ctypes buffers for the given inputs and outputs (Real only).
+        """Prepare ctypes buffers for the given inputs and outputs (Real / Float64 only).
 
         The first ``n_connected`` outputs (default: all) are read at every step
         (:meth:`pull`); the others only when recording (:meth:`pull_extra`).
         """
         for n in inputs + outputs:
-            if self.vars[n].type != "Real":
+            if self.types[n] != "Real":
                 raise ConfigurationError(f"FMU '{self.name}': {n} is {self.vars[n].type}; only "
-                                         f"Real signals can be connected or recorded")
+                                         f"Real (Float64) signals can be connected or recorded")
         self.in_names, self.out_names = list(inputs), list(outputs)
         self.n_in, self.n_out = len(inputs), len(outputs)
         self.n_conn = self.n_out if n_connected is None else n_connected
@@ -334,30 +318,27 @@ class Slave:
             ctypes.cast(ctypes.addressof(self.out_buf)
                         + self.n_conn * ctypes.sizeof(ctypes.c_double),
                         ctypes.POINTER(ctypes.c_double)))
-        f = self.fmu._functions
-        self._set_real, self._get_real, self._do_step = (f["fmi2SetReal"], f["fmi2GetReal"],
-                                                         f["fmi2DoStep"])
-        self._c = self.fmu.component
+        self._push, self._pull, self._pull_extra, self._do_step = self.api.hot_calls(
+            self.fmu, self.in_vr, self.n_in, self.in_buf, self.out_vr, self.n_conn,
+            self.out_buf, self._extra[0], self.n_out - self.n_conn, self._extra[1])
 
     def push(self, t):
         if self.n_in:
-            self.check(self._set_real(self._c, self.in_vr, self.n_in, self.in_buf), "setReal", t)
+            self.check(self._push(), self.api.SET_REAL, t)
 
     def pull(self, t):
         """Read the connected outputs."""
         if self.n_conn:
-            self.check(self._get_real(self._c, self.out_vr, self.n_conn, self.out_buf),
-                       "getReal", t)
+            self.check(self._pull(), self.api.GET_REAL, t)
 
     def pull_extra(self, t):
         """Read the outputs that are only recorded."""
-        n = self.n_out - self.n_conn
-        if n:
-            self.check(self._get_real(self._c, self._extra[0], n, self._extra[1]), "getReal", t)
+        if self.n_out - self.n_conn:
+            self.check(self._pull_extra(), self.api.GET_REAL, t)
 
     def step(self, t, h):
         try:
-            status = self._do_step(self._c, t, h, 1)
+            status = self._do_step(t, h)
         except Exception as exc:
             raise SimulationFailure(self.name, t, "doStep", self._detail(str(exc))) from None
         self.check(status, "doStep", t)
@@ -430,25 +411,6 @@ class _Done(Exception):
         self.k_rec, self.t, self.exc = k_rec, t, exc
 
 
-# FMI type -> the fmpy setter that writes it
-_SETTERS = {"Real": "setReal", "Integer": "setInteger", "Enumeration": "setInteger",
-            "Boolean": "setBoolean"}
-
-
-_libc = ctypes.CDLL(None)
-_libc.calloc.restype = ctypes.c_void_p
-_libc.calloc.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
-_libc.free.argtypes = [ctypes.c_void_p]
-
-
-def _calloc(n, size):
-    return _libc.calloc(n, size)
-
-
-def _free(ptr):
-    _libc.free(ptr)
-
-
 def default_connections(slaves: list[Slave]) -> list[Connection]:
     """Connect every output to every input of equal name in another FMU."""
     cons = []
@@ -482,11 +444,14 @@ def check_connections(slaves: list[Slave], connections: list[Connection]):
             elif v.causality != want:
                 errs.append(f"{role} {fmu}.{var} has causality {v.causality}, expected {want}")
         if not errs:
-            ts, td = by_name[c.src].vars[c.src_var].type, by_name[c.dst].vars[c.dst_var].type
+            src, dst = by_name[c.src], by_name[c.dst]
+            ts, td = src.types[c.src_var], dst.types[c.dst_var]
             if ts != td:
-                errs.append(f"type mismatch {ts} -> {td}")
+                errs.append(f"type mismatch {src.vars[c.src_var].type} -> "
+                            f"{dst.vars[c.dst_var].type}")
             elif ts != "Real":
-                errs.append(f"only Real connections are supported, got {ts}")
+                errs.append(f"only Real (Float64) connections are supported, got "
+                            f"{src.vars[c.src_var].type}")
         key = (c.dst, c.dst_var)
         if key in seen_dst:
             errs.append(f"input already driven by {seen_dst[key]}")
@@ -590,7 +555,7 @@ class Master:
 
         if record is None:
             record = [f"{s.name}.{n}" for s in self.slaves for n, v in s.vars.items()
-                      if v.causality == "output" and v.type == "Real"]
+                      if v.causality == "output" and s.types[n] == "Real"]
         rec = []
         for r in record:
             fmu, _, var = r.partition(".")

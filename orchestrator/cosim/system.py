@@ -75,7 +75,7 @@ def fmu_paths(build_dir) -> dict:
 
 def variable_catalogue(slaves: list[Slave]) -> dict[str, dict[str, tuple[str, str]]]:
     """{FMU instance: {variable: (causality, FMI type)}} from the FMUs' modelDescriptions."""
-    return {s.name: {n: (v.causality, v.type) for n, v in s.vars.items()} for s in slaves}
+    return {s.name: {n: (v.causality, s.types[n]) for n, v in s.vars.items()} for s in slaves}
 
 
 def resolve_parameter(name: str, catalogue: dict) -> tuple[str, str]:
