@@ -190,13 +190,13 @@ class Slave:
 
         # refuse an archive with missing or cut parts before anything loads it (a missing
         # binary, resources/ or a truncated library would crash the process when loaded)
-        require_fmu(self.path, f"FMU '{name}':")
+        require_fmu(self.path, f"FMU '{name}':", interface=self.INTERFACE)
         try:
             self.md = read_model_description(str(self.path), validate=False)
         except Exception as exc:  # fmpy raises various types for broken archives
             raise ConfigurationError(f"FMU '{name}': cannot read modelDescription.xml of "
                                      f"{self.path}: {exc}") from None
-        self.api = api_for(self.md, f"FMU '{name}': {self.path}")
+        self.api = self._api_for(self.md, f"FMU '{name}': {self.path}")
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.types = {n: canonical_type(v.type) for n, v in self.vars.items()}
         self.sha256 = sha256(self.path)
@@ -209,6 +209,13 @@ class Slave:
         self.messages: deque = deque(maxlen=200)
         self.fmu = None
         self.fatal = False
+
+    INTERFACE = "co-simulation"
+    _api_for = staticmethod(api_for)
+
+    def info(self) -> dict:
+        """What the run's metadata records about this FMU's FMI side."""
+        return dict(fmi=self.api.version, interface=self.INTERFACE)
 
     # ------------------------------------------------------------ lifecycle
     def instantiate(self, start_time: float, stop_time: float, logging_on: bool = False):
@@ -318,9 +325,14 @@ class Slave:
             ctypes.cast(ctypes.addressof(self.out_buf)
                         + self.n_conn * ctypes.sizeof(ctypes.c_double),
                         ctypes.POINTER(ctypes.c_double)))
-        self._push, self._pull, self._pull_extra, self._do_step = self.api.hot_calls(
-            self.fmu, self.in_vr, self.n_in, self.in_buf, self.out_vr, self.n_conn,
-            self.out_buf, self._extra[0], self.n_out - self.n_conn, self._extra[1])
+        self._push, self._pull, self._pull_extra, self._do_step = self._hot_calls()
+
+    def _hot_calls(self):
+        """(push, pull, pull_extra, step(t, h)) over the bound buffers, each returning the
+        FMI status (:meth:`orchestrator.cosim.fmi.FmiApi.hot_calls`)."""
+        return self.api.hot_calls(self.fmu, self.in_vr, self.n_in, self.in_buf, self.out_vr,
+                                  self.n_conn, self.out_buf, self._extra[0],
+                                  self.n_out - self.n_conn, self._extra[1])
 
     def push(self, t):
         if self.n_in:
@@ -716,7 +728,8 @@ class Master:
         return dict(
             algorithm=self.algorithm, base_step=self.h,
             fmus={s.name: dict(path=str(s.path), sha256=s.sha256,
-                               step=s.step_multiple * self.h, parameters=s.parameters)
+                               step=s.step_multiple * self.h, parameters=s.parameters,
+                               **s.info())
                   for s in self.slaves},
             connections=[str(c) for c in self.connections],
             order=[s.name for s in self.order], **extra)
