@@ -36,9 +36,11 @@ TARGETS = [
 ]
 
 
-def run_cases(build_dir, out: Path, stop_time=20.0, step=1e-3, cases=CASES):
+def run_cases(build_dir, out: Path, stop_time=20.0, step=1e-3, cases=CASES, fmus=None):
     """Run the cases in order; stop after the one a Ctrl-C interrupted (its partial
-    result is written and marked 'interrupted'; the cases after it are not run)."""
+    result is written and marked 'interrupted'; the cases after it are not run).
+    ``fmus``: {'plant': path, 'controller': path} (default: the FMI 2.0 build in
+    ``build_dir``; FMI 3.0 FMUs run the same way, docs/design.md, section 11)."""
     results, table = {}, {}
     with INTERRUPT:
         for key, title, params in cases:
@@ -46,7 +48,7 @@ def run_cases(build_dir, out: Path, stop_time=20.0, step=1e-3, cases=CASES):
                 break
             sc = Scenario(name=key, stop_time=stop_time, base_step=step,
                           parameters=dict(params))
-            res = run_scenario(sc, build_dir)
+            res = run_scenario(sc, build_dir, fmus=fmus)
             m = metrics.compute(res)
             write_result(res, out / key, key, extra={"title": title, "scenario": sc.__dict__,
                                                      "metrics": m})
@@ -121,13 +123,23 @@ def _rms_text(m) -> str:
     return "RMS e " + ", ".join(f"{v:.3g}" for v in vals) + " rad"
 
 
-def write_report(out: Path, results, table, verdicts, stab_text, build_dir, stop_time) -> Path:
+def _fmi_versions(res) -> str:
+    """'FMI 2.0' / 'FMI 3.0' / 'FMI 3.0 plant, FMI 2.0 controller' from a result's metadata."""
+    fmus = res.meta.get("fmus", {})
+    got = {k: f"FMI {v.get('fmi', '2.0')}" for k, v in fmus.items()}
+    if len(set(got.values())) == 1:
+        return next(iter(got.values()))
+    return ", ".join(f"{v} {k}" for k, v in got.items())
+
+
+def write_report(out: Path, results, table, verdicts, stab_text, build_dir, stop_time,
+                 fmi: str = "FMI 2.0") -> Path:
     on, off = table["tauf_on"], table["tauf_off"]
     lines = [
         "# spacerobot: paper reproduction report", "",
         f"Generated {datetime.now(timezone.utc).isoformat(timespec='seconds')} by "
         f"`spacerobot paper`; {stop_time:g} s per case, 1 ms steps, Gauss-Seidel, through "
-        f"the FMUs in `{build_dir}`. Versions: " + ", ".join(
+        f"the {fmi} co-simulation FMUs in `{build_dir}`. Versions: " + ", ".join(
             f"{k} {v}" for k, v in package_versions().items() if k != "platform"), "",
         "## Acceptance targets (tau_f on)", "",
         "| target | limit | measured | |", "|---|---|---|---|", *_target_rows(on), "",
@@ -166,7 +178,7 @@ def write_report(out: Path, results, table, verdicts, stab_text, build_dir, stop
     return path
 
 
-def run_paper(build_dir, out: Path, stop_time=20.0, step=1e-3) -> tuple[Path, str]:
+def run_paper(build_dir, out: Path, stop_time=20.0, step=1e-3, fmus=None) -> tuple[Path, str]:
     """Run every case, write the figures, summary.json and report.md.
 
     Returns (report path, status): 'ok' (every case ran; tau_f off is expected to
@@ -175,7 +187,7 @@ def run_paper(build_dir, out: Path, stop_time=20.0, step=1e-3) -> tuple[Path, st
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     print(f"running {len(CASES)} cases through the FMUs ...")
-    results, table = run_cases(build_dir, out, stop_time, step)
+    results, table = run_cases(build_dir, out, stop_time, step, fmus=fmus)
     if len(results) < len(CASES) or any(r.status == "interrupted" for r in results.values()):
         return _write_interrupted(out, results, table), "interrupted"
     failed = [k for k, r in results.items() if r.status not in ("ok", "diverged")]
@@ -197,7 +209,8 @@ def run_paper(build_dir, out: Path, stop_time=20.0, step=1e-3) -> tuple[Path, st
     stab_text, verdicts = stability_section()
     (out / "summary.json").write_text(json.dumps(
         {"metrics": table, "stable": verdicts}, indent=2, default=_jsonable))
-    report = write_report(out, results, table, verdicts, stab_text, build_dir, stop_time)
+    report = write_report(out, results, table, verdicts, stab_text, build_dir, stop_time,
+                          _fmi_versions(results["tauf_on"]))
     if failed:
         return report, "case(s) failed: " + "; ".join(f"{k}: {results[k].error}"
                                                       for k in failed)

@@ -9,11 +9,13 @@ import json
 import sys
 from pathlib import Path
 
+from orchestrator import values
 from orchestrator.checks import output_dir, result_name
 from orchestrator.cli.common import (
     EXIT_INCOMPLETE,
     EXIT_INTERRUPTED,
     EXIT_OK,
+    arg,
     assignment,
     finish_run,
     integer,
@@ -21,6 +23,7 @@ from orchestrator.cli.common import (
     seconds,
 )
 from orchestrator.cosim.master import INTERRUPT
+from orchestrator.cosim.system import PLANT_INTERFACES
 from orchestrator.errors import ConfigurationError
 from orchestrator.fmus import DEFAULT_BUILD, ensure_built
 
@@ -43,6 +46,34 @@ def cmd_build(args):
     for p in build_all(args.out, shim=not args.no_shim):
         print(f"built {p}")
     return 0
+
+
+def built_fmus(args, force: bool = False) -> dict:
+    """The FMUs a run uses: the build of ``--fmi`` in ``--build-dir`` (built when stale),
+    then ``--plant-fmu`` / ``--controller-fmu`` in their place (any FMI version: mixed
+    loops). {'plant': Path, 'controller': Path}."""
+    build_dir = Path(args.build_dir)
+    if args.fmi == 2:
+        paths = dict(ensure_built(build_dir, force=force))
+    else:
+        paths = dict(ensure_built(build_dir, force=force, fmi_version=args.fmi))
+    for role in ("plant", "controller"):
+        chosen = getattr(args, f"{role}_fmu", None)
+        if chosen is not None:
+            paths[role] = Path(chosen)
+    if getattr(args, "plant_interface", "cs") == "me":
+        paths["plant"] = Path(getattr(args, "plant_fmu", None) or paths.get("plant_me")
+                              or paths["plant"])
+    return paths
+
+
+def _check_interface(args):
+    if args.plant_interface == "me" and args.fmi != 3 and args.plant_fmu is None:
+        raise ConfigurationError("--plant-interface me runs the FMI 3.0 Model Exchange plant: "
+                                 "add --fmi 3 (or give it with --plant-fmu)")
+    if args.rtol is not None and args.plant_interface != "me":
+        raise ConfigurationError("--rtol is the Model Exchange plant's solver tolerance: use it "
+                                 "with --plant-interface me")
 
 
 def scenario_from_args(args):
@@ -70,15 +101,16 @@ def cmd_simulate(args):
 
     name = result_name(args.name)
     out = output_dir(args.out)
-    build_dir = Path(args.build_dir)
-    ensure_built(build_dir)
+    _check_interface(args)
+    fmus = built_fmus(args)
     sc = scenario_from_args(args)
     record = None
     if args.record:
         chosen = [n.strip() for item in args.record for n in item.split(",") if n.strip()]
         record = list(dict.fromkeys(chosen + list(metrics.REQUIRED) + list(sc.bounds)))
     with INTERRUPT:       # a Ctrl-C from here on stops the run and still writes the result
-        res = run_scenario(sc, build_dir, record=record)
+        res = run_scenario(sc, fmus=fmus, record=record, plant_interface=args.plant_interface,
+                           rtol=args.rtol)
         m = metrics.compute(res)
         paths = write_result(res, out, name, extra={"scenario": sc.__dict__, "metrics": m})
     print(f"wrote {paths['csv']} and {paths['json']} ({len(res.time)} samples, "
@@ -180,9 +212,10 @@ def cmd_paper(args):
         raise ConfigurationError(f"--stop-time {args.stop_time} s is not a positive multiple "
                                  f"of --step {args.step} s")
     build_dir = Path(args.build_dir)
-    ensure_built(build_dir, force=args.rebuild)
+    fmus = built_fmus(args, force=args.rebuild)
     with INTERRUPT:
-        report, status = run_paper(build_dir, out, stop_time=args.stop_time, step=args.step)
+        report, status = run_paper(build_dir, out, stop_time=args.stop_time, step=args.step,
+                                   fmus=fmus)
     print(f"wrote {report}")
     if status == "interrupted":
         print(f"INTERRUPTED: the finished cases and the interrupted one are in {out}; the "
@@ -231,6 +264,13 @@ def register(sub) -> None:
     p.add_argument("--name", default="run", help="result file stem")
     p.add_argument("--out", default="results", help="output folder")
     p.add_argument("--build-dir", default=str(DEFAULT_BUILD))
+    _fmu_arguments(p)
+    p.add_argument("--plant-interface", choices=PLANT_INTERFACES, default="cs",
+                   help="cs: the plant as co-simulation FMU (default); me: the FMI 3.0 Model "
+                        "Exchange plant, integrated by fmpy's CVode between the controller's "
+                        "samples (needs --fmi 3; much slower, see README)")
+    p.add_argument("--rtol", type=arg(values.to_real, "--rtol"), default=None,
+                   help="CVode relative tolerance of the Model Exchange plant (default 1e-8)")
     p.set_defaults(fn=cmd_simulate)
 
     p = sub.add_parser("plot", help="PNG figures like the paper's Figs 3-6 from a result")
@@ -263,5 +303,19 @@ def register(sub) -> None:
     p.add_argument("--stop-time", type=seconds("--stop-time"), default=20.0)
     p.add_argument("--step", type=seconds("--step"), default=1e-3)
     p.add_argument("--rebuild", action="store_true")
+    _fmu_arguments(p, mixed=False)
     p.set_defaults(fn=cmd_paper)
+
+
+def _fmu_arguments(p, mixed: bool = True) -> None:
+    """--fmi (which build of --build-dir), and for simulate --plant-fmu/--controller-fmu."""
+    p.add_argument("--fmi", type=int, choices=(2, 3), default=2,
+                   help="FMI version of the FMUs to build and run: 2 (FMI 2.0, default) or 3 "
+                        "(FMI 3.0 co-simulation)")
+    if mixed:
+        p.add_argument("--plant-fmu", default=None, metavar="PATH",
+                       help="run this plant FMU instead of the build's (FMI 2.0 or 3.0: mixed "
+                            "loops)")
+        p.add_argument("--controller-fmu", default=None, metavar="PATH",
+                       help="run this controller FMU instead of the build's (FMI 2.0 or 3.0)")
 

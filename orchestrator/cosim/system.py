@@ -124,11 +124,34 @@ def route_parameters(parameters: dict, catalogue: dict) -> dict[str, dict]:
     return routed
 
 
-def build_master(scenario: Scenario, build_dir) -> Master:
-    """Slaves + default (equal-name) connections for the plant/controller loop."""
-    paths = fmu_paths(build_dir)
-    plant = Slave(PLANT, paths[PLANT], step_multiple=scenario.multiple(scenario.plant_step,
-                                                                          "plant"))
+# how the plant FMU is run: as a co-simulation FMU, or as an FMI 3.0 Model Exchange FMU
+# integrated by CVode between the controller's samples (orchestrator/cosim/me_loop.py)
+PLANT_INTERFACES = ("cs", "me")
+
+
+def build_master(scenario: Scenario, build_dir=None, fmus: dict | None = None,
+                 plant_interface: str = "cs", rtol: float | None = None) -> Master:
+    """Slaves + default (equal-name) connections for the plant/controller loop.
+
+    ``fmus``: {'plant': path, 'controller': path} (default: the FMI 2.0 FMUs of
+    ``build_dir``); each may be FMI 2.0 or FMI 3.0 (docs/design.md, section 11).
+    ``plant_interface`` 'me' runs the plant as FMI 3.0 Model Exchange FMU with CVode at
+    relative tolerance ``rtol`` (default :data:`orchestrator.cosim.me_loop.DEFAULT_RTOL`)."""
+    paths = dict(fmus) if fmus is not None else fmu_paths(build_dir)
+    plant_multiple = scenario.multiple(scenario.plant_step, "plant")
+    if plant_interface == "me":
+        from orchestrator.cosim.me_loop import DEFAULT_RTOL, ModelExchangeSlave
+
+        plant = ModelExchangeSlave(PLANT, paths[PLANT], step_multiple=plant_multiple,
+                                   rtol=DEFAULT_RTOL if rtol is None else rtol)
+    elif plant_interface == "cs":
+        if rtol is not None:
+            raise ConfigurationError("a relative tolerance applies to the Model Exchange plant "
+                                     "only (plant interface 'me')")
+        plant = Slave(PLANT, paths[PLANT], step_multiple=plant_multiple)
+    else:
+        raise ConfigurationError(f"plant interface must be one of {PLANT_INTERFACES}, got "
+                                 f"{plant_interface!r}")
     ctrl = Slave(CONTROLLER, paths[CONTROLLER],
                  step_multiple=scenario.multiple(scenario.controller_step, "controller"))
     slaves = [plant, ctrl]
@@ -138,7 +161,10 @@ def build_master(scenario: Scenario, build_dir) -> Master:
     return Master(slaves, algorithm=scenario.algorithm, base_step=scenario.base_step)
 
 
-def run_scenario(scenario: Scenario, build_dir, record=None, wall_time_limit=None):
-    master = build_master(scenario, build_dir)
+def run_scenario(scenario: Scenario, build_dir=None, record=None, wall_time_limit=None,
+                 fmus: dict | None = None, plant_interface: str = "cs",
+                 rtol: float | None = None):
+    """Run one scenario (:func:`build_master`'s arguments) and return its Result."""
+    master = build_master(scenario, build_dir, fmus, plant_interface, rtol)
     return master.run(scenario.stop_time, output_interval=scenario.output_interval,
                       record=record, bounds=scenario.bounds, wall_time_limit=wall_time_limit)
