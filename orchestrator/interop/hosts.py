@@ -180,6 +180,7 @@ def run_libcosim(ssp=None, fmus: dict | None = None, stop_time: float = 3.0,
     called with each row as it is read. SIGINT (inside :data:`INTERRUPT`) stops between
     steps: the result is marked 'interrupted'.
     """
+    _refuse_in_libcosim(ssp, fmus)
     CosimExecution, CosimObserver, CosimLocalSlave = _libcosim()
     keep = []                                   # CosimLocalSlave objects must outlive ex
     all_slaves = []
@@ -338,6 +339,27 @@ def _libcosim_child(spec_json: str) -> int:
     return 0
 
 
+# what libcosimpy 0.0.6 imports; add_local_slave of an FMI 3.0 FMU crashes the process
+LIBCOSIM_FMI_VERSIONS = ("1.0", "2.0")
+
+
+def _refuse_in_libcosim(ssp, fmus):
+    """ConfigurationError, before libcosim sees them, for FMUs of an FMI version libcosim
+    cannot import (an FMI 3.0 FMU would take this process down with SIGSEGV)."""
+    from orchestrator.interop.ssp import component_fmi_versions
+
+    if ssp is not None:
+        versions = component_fmi_versions(_check_file(ssp))
+    else:
+        versions = {role: Slave(role, path).api.version for role, path in (fmus or {}).items()}
+    bad = {k: v for k, v in versions.items() if v not in LIBCOSIM_FMI_VERSIONS}
+    if bad:
+        raise ConfigurationError(
+            "libcosim (libcosimpy 0.0.6) imports FMI 1.0 and 2.0 FMUs only; "
+            + ", ".join(f"{k} is FMI {v}" for k, v in bad.items())
+            + ": run FMI 3.0 FMUs with 'spacerobot simulate --fmi 3' or in ecos")
+
+
 def _libcosim_initial(ex, index, slave, var, value, refs):
     v = slave.vars.get(var)
     if v is None:
@@ -397,8 +419,8 @@ def run_ecos(ssp=None, fmus: dict | None = None, stop_time: float = 3.0, step: f
         starts = {}
         for s in slaves:
             for var, value in s.parameters.items():
-                v = s.vars[var]
-                starts[f"{s.name}::{var}"] = values.coerce(value, v.type, f"{s.name}.{var}")
+                starts[f"{s.name}::{var}"] = values.coerce(value, s.types[var],
+                                                           f"{s.name}.{var}")
         pset = None
         if starts:
             pset = "api"

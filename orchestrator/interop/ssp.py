@@ -41,6 +41,7 @@ SSP 1.0 schemas shipped with fmpy. What each tool needs (their quirks):
 from __future__ import annotations
 
 import datetime as _dt
+import io
 import math
 import os
 import tempfile
@@ -53,6 +54,13 @@ from orchestrator.cosim.master import Slave, default_connections
 from orchestrator.cosim.system import CONTROLLER, PLANT, fmu_paths, route_parameters, variable_catalogue
 from orchestrator.errors import ConfigurationError
 
+# the FMI versions of the FMUs an archive of ours may hold: it must run unchanged in
+# libcosim (libcosimpy 0.0.6 imports FMI 1.0/2.0 only; an FMI 3.0 FMU crashes it) and in
+# fmpy's SSP runner (FMU2Slave only); FMI 3.0 FMUs run in our master and in ecos instead
+SSP_FMI_VERSIONS = ("2.0",)
+SSP_FMI_NOTE = ("spacerobot's SSP archives hold FMI 2.0 FMUs: libcosim (libcosimpy 0.0.6) and "
+                "fmpy's SSP runner import FMI 1.0/2.0 only; run FMI 3.0 FMUs with 'spacerobot "
+                "simulate --fmi 3' or in ecos (README, 'FMI 3.0')")
 SSD_NAME = "SystemStructure.ssd"
 PARAMETER_SET = "paper"
 SYSTEM_NAME = "SpaceRobotClosedLoop"
@@ -240,6 +248,10 @@ def export_ssp(out, build_dir, stop_time: float = 20.0, step: float = 1e-3,
         raise ExportError(f"stop time {stop_time} s is not a multiple of the step {step} s")
     paths = dict(fmus or fmu_paths(build_dir))
     slaves = [Slave(PLANT, paths[PLANT]), Slave(CONTROLLER, paths[CONTROLLER])]
+    for s in slaves:
+        if s.api.version not in SSP_FMI_VERSIONS:
+            raise ExportError(f"{s.name} FMU {s.path} is an FMI {s.api.version} FMU; "
+                              f"{SSP_FMI_NOTE}")
     connections = default_connections(slaves)
     units = _units(slaves)
 
@@ -345,6 +357,10 @@ def validate_ssp(path) -> list[str]:
                 except Exception as exc:  # noqa: BLE001
                     problems.append(f"component {cname}: cannot read {src}: {exc}")
                     continue
+                if md.fmiVersion not in SSP_FMI_VERSIONS:
+                    problems.append(f"component {cname}: {src} is an FMI {md.fmiVersion} FMU; "
+                                    f"{SSP_FMI_NOTE}")
+                    continue
                 # missing or cut parts that would crash a tool loading it
                 broken = fmu_archive(fmu, f"component {cname}:", shown=src)
                 if broken:
@@ -391,3 +407,21 @@ def _schema_problems(root, xsd: Path, what: str) -> list[str]:
     if schema.validate(root):
         return []
     return [f"{what} line {e.line}: {e.message}" for e in schema.error_log]
+
+
+def component_fmi_versions(path) -> dict[str, str]:
+    """{component: fmiVersion} of an SSP archive's FMUs (read from their modelDescription.xml
+    inside the archive, nothing loaded)."""
+    from lxml import etree
+
+    out = {}
+    with zipfile.ZipFile(path) as z:
+        root = etree.fromstring(z.read(SSD_NAME))
+        for comp in root.iterfind("ssd:System/ssd:Elements/ssd:Component", NS):
+            src = comp.get("source")
+            if src not in z.namelist():
+                continue
+            with zipfile.ZipFile(io.BytesIO(z.read(src))) as fmu:
+                md = etree.fromstring(fmu.read("modelDescription.xml"))
+            out[comp.get("name")] = md.get("fmiVersion")
+    return out
