@@ -790,6 +790,128 @@ def run_reference_jacobi(fmus: dict, stop_time: float = 3.0, step: float = 1e-3,
     return res
 
 
+# ====================================================================== fmu-manipulation-toolbox
+def _toolbox_exe(name: str) -> str:
+    """The path of one of fmu-manipulation-toolbox's commands (fmutool, fmucontainer)."""
+    import importlib.util
+
+    if importlib.util.find_spec("fmu_manipulation_toolbox") is None:
+        raise HostError("fmu-manipulation-toolbox is not installed; pip install "
+                        "fmu-manipulation-toolbox==2.0")
+    exe = Path(sys.executable).parent / name
+    found = str(exe) if exe.is_file() else shutil.which(name)
+    if not found:
+        raise HostError(f"fmu-manipulation-toolbox's {name} command is not on PATH")
+    return found
+
+
+def fmutool_check(fmu, timeout: float = 120.0) -> str:
+    """``fmutool -input FMU -summary -check`` (in a child process); returns its report.
+    HostError if it fails or does not call the FMU compliant with its FMI version."""
+    p = Path(fmu).resolve()
+    done, _ = _run_interruptibly([_toolbox_exe("fmutool"), "-input", str(p), "-summary",
+                                  "-check"], None, None, timeout)
+    text = done.stdout + done.stderr
+    if done.returncode != 0 or "seems to be compliant with FMI-" not in text \
+            or "No semantic error" not in text:
+        raise HostError(f"fmutool -check of {p.name} (exit {done.returncode}): "
+                        + " | ".join(ln.strip() for ln in text.strip().splitlines()[-6:]))
+    return text
+
+
+# the container's outputs: RECORD with '.' -> '_' (port names of the container)
+def _port(name: str) -> str:
+    return name.replace(".", "_")
+
+
+def build_container(fmus: dict, out, step: float = 1e-3, fmi: int = 3,
+                    record=RECORD, timeout: float = 300.0) -> Path:
+    """The closed loop as one FMU made by fmu-manipulation-toolbox's ``fmucontainer``
+    (FMI ``fmi`` 2 or 3 interface; its embedded FMUs may be FMI 2.0 or 3.0 co-simulation):
+    plant and controller embedded, connected by equal names, the ``record`` signals as
+    its outputs (``plant.q1`` -> port ``plant_q1``). ``out``: the container's path
+    (``.fmu``). The container steps its FMUs in parallel (one step of delay on each
+    link): its result equals ``Master(algorithm="jacobi")`` bit for bit
+    (tests/test_fmi3_interop.py)."""
+    out = Path(out)
+    if out.suffix != ".fmu":
+        raise ConfigurationError(f"the container's name must end in .fmu, got {out}")
+    slaves = loop_slaves(fmus)
+    work = Path(tempfile.mkdtemp(prefix="spacerobot_container_"))
+    try:
+        files = {}
+        for s in slaves:
+            files[s.name] = f"{s.name}.fmu"
+            shutil.copyfile(s.path, work / files[s.name])
+        rows = ["rule;from_fmu;from_port;to_fmu;to_port"]
+        rows += [f"FMU;{files[s.name]};;;" for s in slaves]
+        rows += [f"LINK;{files[c.src]};{c.src_var};{files[c.dst]};{c.dst_var}"
+                 for c in loop_connections(slaves)]
+        for r in record:
+            fmu, var = _split(r)
+            rows.append(f"OUTPUT;{files[fmu]};{var};;{_port(r)}")
+        spec = work / f"{out.stem}.csv"
+        spec.write_text("\n".join(rows) + "\n")
+        done, _ = _run_interruptibly(
+            [_toolbox_exe("fmucontainer"), "-container", f"{spec.name}:{step!r}",
+             "-fmu-directory", str(work), "-fmi", str(int(fmi)), "-no-auto-input",
+             "-no-auto-output"], work, None, timeout)
+        built = work / f"{out.stem}.fmu"
+        if done.returncode != 0 or not built.is_file():
+            raise HostError(f"fmucontainer failed (exit {done.returncode}): "
+                            + " | ".join((done.stdout + done.stderr).strip().splitlines()[-6:]))
+        out.parent.mkdir(parents=True, exist_ok=True)
+        shutil.move(str(built), out)
+        return out
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def run_container(container, stop_time: float = 1.0, step: float = 1e-3, record=RECORD,
+                  timeout: float = 600.0) -> Result:
+    """Run a :func:`build_container` FMU with fmpy's ``simulate_fmu`` in a child Python
+    process (the container is C++ that loads the embedded FMUs' libraries: a crash stays
+    in the child). Rows t_0 .. t_N, columns named as in ``record``."""
+    import json
+
+    p = Path(container).resolve()
+    N = _steps(stop_time, step)
+    work = Path(tempfile.mkdtemp(prefix="spacerobot_container_run_"))
+    try:
+        spec = dict(fmu=str(p), stop_time=stop_time, step=step,
+                    outputs=[_port(r) for r in record], out=str(work / "rows.npy"))
+        t_wall = _time.perf_counter()
+        done, _ = _run_interruptibly([sys.executable, "-m", "orchestrator.interop.hosts",
+                                      "--container-child", json.dumps(spec)], None, None, timeout)
+        if done.returncode != 0 or not (work / "rows.npy").is_file():
+            raise HostError(f"fmpy could not run the container {p.name} (exit "
+                            f"{done.returncode}): " + " | ".join(
+                                (done.stdout + done.stderr).strip().splitlines()[-4:]))
+        a = np.load(work / "rows.npy")
+        res = _result(a[:, 0], a[:, 1:], list(record), "fmucontainer",
+                      dict(source="container", step=step))
+        res.wall_time = _time.perf_counter() - t_wall
+        if len(res.time) != N + 1:
+            res.complete = False
+            res.error = f"the container recorded {len(res.time)} rows, expected {N + 1}"
+        return res
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _container_child(spec_json: str) -> int:
+    """Entry of the child process of :func:`run_container`."""
+    import json
+
+    from fmpy import simulate_fmu
+
+    spec = json.loads(spec_json)
+    r = simulate_fmu(spec["fmu"], stop_time=spec["stop_time"], step_size=spec["step"],
+                     output_interval=spec["step"], output=spec["outputs"])
+    np.save(spec["out"], np.column_stack([r["time"]] + [r[o] for o in spec["outputs"]]))
+    return 0
+
+
 # ====================================================================== C hosts
 def c_host_env() -> dict:
     """What a non-Python FMI importer needs to run our (pythonfmu) FMUs:
@@ -904,7 +1026,10 @@ def run_tool(tool: str, ssp, stop_time: float, step: float, record=JUDGED,
     return judge(res, bounds, expected_rows=_ROWS[tool](N))
 
 
-if __name__ == "__main__":          # the child of run_libcosim_isolated
+if __name__ == "__main__":          # the child of run_libcosim_isolated / run_container
     if len(sys.argv) == 3 and sys.argv[1] == "--libcosim-child":
         sys.exit(_libcosim_child(sys.argv[2]))
-    sys.exit("usage: python -m orchestrator.interop.hosts --libcosim-child SPEC_JSON")
+    if len(sys.argv) == 3 and sys.argv[1] == "--container-child":
+        sys.exit(_container_child(sys.argv[2]))
+    sys.exit("usage: python -m orchestrator.interop.hosts --libcosim-child|--container-child "
+             "SPEC_JSON")
