@@ -201,11 +201,13 @@ class Slave:
         self.types = {n: canonical_type(v.type) for n, v in self.vars.items()}
         self.sha256 = sha256(self.path)
         self.unzip_dir = None if unzip_dir is None else str(unzip_dir)
-        # an output without a dependencies attribute depends on every input (FMI 2.0 and
-        # 3.0 alike); an empty list means none
+        # direct feedthrough: an output depends on an input at the same communication point.
+        # Dependencies may also name states and locals (FMI 3.0 lists the plant's states);
+        # an output without a dependencies attribute depends on every input (both versions)
         has_inputs = any(v.causality == "input" for v in self.md.modelVariables)
-        self.feedthrough = any(u.dependencies if u.dependencies is not None else has_inputs
-                               for u in self.md.outputs)
+        self.feedthrough = any(
+            has_inputs if u.dependencies is None else
+            any(d.causality == "input" for d in u.dependencies) for u in self.md.outputs)
         self.messages: deque = deque(maxlen=200)
         self.fmu = None
         self.fatal = False
