@@ -3,7 +3,7 @@
 :class:`ModelExchangeSlave` looks like a :class:`orchestrator.cosim.master.Slave` to the
 :class:`~orchestrator.cosim.master.Master`, so a Model Exchange plant runs in the same
 loop, with the same recording, stopping rule, error messages and Ctrl-C semantics as a
-co-simulation plant (docs/design.md, section 11). Semantics of one sample (the controller
+co-simulation plant (docs/design.md, section 12). Semantics of one sample (the controller
 is sampled every communication step h, its torques held over the step: zero-order hold):
 
 * push (the master sets the plant's inputs at t_n, after the controller read the plant's
@@ -104,6 +104,7 @@ class ModelExchangeSlave(Slave):
                                   modelIdentifier=self.md.modelExchange.modelIdentifier,
                                   instanceName=self.name)
         self.stop_time = stop_time
+        self.solver, self.mode, self.restart, self.rhs_calls = None, None, True, 0
 
         def _log(env, status, category, message):
             self.log(status, message)
