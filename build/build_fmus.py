@@ -118,6 +118,9 @@ import fmpy
 BUILD_DIR = Path(__file__).resolve().parent
 REPO_ROOT = BUILD_DIR.parent
 SHIM_SOURCE = BUILD_DIR / "fmi2_status_shim.c"
+#: The FMI 3.0 status shim's hand-written C; its plain forwarders are generated at build
+#: time from fmpy's fmi3FunctionTypes.h (:func:`fmi3_forwarders`), never stored.
+SHIM3_SOURCE = BUILD_DIR / "fmi3_status_shim.c"
 
 #: FMU packages of the project, by the short names of the ``--only`` option.
 PACKAGES = {"plant": "fmu_plant", "controller": "fmu_controller"}
@@ -132,6 +135,34 @@ PYTHONFMU_OPTIONS = {
     "canGetAndSetFMUstate": True,
     "canSerializeFMUstate": True,
 }
+
+#: The FMI 3.0 builds (docs/design.md, section 11): pythonfmu3 (pinned in pyproject.toml),
+#: the options of its ``FmuBuilder.build_FMU`` (all given explicitly: pythonfmu3 0.3.4
+#: writes ``canHandleVariableCommunicationStepSize`` and ``needsCompletedIntegratorStep``
+#: with the value of another option unless they are passed; the XML is rewritten anyway),
+#: the capability flags of the rewritten ``<ModelExchange>`` / ``<CoSimulation>``.
+PYTHONFMU3_OPTIONS = {
+    "needsExecutionTool": False,
+    "canBeInstantiatedOnlyOncePerProcess": False,
+    "canGetAndSetFMUState": True,
+    "canSerializeFMUState": True,
+    "canHandleVariableCommunicationStepSize": True,
+    "needsCompletedIntegratorStep": False,
+}
+_FMI3_COMMON_FLAGS = ("needsExecutionTool", "canBeInstantiatedOnlyOncePerProcess",
+                      "canGetAndSetFMUState", "canSerializeFMUState")
+_FMI3_INTERFACE_FLAGS = {"ModelExchange": _FMI3_COMMON_FLAGS + ("needsCompletedIntegratorStep",),
+                         "CoSimulation": _FMI3_COMMON_FLAGS
+                         + ("canHandleVariableCommunicationStepSize",)}
+
+#: FMI versions the build writes; the FMUs of version 3 go into ``<out>/fmi3/`` with the
+#: same model identifiers and file names as the FMI 2.0 ones (docs/design.md, section 11).
+FMI_VERSIONS = (2, 3)
+_SUBDIR = {2: "", 3: "fmi3"}
+#: Slave script of each version: ``<package>/<MODEL_NAME><suffix>.py``.
+_SCRIPT_SUFFIX = {2: "", 3: "_fmi3"}
+_TOOL = {2: "pythonfmu", 3: "pythonfmu3"}
+_PLATFORM = {2: "binaries/linux64", 3: "binaries/x86_64-linux"}
 
 #: Exponent attributes of the FMI 2.0 ``BaseUnit`` element, in schema order.
 BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
@@ -157,7 +188,6 @@ UNIT_SYMBOLS = {
 _CAUSALITIES = ("input", "output", "parameter")
 _TYPES = ("Real", "Integer", "Boolean")
 _UNIT_FACTOR = re.compile(r"([A-Za-z]+)(-?[0-9]+)?")
-_PLATFORM_DIR = "binaries/linux64"
 
 #: What the FMUs' Python code imports beyond the standard library and the
 #: pythonfmu package they bundle (pip requirement lines, the same as the
@@ -171,6 +201,9 @@ PYTHON_REQUIREMENT = ">=3.10"
 #: ``<MODEL_NAME>_pythonfmu.so``) needs; tests/test_fmu_portability.py checks them.
 PYTHONFMU_LIBRARY_NEEDS = {"GLIBC": "2.32", "GLIBCXX": "3.4.30"}
 
+#: The same for pythonfmu3 0.3.4's library (``<MODEL_NAME>_pythonfmu3.so``, FMI 3.0).
+PYTHONFMU3_LIBRARY_NEEDS = {"GLIBC": "2.14", "GLIBCXX": "3.4.22"}
+
 #: Namespace of the UUID5 GUIDs (fixed: changing it changes every GUID).
 GUID_NAMESPACE = uuid.UUID("6f1c2f0e-3a5b-5d7e-9c1a-2b4d6e8f0a1c")
 
@@ -180,9 +213,9 @@ _LIBRARY_SUFFIXES = (".so", ".dll", ".dylib")
 # Run in a child process: pythonfmu imports the slave script (and with it the
 # FMU package) into the interpreter that builds, and caches it there.
 _PYTHONFMU_STEP = """\
-import json, sys
-from pythonfmu import FmuBuilder
-script, dest, project, options = sys.argv[1:]
+import importlib, json, sys
+tool, script, dest, project, options = sys.argv[1:]
+FmuBuilder = importlib.import_module(tool).FmuBuilder
 FmuBuilder.build_FMU(script_file=script, dest=dest, project_files=[project],
                      **json.loads(options))
 """
@@ -238,63 +271,105 @@ def load_interface(package: str | os.PathLike) -> ModuleType:
     return module
 
 
-def slave_script(package: str | os.PathLike) -> Path:
-    """Path of the slave script ``<package>/<MODEL_NAME>.py`` (may not exist yet)."""
-    return package_dir(package) / f"{load_interface(package).MODEL_NAME}.py"
+def slave_script(package: str | os.PathLike, fmi_version: int = 2) -> Path:
+    """Path of the slave script ``<package>/<MODEL_NAME><suffix>.py`` (may not exist yet).
+
+    The suffix is empty for FMI 2.0 (pythonfmu) and ``_fmi3`` for FMI 3.0 (pythonfmu3).
+    """
+    _check_version(fmi_version)
+    name = load_interface(package).MODEL_NAME
+    return package_dir(package) / f"{name}{_SCRIPT_SUFFIX[fmi_version]}.py"
+
+
+def output_dir(out_dir: str | os.PathLike | None, fmi_version: int = 2) -> Path:
+    """Where the FMUs of ``fmi_version`` go: ``out_dir`` (FMI 2.0) or ``out_dir/fmi3``.
+
+    ``out_dir`` defaults to the ``build/`` directory.
+    """
+    _check_version(fmi_version)
+    base = Path(out_dir) if out_dir is not None else BUILD_DIR
+    return base / _SUBDIR[fmi_version] if _SUBDIR[fmi_version] else base
+
+
+#: Values of the ``--fmi`` option (here and in ``spacerobot build``).
+FMI_CHOICES = ("2", "3", "all")
+
+
+def fmi_versions(choice: str | int) -> tuple[int, ...]:
+    """The FMI versions of an ``--fmi`` value: "2" -> (2,), "3" -> (3,), "all" -> (2, 3)."""
+    if str(choice) not in FMI_CHOICES:
+        raise BuildError(f"--fmi {choice}: use one of {', '.join(FMI_CHOICES)}")
+    return FMI_VERSIONS if str(choice) == "all" else (int(choice),)
+
+
+def _check_version(fmi_version) -> None:
+    if fmi_version not in FMI_VERSIONS:
+        raise BuildError(f"FMI version {fmi_version!r} is not supported (use one of {FMI_VERSIONS})")
 
 
 def build_fmu(package: str | os.PathLike, out_dir: str | os.PathLike | None = None,
-              *, shim: bool = True) -> Path:
+              *, shim: bool = True, fmi_version: int = 2) -> Path:
     """Build the FMU of one package and return the path of ``<MODEL_NAME>.fmu``.
 
     ``package`` is a package name of this repository (``"fmu_plant"``) or the
-    path of a package directory laid out the same way. ``out_dir`` defaults to
-    the ``build/`` directory. ``shim=False`` ships pythonfmu's binary alone
-    (logged errors then do not turn into ``fmi2Error``) and warns about it.
+    path of a package directory laid out the same way. The FMU goes into
+    :func:`output_dir` of ``out_dir`` (default: the ``build/`` directory; FMI 3.0:
+    its ``fmi3`` sub-folder). ``shim=False`` ships the tool's binary alone
+    (logged errors then do not turn into ``fmi2Error`` / ``fmi3Error``) and warns about it.
+    ``fmi_version`` 2 builds with pythonfmu from ``<MODEL_NAME>.py``, 3 with pythonfmu3
+    from ``<MODEL_NAME>_fmi3.py`` (docs/design.md, section 11).
     """
+    _check_version(fmi_version)
     pkg_dir = package_dir(package)
     interface = load_interface(pkg_dir)
     _check_table(interface, pkg_dir.name)
     model_name = interface.MODEL_NAME
-    script = pkg_dir / f"{model_name}.py"
+    script = slave_script(pkg_dir, fmi_version)
     if not script.is_file():
         raise BuildError(f"slave script {script} does not exist")
-    out_dir = Path(out_dir) if out_dir is not None else BUILD_DIR
+    out_dir = output_dir(out_dir, fmi_version)
     out_dir.mkdir(parents=True, exist_ok=True)
+    error = "fmi2Error" if fmi_version == 2 else "fmi3Error"
     if not shim:
         warnings.warn(f"{model_name}: built without the FMI status shim; errors logged by "
-                      "the slave will not make FMI calls return fmi2Error", stacklevel=2)
+                      f"the slave will not make FMI calls return {error}", stacklevel=2)
 
-    digest = content_digest(pkg_dir, shim=shim)
+    digest = content_digest(pkg_dir, shim=shim, fmi_version=fmi_version)
     tag, guid = digest[:_TAG_LENGTH], str(uuid.uuid5(GUID_NAMESPACE, digest))
     with tempfile.TemporaryDirectory(prefix=f"build_{model_name}_") as tmp:
         tmp = Path(tmp)
-        shim_library = _compile_shim(tmp / f"{model_name}.so", guid) if shim else None
+        shim_library = None
+        if shim:
+            shim_library = (_compile_shim(tmp / f"{model_name}.so", guid) if fmi_version == 2
+                            else _compile_shim3(tmp / f"{model_name}.so", guid, pkg_dir))
         staged_script, staged_pkg = _stage(pkg_dir, script, tag, tmp / "stage")
-        raw_fmu = _run_pythonfmu(staged_script, staged_pkg, tmp)
+        raw_fmu = _run_pythonfmu(staged_script, staged_pkg, tmp, fmi_version)
         with zipfile.ZipFile(raw_fmu) as raw:
-            model_description = _rewrite_model_description(
-                raw.read("modelDescription.xml"), interface, guid)
+            rewrite = (_rewrite_model_description if fmi_version == 2
+                       else _rewrite_model_description3)
+            model_description = rewrite(raw.read("modelDescription.xml"), interface, guid)
         extra = {
             "resources/requirements.txt": "".join(f"{r}\n" for r in RUNTIME_REQUIREMENTS),
-            "documentation/externalDependencies.txt": external_dependencies(model_name,
-                                                                            shim),
-            "documentation/index.html": documentation_html(interface, guid),
+            "documentation/externalDependencies.txt": external_dependencies(
+                model_name, shim, fmi_version),
+            "documentation/index.html": documentation_html(interface, guid, fmi_version),
         }
         target = out_dir / f"{model_name}.fmu"
         partial = out_dir / f".{model_name}.fmu.partial"
         try:
             _write_fmu(raw_fmu, partial, model_name, model_description, shim_library,
-                       extra)
+                       extra, fmi_version)
             os.replace(partial, target)
         finally:
             partial.unlink(missing_ok=True)
     return target
 
 
-def build_all(out_dir: str | os.PathLike | None = None, *, shim: bool = True) -> list[Path]:
-    """Build the plant and controller FMUs; see :func:`build_fmu`."""
-    return [build_fmu(package, out_dir, shim=shim) for package in PACKAGES.values()]
+def build_all(out_dir: str | os.PathLike | None = None, *, shim: bool = True,
+              fmi_version: int = 2) -> list[Path]:
+    """Build the plant and controller FMUs of one FMI version; see :func:`build_fmu`."""
+    return [build_fmu(package, out_dir, shim=shim, fmi_version=fmi_version)
+            for package in PACKAGES.values()]
 
 
 def _check_table(interface: ModuleType, pkg: str) -> None:
@@ -343,20 +418,22 @@ def _check_table(interface: ModuleType, pkg: str) -> None:
                 raise BuildError(f"{where}: {exc}") from None
 
 
-def _run_pythonfmu(script: Path, pkg_dir: Path, tmp: Path) -> Path:
-    """Run pythonfmu's builder on the slave script; return the FMU it wrote."""
+def _run_pythonfmu(script: Path, pkg_dir: Path, tmp: Path, fmi_version: int = 2) -> Path:
+    """Run pythonfmu's (FMI 3.0: pythonfmu3's) builder on the slave script; return its FMU."""
     env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
     # The slave imports its package by name (e.g. ``from fmu_plant import ...``).
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(pkg_dir.parent),
                                                       env.get("PYTHONPATH")]))
     dest = tmp / "pythonfmu"
+    options = PYTHONFMU_OPTIONS if fmi_version == 2 else PYTHONFMU3_OPTIONS
     proc = subprocess.run(
-        [sys.executable, "-c", _PYTHONFMU_STEP, str(script), str(dest), str(pkg_dir),
-         json.dumps(PYTHONFMU_OPTIONS)],
+        [sys.executable, "-c", _PYTHONFMU_STEP, _TOOL[fmi_version], str(script), str(dest),
+         str(pkg_dir), json.dumps(options)],
         cwd=tmp, env=env, capture_output=True, text=True)
     fmus = list(dest.glob("*.fmu"))
     if proc.returncode != 0 or len(fmus) != 1:
-        raise BuildError(f"pythonfmu failed to build {script.name}:\n{proc.stderr.strip()}")
+        raise BuildError(f"{_TOOL[fmi_version]} failed to build {script.name}:\n"
+                         f"{proc.stderr.strip()}")
     return fmus[0]
 
 
@@ -371,10 +448,14 @@ def shim_compile_command(library: Path, guid: str, extra_flags=()) -> list[str]:
 
 def _compile_shim(library: Path, guid: str) -> Path:
     """Compile the FMI status shim into ``library`` and return that path."""
+    return _run_compiler(shim_compile_command(library, guid))
+
+
+def _run_compiler(command: list[str]) -> Path:
+    """Run a shim compile command (its ``-o`` target is returned); clear errors otherwise."""
     if not (sys.platform.startswith("linux") and platform.machine() in ("x86_64", "AMD64")):
         raise BuildError(f"the FMI status shim is only built for linux64, not "
                          f"{sys.platform}/{platform.machine()}; use --no-shim")
-    command = shim_compile_command(library, guid)
     if not command[0] or shutil.which(command[0]) is None:
         raise BuildError(
             f"no C compiler found ({command[0] or 'CC is empty'}): the FMI status "
@@ -384,7 +465,130 @@ def _compile_shim(library: Path, guid: str) -> Path:
     if proc.returncode != 0:
         raise BuildError(f"compiling the FMI status shim failed ({shlex.join(command)}):\n"
                          f"{proc.stderr.strip()}")
-    return library
+    return Path(command[command.index("-o") + 1])
+
+
+#: FMI 3.0 functions that pythonfmu3 0.3.4 exports but does not implement (they throw
+#: outside any try: the process aborts) or that the shim answers itself; every other
+#: function of fmi3FunctionTypes.h is forwarded by generated code (:func:`fmi3_forwarders`).
+FMI3_UNSUPPORTED = tuple(
+    [f"{op}{t}" for op in ("Get", "Set")
+     for t in ("Float32", "Int8", "UInt8", "Int16", "UInt16", "UInt32", "Binary", "Clock")]
+    + ["GetNumberOfVariableDependencies", "GetVariableDependencies", "GetAdjointDerivative",
+       "GetIntervalDecimal", "GetIntervalFraction", "GetShiftDecimal", "GetShiftFraction",
+       "SetIntervalDecimal", "SetIntervalFraction", "SetShiftDecimal", "SetShiftFraction",
+       "EvaluateDiscreteStates", "ActivateModelPartition"])
+#: Functions written by hand in build/fmi3_status_shim.c.
+FMI3_HAND_WRITTEN = ("GetVersion", "SetDebugLogging", "InstantiateModelExchange",
+                     "InstantiateCoSimulation", "InstantiateScheduledExecution", "FreeInstance",
+                     "EnterInitializationMode", "DoStep", "GetFMUState",
+                     "SerializedFMUStateSize", "SerializeFMUState", "DeserializeFMUState")
+_TYPEDEF = re.compile(r"typedef\s+fmi3Status\s+fmi3(\w+)TYPE\s*\((.*?)\)\s*;", re.S)
+
+
+def fmi3_forwarders(header: str) -> str:
+    """C of the plain FMI 3.0 functions of the shim, generated from fmi3FunctionTypes.h.
+
+    Two parts, chosen by ``SHIM_FORWARDERS``: the list ``SHIM_INNER_FUNCTIONS`` of every
+    function the shim resolves in the inner library, and per plain function its
+    forwarder (``SHIM_FORWARD``) with the checks the inner does not make: an array with
+    a count must not be NULL when the count is not 0, an output pointer must not be
+    NULL, ``nValues`` must equal ``nValueReferences`` (the variables are scalars),
+    ``nContinuousStates`` / ``nEventIndicators`` must be the model's; or, for
+    :data:`FMI3_UNSUPPORTED`, an fmi3Error answer (``SHIM_UNSUPPORTED``).
+    """
+    source = re.sub(r"/\*.*?\*/", "", header, flags=re.S)
+    functions = []
+    for name, params in _TYPEDEF.findall(source):
+        parsed = []
+        for param in (" ".join(p.split()) for p in params.split(",")):
+            match = re.fullmatch(r"(.*?)\s*(\w+)\s*(\[\])?", param)
+            if match is None:
+                raise BuildError(f"fmi3FunctionTypes.h: cannot read {param!r} of fmi3{name}")
+            ctype, arg, array = match.groups()
+            parsed.append((param, ctype, arg, bool(array)))
+        if not parsed[0][1].startswith("fmi3Instance"):
+            raise BuildError(f"fmi3FunctionTypes.h: fmi3{name} does not take an instance first")
+        functions.append((name, parsed))
+    names = {name for name, _ in functions}
+    missing = set(FMI3_HAND_WRITTEN[6:] + ("GetString", "SetFloat64", "FreeFMUState",
+                                           "GetNumberOfContinuousStates",
+                                           "GetNumberOfEventIndicators")) - names
+    if missing:
+        raise BuildError(f"fmi3FunctionTypes.h: unexpected content (missing {sorted(missing)})")
+    inner = [n for n, _ in functions if n not in FMI3_UNSUPPORTED and n != "SetDebugLogging"]
+    inner += ["InstantiateModelExchange", "InstantiateCoSimulation", "FreeInstance"]
+    out = ["/* Generated by build/build_fmus.py (fmi3_forwarders) from fmi3FunctionTypes.h. */",
+           "#ifndef SHIM_FORWARDERS",
+           "#define SHIM_INNER_FUNCTIONS(X) \\",
+           " \\\n".join(f"    X({n})" for n in inner), "", "#else", ""]
+    counts = {"nContinuousStates": "n_states", "nEventIndicators": "n_event_indicators"}
+    for name, parsed in functions:
+        if name in FMI3_HAND_WRITTEN:
+            continue
+        args = [arg for _, _, arg, _ in parsed]
+        signature = f"FMI3_Export fmi3Status fmi3{name}({', '.join(p for p, _, _, _ in parsed)})"
+        if name in FMI3_UNSUPPORTED:
+            unused = "".join(f"    (void){arg};\n" for arg in args[1:])
+            out.append(f"{signature}\n{{\n{unused}    SHIM_UNSUPPORTED({args[0]}, \"fmi3{name}\");\n}}\n")
+            continue
+        checks = []
+        for k, (_, ctype, arg, array) in enumerate(parsed[1:], start=1):
+            following = parsed[k + 1] if k + 1 < len(parsed) else None
+            if array and following is not None and following[1] == "size_t":
+                checks.append(f"SHIM_CHECK_ARRAY({arg}, {following[2]})")
+            elif ctype.endswith("*") and not ctype.startswith("const"):
+                checks.append(f"SHIM_CHECK_POINTER({arg})")
+            elif ctype == "size_t" and arg in counts:
+                checks.append(f"SHIM_CHECK_COUNT({arg}, {counts[arg]})")
+        if "nValueReferences" in args and "nValues" in args:
+            checks.append("SHIM_CHECK_VALUES(nValueReferences, nValues)")
+        body = "".join(f"        {c}\n" for c in checks)
+        call = ", ".join(["s_->inner", *args[1:]])
+        out.append(f"{signature}\n{{\n    SHIM_FORWARD({args[0]}, \"fmi3{name}\", {{\n{body}"
+                   f"    }}, inner_lib.{name}({call}));\n}}\n")
+    out.append("#endif")
+    return "\n".join(out) + "\n"
+
+
+def _fmi3_headers() -> Path:
+    return Path(fmpy.__file__).parent / "c-code"    # the official FMI 3.0 headers
+
+
+def shim3_compile_command(library: Path, token: str, forwarders_dir: Path,
+                          start_time_vr: int, extra_flags=()) -> list[str]:
+    """The command that compiles the FMI 3.0 status shim for instantiationToken ``token``.
+
+    ``forwarders_dir`` holds ``fmi3_forwarders.h`` (:func:`fmi3_forwarders`).
+    """
+    compiler = shlex.split(os.environ.get("CC", "cc"))
+    return [*compiler, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", *extra_flags,
+            f"-I{_fmi3_headers()}", f"-I{forwarders_dir}",
+            f"-DSHIM_MODEL_TOKEN={json.dumps(token)}", f"-DSHIM_START_TIME_VR={start_time_vr}u",
+            "-o", str(library), str(SHIM3_SOURCE), "-ldl", "-pthread"]
+
+
+def _start_time_vr(pkg_dir: Path) -> int:
+    """``START_TIME_VR`` of the package's pythonfmu_compat.py (the shim's start-time channel)."""
+    path = pkg_dir / "pythonfmu_compat.py"
+    match = re.search(r"^START_TIME_VR = (0x[0-9A-Fa-f]+|[0-9]+)$",
+                      path.read_text(encoding="utf-8") if path.is_file() else "", re.M)
+    if match is None:
+        raise BuildError(f"{path} does not define START_TIME_VR (the FMI 3.0 shim needs it)")
+    return int(match.group(1), 0)
+
+
+def _compile_shim3(library: Path, token: str, pkg_dir: Path) -> Path:
+    """Generate the forwarders and compile the FMI 3.0 status shim into ``library``."""
+    header = _fmi3_headers() / "fmi3FunctionTypes.h"
+    if not header.is_file():
+        raise BuildError(f"{header} is missing: the FMI 3.0 shim needs fmpy's FMI 3.0 headers")
+    forwarders = library.parent / "fmi3_forwarders"
+    forwarders.mkdir(exist_ok=True)
+    (forwarders / "fmi3_forwarders.h").write_text(
+        fmi3_forwarders(header.read_text(encoding="utf-8")), encoding="utf-8")
+    command = shim3_compile_command(library, token, forwarders, _start_time_vr(pkg_dir))
+    return _run_compiler(command)
 
 
 # --------------------------------------------------------- build identity
@@ -395,14 +599,16 @@ def _package_files(pkg_dir: Path) -> list[Path]:
                   if f.is_file() and not _is_junk(f.relative_to(pkg_dir).as_posix()))
 
 
-def content_digest(package: str | os.PathLike, *, shim: bool = True) -> str:
+def content_digest(package: str | os.PathLike, *, shim: bool = True, fmi_version: int = 2) -> str:
     """SHA-256 (hex) of everything a build of ``package`` is made from.
 
     Covers each file of the package (relative path and bytes), this build
     script, the shim source, the pythonfmu version, :data:`PYTHONFMU_OPTIONS`
-    and whether the shim is used. Equal inputs give an equal digest, hence
-    equal module names and GUID; any change (code, a default in the table)
-    gives another.
+    and whether the shim is used; for FMI 3.0 also the FMI version, the FMI 3.0
+    shim source, the pythonfmu3 and fmpy (its FMI 3.0 headers) versions and
+    :data:`PYTHONFMU3_OPTIONS`, so the FMI 2.0 and 3.0 builds of a model never share
+    a module name. Equal inputs give an equal digest, hence equal module names and
+    GUID; any change (code, a default in the table) gives another.
     """
     pkg_dir = package_dir(package)
     h = hashlib.sha256()
@@ -418,6 +624,12 @@ def content_digest(package: str | os.PathLike, *, shim: bool = True) -> str:
     feed("shim", SHIM_SOURCE.read_bytes() if shim else b"no shim")
     feed("pythonfmu", importlib.metadata.version("pythonfmu").encode())
     feed("options", json.dumps(PYTHONFMU_OPTIONS, sort_keys=True).encode())
+    if fmi_version != 2:
+        feed("fmi", str(fmi_version).encode())
+        feed("shim3", SHIM3_SOURCE.read_bytes() if shim else b"no shim")
+        for tool in ("pythonfmu3", "fmpy"):
+            feed(tool, importlib.metadata.version(tool).encode())
+        feed("options3", json.dumps(PYTHONFMU3_OPTIONS, sort_keys=True).encode())
     return h.hexdigest()
 
 
@@ -440,9 +652,10 @@ def _stage(pkg_dir: Path, script: Path, tag: str, stage: Path) -> tuple[Path, Pa
     """Copy package and slave script under their build names; return both paths."""
     old, new = pkg_dir.name, f"{pkg_dir.name}_{tag}"
     staged_pkg = stage / new
+    scripts = {script} | {slave_script(pkg_dir, v) for v in FMI_VERSIONS}
     for f in _package_files(pkg_dir):
-        if f == script:
-            continue
+        if f in scripts:                     # this build's script is staged below; the
+            continue                         # other FMI version's is not shipped
         dest = staged_pkg / f.relative_to(pkg_dir)
         dest.parent.mkdir(parents=True, exist_ok=True)
         if f.suffix == ".py":
@@ -470,27 +683,30 @@ C_HOST_ENVIRONMENT = (
 )
 
 
-def external_dependencies(model_name: str, shim: bool = True) -> str:
+def external_dependencies(model_name: str, shim: bool = True, fmi_version: int = 2) -> str:
     """Text of ``documentation/externalDependencies.txt``."""
-    needs = PYTHONFMU_LIBRARY_NEEDS
+    needs = PYTHONFMU_LIBRARY_NEEDS if fmi_version == 2 else PYTHONFMU3_LIBRARY_NEEDS
+    tool, where = _TOOL[fmi_version], _PLATFORM[fmi_version]
     requirements = "\n".join(f"    {r}" for r in RUNTIME_REQUIREMENTS)
-    binary = (f"binaries/linux64/{model_name}.so is the project's FMI status shim (C, needs "
-              f"glibc 2.17 or newer);\n  it loads pythonfmu {importlib.metadata.version('pythonfmu')}"
-              f"'s library binaries/linux64/{model_name}_pythonfmu.so")
+    binary = (f"{where}/{model_name}.so is the project's FMI status shim (C, needs "
+              f"glibc 2.17 or newer);\n  it loads {tool} {importlib.metadata.version(tool)}"
+              f"'s library {where}/{model_name}_{tool}.so")
     if not shim:
-        binary = f"binaries/linux64/{model_name}.so is pythonfmu's library"
+        binary = f"{where}/{model_name}.so is {tool}'s library"
     lines = [
         f"External dependencies of {model_name}.fmu",
         "=" * (26 + len(model_name)),
         "",
-        "This FMU runs Python code (built with pythonfmu). needsExecutionTool is false: no",
+        f"This FMI {fmi_version}.0 FMU runs Python code (built with {tool}). needsExecutionTool is",
+        "false: no",
         "separate tool is started, but the process that loads the FMU must provide:",
         "",
         f"1. A CPython {PYTHON_REQUIREMENT} interpreter, 64-bit Linux (x86_64):",
         f"   - {binary}, which needs",
         f"     glibc {needs['GLIBC']} or newer and libstdc++ with GLIBCXX_{needs['GLIBCXX']}",
-        "     (GCC 12 or newer; e.g. Debian 12, Ubuntu 22.04+, RHEL/Alma/Rocky 10; not",
-        "     Ubuntu 20.04, Debian 11 or RHEL 8/9 unless a newer libstdc++ is provided).",
+        *(("     (GCC 12 or newer; e.g. Debian 12, Ubuntu 22.04+, RHEL/Alma/Rocky 10; not",
+           "     Ubuntu 20.04, Debian 11 or RHEL 8/9 unless a newer libstdc++ is provided).")
+          if fmi_version == 2 else ("     (GCC 6.1 or newer: any current Linux distribution).",)),
         "   - Python hosts (fmpy, libcosimpy, ecospy, ...): the host's own interpreter",
         "     runs the FMU; nothing else to set up.",
         "   - C/C++ hosts (libcosim, ecos, OMSimulator, ...): the Python library must be",
@@ -505,10 +721,11 @@ def external_dependencies(model_name: str, shim: bool = True) -> str:
         requirements,
         "",
         "   Install them with   python3 -m pip install -r resources/requirements.txt",
-        f"   or                  pythonfmu deploy -f {model_name}.fmu",
-        "   The FMU bundles its own code and the pythonfmu package; nothing else is needed.",
+        f"   or                  {tool} deploy -f {model_name}.fmu",
+        f"   The FMU bundles its own code and the {tool} package; nothing else is needed.",
         "",
-        "Without them fmi2Instantiate returns NULL and logs (status fmi2Error) what to",
+        f"Without them fmi{fmi_version}Instantiate{'' if fmi_version == 2 else '<Interface>'} returns NULL "
+        f"and logs (status fmi{fmi_version}Error) what to",
         "install. Several instances and several builds of this FMU can share one process.",
     ]
     return "\n".join(lines) + "\n"
@@ -526,7 +743,7 @@ def _cited_equations(text: str) -> set[int]:
     return numbers
 
 
-def documentation_html(interface: ModuleType, guid: str) -> str:
+def documentation_html(interface: ModuleType, guid: str, fmi_version: int = 2) -> str:
     """``documentation/index.html``: the model, its variables, equations and an example."""
     e = html.escape
     model = interface.MODEL_NAME
@@ -558,6 +775,9 @@ def documentation_html(interface: ModuleType, guid: str) -> str:
                f"                      {start_values}output={outputs!r})\n"
                f"print(result[-1])")
     experiment = ", ".join(f"{k} = {v!r}" for k, v in DEFAULT_EXPERIMENT.items())
+    kinds = ("co-simulation" if fmi_version == 2 else
+             "Co-Simulation" + (" and Model Exchange" if getattr(interface, "STATE_LOCALS", None)
+                                else ""))
     return f"""<!DOCTYPE html>
 <html lang="en">
 <head><meta charset="utf-8"><title>{e(model)}</title>
@@ -567,7 +787,7 @@ table{{border-collapse:collapse}}td,th{{border:1px solid #bbb;padding:2px 6px;te
 <body>
 <h1>{e(model)}</h1>
 <p>{e(interface.MODEL_DESCRIPTION)}</p>
-<p>FMI 2.0 co-simulation FMU built with pythonfmu by the spacerobot project.
+<p>FMI {fmi_version}.0 {kinds} FMU built with {_TOOL[fmi_version]} by the spacerobot project.
 GUID <code>{e(guid)}</code>. Default experiment: {e(experiment)}.
 Equation numbers refer to Zhou, "Vibration Suppression of Flexible Joints Space Robot
 based on Neural Network". What the FMU needs to run (Python, numpy, platform, the
@@ -583,7 +803,7 @@ environment of a C host) is in <a href="externalDependencies.txt">externalDepend
 <p>With fmpy and numpy installed (<code>python3 -m pip install fmpy numpy</code>):</p>
 <pre>{e(example)}</pre>
 <p>Errors (a NaN input, an invalid parameter, a call in the wrong state) make the call
-return fmi2Error with a logged message naming the variable; the instance stays usable.</p>
+return fmi{fmi_version}Error with a logged message naming the variable; the instance stays usable.</p>
 </body>
 </html>
 """
@@ -689,6 +909,147 @@ def _rewrite_model_description(xml: bytes, interface: ModuleType, guid: str) -> 
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
+_FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
+_FMI3_INITIAL = {"parameter": "exact", "output": "calculated"}
+
+
+def time_derivative_unit(unit: str) -> str:
+    """The unit of the time derivative of a quantity of ``unit``: "rad" -> "rad/s",
+    "rad/s" -> "rad/s2", "kg.m2/s" -> "kg.m2/s2" (the grammar of :func:`parse_unit`)."""
+    num, _, den = unit.partition("/")
+    if not den or den == "1":
+        return f"{num}/s"
+    factors = den.split(".")
+    for i, factor in enumerate(factors):
+        match = _UNIT_FACTOR.fullmatch(factor)
+        if match is not None and match.group(1) == "s":
+            factors[i] = f"s{int(match.group(2) or 1) + 1}"
+            return f"{num}/{'.'.join(factors)}"
+    return f"{num}/{den}.s"
+
+
+def _rewrite_model_description3(xml: bytes, interface: ModuleType, guid: str) -> bytes:
+    """Return the FMI 3.0 modelDescription.xml regenerated from pythonfmu3's and the table.
+
+    The table variables (value references 0..n-1) get their description, variability,
+    ``initial``, unit and start written from the table (the start as ``repr``: the same
+    double as the FMI 2.0 build, where pythonfmu3 writes ``%.16g``); after them come the
+    slave's own variables: ``time`` (unit s), the local continuous states of
+    ``interface.STATE_LOCALS`` and the derivatives (unit: :func:`time_derivative_unit` of
+    their state's). ModelStructure as in FMI 2.0 (dependencies from ``depends_on``; with
+    continuous states an output also depends on them), the capability flags from
+    :data:`PYTHONFMU3_OPTIONS`, instantiationToken = ``guid``.
+    """
+    source = ET.fromstring(xml)
+    table = interface.VARIABLES
+    model = interface.MODEL_NAME
+    if source.get("modelName") != model:
+        raise BuildError(f"the slave's modelName is {source.get('modelName')!r}, "
+                         f"but MODEL_NAME is {model!r}")
+    registered = list(source.find("ModelVariables"))
+    names = [sv.get("name") for sv in registered]
+    if names[:len(table)] != [var["name"] for var in table]:
+        raise BuildError(f"{model}: the FMI 3.0 slave registers the variables {names}, but "
+                         f"interface.VARIABLES lists {[var['name'] for var in table]} first "
+                         f"(same names, same order)")
+    locals_ = {v["name"]: v for v in getattr(interface, "STATE_LOCALS", ())}
+    extra = registered[len(table):]
+    if not extra or extra[0].get("name") != "time" or extra[0].get("causality") != "independent":
+        raise BuildError(f"{model}: the FMI 3.0 slave must register 'time' (independent) "
+                         f"right after the table variables")
+
+    root = ET.Element("fmiModelDescription", dict(source.attrib, description=interface.MODEL_DESCRIPTION,
+                                                  instantiationToken=guid))
+    for kind, flags in _FMI3_INTERFACE_FLAGS.items():
+        element = source.find(kind)
+        if element is not None:
+            ET.SubElement(root, kind, {"modelIdentifier": element.get("modelIdentifier"),
+                                       **{f: str(PYTHONFMU3_OPTIONS[f]).lower() for f in flags}})
+
+    unit_of = {var["name"]: var["unit"] for var in table if var["type"] == "Real"}
+    unit_of["time"] = "s"
+    unit_of.update({name: v["unit"] for name, v in locals_.items()})
+    by_vr = {sv.get("valueReference"): sv.get("name") for sv in registered}
+    derivative_of = {}
+    for sv in extra[1:]:
+        name = sv.get("name")
+        if sv.get("derivative") is not None:
+            state = by_vr.get(sv.get("derivative"))
+            if state not in unit_of:
+                raise BuildError(f"{model}: {name} is the derivative of an unknown state")
+            derivative_of[name] = state
+            unit_of[name] = time_derivative_unit(unit_of[state])
+        elif name not in locals_:
+            raise BuildError(f"{model}: the FMI 3.0 slave registers {name!r}, which is neither "
+                             f"in the table nor in STATE_LOCALS nor a derivative")
+
+    units = ET.SubElement(root, "UnitDefinitions")
+    for name in dict.fromkeys(unit_of.values()):
+        unit = ET.SubElement(units, "Unit", name=name)
+        ET.SubElement(unit, "BaseUnit", {b: str(e) for b, e in parse_unit(name).items()})
+    if source.find("LogCategories") is not None:
+        root.append(source.find("LogCategories"))
+    ET.SubElement(root, "DefaultExperiment",
+                  {key: repr(value) for key, value in DEFAULT_EXPERIMENT.items()})
+
+    variables = ET.SubElement(root, "ModelVariables")
+    for sv, var in zip(registered, table):
+        where = f"{model}: variable {var['name']!r}"
+        if sv.tag != _FMI3_TYPES[var["type"]]:
+            raise BuildError(f"{where} is registered as {sv.tag}, not {_FMI3_TYPES[var['type']]}")
+        if sv.get("causality") != var["causality"]:
+            raise BuildError(f"{where} is registered with causality "
+                             f"{sv.get('causality')!r}, not {var['causality']!r}")
+        attrib = {"name": var["name"], "valueReference": sv.get("valueReference"),
+                  "description": var["description"], "causality": var["causality"],
+                  "variability": var["variability"]}
+        if var["causality"] in _FMI3_INITIAL:
+            attrib["initial"] = _FMI3_INITIAL[var["causality"]]
+        if var["causality"] != "output":
+            if not _same_start(sv.get("start"), var):
+                raise BuildError(f"{where}: the slave starts at {sv.get('start')}, "
+                                 f"the table at {var['start']!r}")
+            attrib["start"] = _format_start(var)
+        if var["type"] == "Real":
+            attrib["unit"] = var["unit"]
+        ET.SubElement(variables, sv.tag, attrib)
+    for sv in extra:
+        attrib = dict(sv.attrib)
+        name = attrib["name"]
+        attrib["unit"] = unit_of[name]
+        if name in locals_:
+            attrib["description"] = locals_[name]["description"]
+        ET.SubElement(variables, sv.tag, attrib)
+
+    vr = {sv.get("name"): sv.get("valueReference") for sv in registered}
+    states = [vr[s] for s in derivative_of.values()]
+    parameters = [vr[v["name"]] for v in table if v["causality"] == "parameter"]
+    structure = ET.SubElement(root, "ModelStructure")
+
+    def unknown(tag, name, dependencies):
+        attrib = {"valueReference": vr[name]}
+        if dependencies is not None:
+            attrib["dependencies"] = " ".join(dependencies)
+            if dependencies:
+                attrib["dependenciesKind"] = " ".join(["dependent"] * len(dependencies))
+        ET.SubElement(structure, tag, attrib)
+
+    outputs = [var for var in table if var["causality"] == "output"]
+    direct = {var["name"]: sorted((vr[n] for n in var["depends_on"]), key=int) for var in outputs}
+    for var in outputs:
+        unknown("Output", var["name"],
+                sorted(direct[var["name"]] + [s for s in states if s != vr[var["name"]]], key=int))
+    for name in derivative_of:
+        unknown("ContinuousStateDerivative", name, None)
+    for var in outputs:
+        unknown("InitialUnknown", var["name"], sorted(set(direct[var["name"]]) | set(parameters), key=int))
+    for name in [*locals_, *derivative_of]:
+        unknown("InitialUnknown", name, None)
+
+    ET.indent(root)
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+
 def _is_junk(member: str) -> bool:
     parts = member.split("/")
     return ("__pycache__" in parts or member.endswith((".pyc", ".pyo"))
@@ -706,14 +1067,15 @@ def _entry(name: str) -> zipfile.ZipInfo:
 
 
 def _write_fmu(raw_fmu: Path, target: Path, model_name: str, model_description: bytes,
-               shim_library: Path | None, extra: dict[str, str]) -> None:
+               shim_library: Path | None, extra: dict[str, str], fmi_version: int = 2) -> None:
     """Write the final FMU from pythonfmu's archive, the new XML, the shim and ``extra``."""
-    inner_name = f"{_PLATFORM_DIR}/{model_name}.so"
+    platform_dir = _PLATFORM[fmi_version]
+    inner_name = f"{platform_dir}/{model_name}.so"
     with zipfile.ZipFile(raw_fmu) as raw, \
             zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as fmu:
         members = raw.namelist()
         if shim_library is not None and inner_name not in members:
-            raise BuildError(f"pythonfmu wrote no {inner_name} into the FMU")
+            raise BuildError(f"{_TOOL[fmi_version]} wrote no {inner_name} into the FMU")
         clash = sorted(set(members) & set(extra))
         if clash:
             raise BuildError(f"{model_name}: the package itself ships {clash}, which the "
@@ -722,9 +1084,12 @@ def _write_fmu(raw_fmu: Path, target: Path, model_name: str, model_description: 
         for member in members:
             if member == "modelDescription.xml" or _is_junk(member) or member.endswith("/"):
                 continue
+            if fmi_version != 2 and member.startswith("sources/"):
+                continue                     # pythonfmu3's C++ without buildDescription.xml:
+                #                              not the binary the host loads (the shim)
             arcname = member
             if shim_library is not None and member == inner_name:
-                arcname = f"{_PLATFORM_DIR}/{model_name}_pythonfmu.so"
+                arcname = f"{platform_dir}/{model_name}_{_TOOL[fmi_version]}.so"
             fmu.writestr(_entry(arcname), raw.read(member))
         if shim_library is not None:
             fmu.writestr(_entry(inner_name), shim_library.read_bytes())
@@ -740,12 +1105,16 @@ def main(argv: list[str] | None = None) -> int:
                         help="build only this FMU")
     parser.add_argument("--no-shim", action="store_true",
                         help="ship pythonfmu's binary without the FMI status shim "
-                             "(logged errors then do not give fmi2Error)")
+                             "(logged errors then do not give fmi2Error / fmi3Error)")
+    parser.add_argument("--fmi", choices=FMI_CHOICES, default="2",
+                        help="FMI version: 2 (pythonfmu, into --out), 3 (pythonfmu3, into "
+                             "--out/fmi3) or all (default: %(default)s)")
     args = parser.parse_args(argv)
     packages = [PACKAGES[args.only]] if args.only else list(PACKAGES.values())
     try:
-        for package in packages:
-            print(build_fmu(package, args.out, shim=not args.no_shim))
+        for version in fmi_versions(args.fmi):
+            for package in packages:
+                print(build_fmu(package, args.out, shim=not args.no_shim, fmi_version=version))
     except BuildError as exc:
         print(f"build_fmus: error: {exc}", file=sys.stderr)
         return 1

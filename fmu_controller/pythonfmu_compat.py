@@ -1,5 +1,5 @@
-"""Work-arounds for pythonfmu 0.7.0's native library, and the missing-dependency message
-(no FMI import, no model code).
+"""Work-arounds for the native libraries of pythonfmu 0.7.0 and pythonfmu3 0.3.4, and the
+missing-dependency message (no FMI import, no model code).
 
 The same file is in ``fmu_plant`` and ``fmu_controller`` (each FMU bundles only its own
 package; tests/test_fmu_robustness.py checks that the copies are identical).
@@ -20,6 +20,14 @@ in ``PySlaveInstance.cpp``) leaks at every instance:
 instance (a list and a few short strings that only pythonfmu's C++ could release).
 """
 import sys
+
+#: Value reference on which the FMI 3.0 status shim (build/fmi3_status_shim.c) hands the
+#: ``startTime`` of fmi3EnterInitializationMode to the slave, with an fmi3SetFloat64 just
+#: before it forwards that call: pythonfmu3 0.3.4 drops the argument (its
+#: ``setup_experiment`` is never called). It is no variable of modelDescription.xml; the FMI 3.0
+#: slaves accept it only before initialisation (docs/design.md, section 11). Below 2**31:
+#: pythonfmu3 hands value references to Python as C ints.
+START_TIME_VR = 0x7FFFFF00
 
 
 def first_definition(cls):

@@ -37,11 +37,12 @@ def _geometry(res) -> dict:
 
 
 def cmd_build(args):
-    from spacerobot_build.build_fmus import build_all
+    from spacerobot_build.build_fmus import build_all, fmi_versions
 
     output_dir(args.out)
-    for p in build_all(args.out, shim=not args.no_shim):
-        print(f"built {p}")
+    for version in fmi_versions(args.fmi):
+        for p in build_all(args.out, shim=not args.no_shim, fmi_version=version):
+            print(f"built {p}")
     return 0
 
 
@@ -203,6 +204,10 @@ def register(sub) -> None:
                    help="ship pythonfmu's binary without the FMI status shim (no C compiler "
                         "needed; bad inputs then give fmi2OK with a logged message instead of "
                         "fmi2Error, and neither the GUID nor the resource URI is checked)")
+    p.add_argument("--fmi", default="2", metavar="2|3|all",
+                   help="FMI version: 2 (pythonfmu, into --out), 3 (pythonfmu3: Co-Simulation "
+                        "FMUs, the plant also Model Exchange, into --out/fmi3) or all "
+                        "(default: 2)")
     p.set_defaults(fn=cmd_build)
 
     p = sub.add_parser("simulate", help="run one closed-loop co-simulation through the FMUs")

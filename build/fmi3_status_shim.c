@@ -1,0 +1,815 @@
+/*
+ * fmi3_status_shim.c - FMI 3.0 front end for pythonfmu3 0.3.4 FMUs
+ * (docs/design.md, section 11; the FMI 2.0 counterpart is fmi2_status_shim.c).
+ *
+ * Why: pythonfmu3's binary turns every Python exception into fmi3Fatal and then
+ * releases the instance's Python object without forgetting it (a later call
+ * segfaults), and a Python slave cannot return fmi3Error from a setter, getter,
+ * exitInitializationMode, the Model Exchange callbacks or the FMU-state functions:
+ * a message logged with status error leaves the call at fmi3OK. It also aborts the
+ * process in the functions it does not implement (Float32, Int8, ..., Clock, ...),
+ * calls a NULL logger, drops the startTime of fmi3EnterInitializationMode, and
+ * trusts every count and pointer a host passes. This shim makes the FMU behave:
+ *
+ *   binaries/x86_64-linux/<MODEL_NAME>.so             this shim (what the host loads)
+ *   binaries/x86_64-linux/<MODEL_NAME>_pythonfmu3.so  pythonfmu3's library
+ *
+ * It exports the complete FMI 3.0 API. The plain forwarders are generated at build
+ * time from fmpy's fmi3FunctionTypes.h (build_fmus.fmi3_forwarders, included below as
+ * fmi3_forwarders.h, never stored); the functions with rules of their own are here.
+ * The inner library next to the shim is opened once (dladdr, RTLD_NOW | RTLD_LOCAL).
+ * The inner instance always gets the shim's logger (instanceEnvironment = the shim's
+ * per-instance ShimInstance) and loggingOn = fmi3True.
+ *
+ * Rules:
+ *   - A message of status fmi3Error or fmi3Fatal logged by the inner during a call
+ *     marks that call as failed: an inner fmi3OK, fmi3Warning or fmi3Discard becomes
+ *     fmi3Error (fmi3Fatal stays fmi3Fatal). So a slave fails a call with
+ *     self.log(msg, Fmi3Status.error) and a normal return, and stays usable.
+ *   - Messages reach the host's logger (if it gave one: NULL is allowed and harmless)
+ *     if the host asked for logging (instantiate / fmi3SetDebugLogging, with the
+ *     category filter) or if their status is fmi3Warning or worse, whatever it asked.
+ *     Messages without a category (pythonfmu3's own) get logStatus<Status> or logAll.
+ *   - After an inner fmi3Fatal the inner instance is never called again, not even by
+ *     fmi3FreeInstance (which leaks it: pythonfmu3 has already released its Python
+ *     object); every later call is answered with fmi3Fatal and a message.
+ *   - Functions pythonfmu3 does not implement answer fmi3Error with a message;
+ *     fmi3InstantiateScheduledExecution returns NULL with a message.
+ *   - Counts and pointers are checked before the inner sees them: nValues must equal
+ *     nValueReferences (the variables are scalars), nContinuousStates and
+ *     nEventIndicators must be the model's, arrays with a non-zero count and output
+ *     pointers must not be NULL; otherwise fmi3Error with a message.
+ *   - fmi3EnterInitializationMode hands startTime to the slave with an
+ *     fmi3SetFloat64 of the value reference SHIM_START_TIME_VR (compiled in from the
+ *     package's pythonfmu_compat.START_TIME_VR; no variable of modelDescription.xml),
+ *     then forwards the call. fmi3DoStep sets the output flags it cannot rely on the
+ *     inner to write (eventHandlingNeeded, earlyReturn, terminateSimulation) to
+ *     fmi3False first. fmi3GetFMUState frees the state a host passes for reuse.
+ *   - Serialized states are framed (magic "SRFMUST3", payload size, CRC-32 of the
+ *     payload and of the model identifier) and fmi3DeserializeFMUState refuses
+ *     truncated, corrupted or foreign bytes with fmi3Error before pythonfmu3 sees them.
+ *
+ * fmi3Instantiate<Interface> checks its arguments first and returns NULL with a
+ * message (status fmi3Error) when: instanceName is NULL or blank; instantiationToken
+ * is not the one of this build (SHIM_MODEL_TOKEN, compiled in); resourcePath is
+ * NULL, empty, not an absolute path (FMI 3.0 passes a path, not a URI), or names a
+ * folder that does not exist or does not hold this FMU's slave module; or the inner
+ * library cannot be loaded (e.g. a C host without libpython: the message says what
+ * to preload). pythonfmu3 replaces "%20" by a space and strips "file://" in the path:
+ * a path it would misread (containing "%20" or "file://", or not UTF-8) is handed
+ * over as a symlink "resources" in a fresh private folder under $TMPDIR (or /tmp),
+ * removed by fmi3FreeInstance. An error logged while the slave is constructed (e.g. a
+ * missing numpy) makes instantiate return NULL too (the shim asks the new instance
+ * for zero String values, which delivers those messages).
+ *
+ * Portability: dl* and pthread_once are bound to their GLIBC_2.2.5 versions, so the
+ * shim needs no symbol version newer than GLIBC_2.17 (x86_64) wherever it is built.
+ * Threading: one instance is never called from two threads at once (FMI 3.0); all
+ * mutable state is per instance; the globals are written once under pthread_once.
+ *
+ * Build (build_fmus.shim3_compile_command):
+ *   cc -shared -fPIC -O2 -fvisibility=hidden -I<fmpy>/c-code -I<generated> \
+ *      '-DSHIM_MODEL_TOKEN="<token>"' -DSHIM_START_TIME_VR=<vr>u \
+ *      -o <MODEL_NAME>.so fmi3_status_shim.c -ldl -pthread
+ */
+
+#define _GNU_SOURCE /* dladdr */
+#include <dirent.h>
+#include <dlfcn.h>
+#include <errno.h>
+#include <pthread.h>
+#include <stdarg.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+#include "fmi3Functions.h"
+
+#ifndef SHIM_MODEL_TOKEN
+#error "compile with -DSHIM_MODEL_TOKEN='\"<instantiationToken of modelDescription.xml>\"'"
+#endif
+#ifndef SHIM_START_TIME_VR
+#error "compile with -DSHIM_START_TIME_VR=<value reference>u (pythonfmu_compat.START_TIME_VR)"
+#endif
+
+#if defined(__GLIBC__) && defined(__x86_64__)
+__asm__(".symver dlopen,dlopen@GLIBC_2.2.5");
+__asm__(".symver dlclose,dlclose@GLIBC_2.2.5");
+__asm__(".symver dlsym,dlsym@GLIBC_2.2.5");
+__asm__(".symver dladdr,dladdr@GLIBC_2.2.5");
+__asm__(".symver dlerror,dlerror@GLIBC_2.2.5");
+__asm__(".symver pthread_once,pthread_once@GLIBC_2.2.5");
+#endif
+
+#define INNER_SUFFIX "_pythonfmu3.so"
+#define SHIM_PATH_MAX 4096
+
+#include "fmi3_forwarders.h" /* SHIM_INNER_FUNCTIONS: the functions used in the inner */
+
+static struct {
+    void *handle; /* NULL if loading failed; then `error` says why */
+    char error[SHIM_PATH_MAX + 1024];
+#define SHIM_DECLARE_POINTER(name) fmi3##name##TYPE *name;
+    SHIM_INNER_FUNCTIONS(SHIM_DECLARE_POINTER)
+#undef SHIM_DECLARE_POINTER
+} inner_lib;
+
+static pthread_once_t inner_lib_once = PTHREAD_ONCE_INIT;
+
+/* One FMU instance as seen by the host. */
+typedef struct {
+    fmi3Instance inner;                 /* the pythonfmu3 instance */
+    fmi3LogMessageCallback host_logger; /* may be NULL: messages dropped */
+    fmi3InstanceEnvironment host_environment;
+    fmi3Boolean host_logging_on;
+    size_t n_categories;                /* 0: host logs all categories */
+    char **categories;
+    int error_logged;                   /* fmi3Error/fmi3Fatal logged in the current call */
+    int dead;                           /* the inner returned fmi3Fatal */
+    size_t n_states, n_event_indicators;
+    char *link_dir;                     /* private folder of the "resources" symlink, or NULL */
+} ShimInstance;
+
+static void load_inner(void)
+{
+    Dl_info info;
+    if (!dladdr((void *)&load_inner, &info) || info.dli_fname == NULL) {
+        snprintf(inner_lib.error, sizeof inner_lib.error,
+                 "fmi3_status_shim: cannot determine the path of the shim library");
+        return;
+    }
+    size_t stem = strlen(info.dli_fname);
+    if (stem > 3 && strcmp(info.dli_fname + stem - 3, ".so") == 0)
+        stem -= 3;
+    char path[SHIM_PATH_MAX];
+    if ((size_t)snprintf(path, sizeof path, "%.*s%s", (int)stem, info.dli_fname,
+                         INNER_SUFFIX) >= sizeof path) {
+        snprintf(inner_lib.error, sizeof inner_lib.error,
+                 "fmi3_status_shim: path of the inner library too long");
+        return;
+    }
+    void *handle = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    if (handle == NULL) {
+        snprintf(inner_lib.error, sizeof inner_lib.error,
+                 "fmi3_status_shim: cannot load the Python FMU library %s: %s (a C host must "
+                 "load libpython into the process and set PYTHONHOME; see "
+                 "documentation/externalDependencies.txt)", path, dlerror());
+        return;
+    }
+#define SHIM_RESOLVE(name)                                                     \
+    inner_lib.name = (fmi3##name##TYPE *)dlsym(handle, "fmi3" #name);          \
+    if (inner_lib.name == NULL) {                                              \
+        snprintf(inner_lib.error, sizeof inner_lib.error,                      \
+                 "fmi3_status_shim: %s does not export fmi3" #name, path);     \
+        dlclose(handle);                                                       \
+        return;                                                                \
+    }
+    SHIM_INNER_FUNCTIONS(SHIM_RESOLVE)
+#undef SHIM_RESOLVE
+    inner_lib.handle = handle;
+}
+
+static const char *status_category(fmi3Status status)
+{
+    switch (status) {
+    case fmi3Warning: return "logStatusWarning";
+    case fmi3Discard: return "logStatusDiscard";
+    case fmi3Error: return "logStatusError";
+    case fmi3Fatal: return "logStatusFatal";
+    default: return "logAll";
+    }
+}
+
+static int host_wants_category(const ShimInstance *s, fmi3String category)
+{
+    if (!s->host_logging_on)
+        return 0;
+    if (s->n_categories == 0)
+        return 1;
+    for (size_t i = 0; i < s->n_categories; ++i)
+        if (category != NULL && strcmp(s->categories[i], category) == 0)
+            return 1;
+    return 0;
+}
+
+/* The logger given to the inner instance (see the rules at the top). */
+static void shim_logger(fmi3InstanceEnvironment env, fmi3Status status,
+                        fmi3String category, fmi3String message)
+{
+    ShimInstance *s = (ShimInstance *)env;
+    if (s == NULL)
+        return;
+    if (status == fmi3Error || status == fmi3Fatal)
+        s->error_logged = 1;
+    if (s->host_logger == NULL || message == NULL)
+        return;
+    if (category == NULL || category[0] == '\0')
+        category = status_category(status);
+    if (status != fmi3OK || host_wants_category(s, category))
+        s->host_logger(s->host_environment, status, category, message);
+}
+
+/* A message of the shim itself (status fmi3Error or worse always reaches the host). */
+static fmi3Status shim_message(const ShimInstance *s, fmi3Status status, const char *format, ...)
+{
+    if (s == NULL || s->host_logger == NULL)
+        return status;
+    char text[2 * SHIM_PATH_MAX];
+    va_list args;
+    va_start(args, format);
+    vsnprintf(text, sizeof text, format, args);
+    va_end(args);
+    s->host_logger(s->host_environment, status, status_category(status), text);
+    return status;
+}
+
+static ShimInstance *begin_call(fmi3Instance instance)
+{
+    ShimInstance *s = (ShimInstance *)instance;
+    if (s != NULL)
+        s->error_logged = 0;
+    return s;
+}
+
+static fmi3Status end_call(ShimInstance *s, fmi3Status status)
+{
+    if (status == fmi3Fatal)
+        s->dead = 1;
+    if (s->error_logged &&
+        (status == fmi3OK || status == fmi3Warning || status == fmi3Discard))
+        return fmi3Error;
+    return status;
+}
+
+static fmi3Status refuse_dead(const ShimInstance *s, const char *function)
+{
+    return shim_message(s, fmi3Fatal, "fmi3_status_shim: %s refused: this instance had a "
+                        "fatal error (fmi3Fatal) and can only be freed", function);
+}
+
+/* Macros of the generated forwarders (fmi3_forwarders.h). */
+#define SHIM_FORWARD(instance, function, checks, call)                         \
+    do {                                                                       \
+        ShimInstance *s_ = begin_call(instance);                               \
+        const char *fn_ = function;                                            \
+        (void)fn_;                                                             \
+        if (s_ == NULL)                                                        \
+            return fmi3Error;                                                  \
+        if (s_->dead)                                                          \
+            return refuse_dead(s_, function);                                  \
+        checks                                                                 \
+        return end_call(s_, call);                                             \
+    } while (0)
+
+#define SHIM_UNSUPPORTED(instance, function)                                   \
+    do {                                                                       \
+        ShimInstance *s_ = (ShimInstance *)(instance);                         \
+        return shim_message(s_, fmi3Error, "%s is not supported by this FMU "  \
+                            "(pythonfmu3 0.3.4 does not implement it)", function); \
+    } while (0)
+
+#define SHIM_CHECK_VALUES(n_refs, n_values)                                    \
+    if ((n_values) != (n_refs))                                                \
+        return shim_message(s_, fmi3Error, "%s: nValues = %zu must equal "     \
+                            "nValueReferences = %zu (all variables of this FMU are scalars)", \
+                            fn_, (size_t)(n_values), (size_t)(n_refs));
+
+#define SHIM_CHECK_COUNT(n, field)                                             \
+    if ((n) != s_->field)                                                      \
+        return shim_message(s_, fmi3Error, "%s: " #n " = %zu, but this FMU has %zu", \
+                            fn_, (size_t)(n), s_->field);
+
+#define SHIM_CHECK_ARRAY(array, n)                                             \
+    if ((array) == NULL && (n) > 0)                                            \
+        return shim_message(s_, fmi3Error, "%s: " #array " is NULL (" #n " = %zu)", \
+                            fn_, (size_t)(n));
+
+#define SHIM_CHECK_POINTER(pointer)                                            \
+    if ((pointer) == NULL)                                                     \
+        return shim_message(s_, fmi3Error, "%s: " #pointer " is NULL", fn_);
+
+#define SHIM_FORWARDERS
+#include "fmi3_forwarders.h" /* the plain functions */
+
+/* ---------------------------------------------------------------------------
+ * Instantiation
+ * ------------------------------------------------------------------------- */
+
+static int is_utf8(const unsigned char *p)
+{
+    while (*p) {
+        unsigned char c = p[0], d = p[1];
+        int n = c < 0x80 ? 0 : (c >> 5) == 0x6 ? 1 : (c >> 4) == 0xe ? 2
+                : (c >> 3) == 0x1e ? 3 : -1;
+        if (n < 0 || (n == 1 && c < 0xc2) || (c == 0xe0 && d < 0xa0) ||
+            (c == 0xed && d >= 0xa0) || (c == 0xf0 && d < 0x90) ||
+            (c == 0xf4 && d >= 0x90) || c > 0xf4)
+            return 0;
+        for (int i = 1; i <= n; ++i)
+            if ((p[i] & 0xc0) != 0x80)
+                return 0;
+        p += n + 1;
+    }
+    return 1;
+}
+
+/* Check resourcePath (an absolute path of this FMU's resources folder) and copy it
+ * without trailing '/' into `path`. Returns 0, or -1 with the reason in `why`. */
+static int resource_path(const char *resource, char *path, size_t size, char *why,
+                         size_t why_size)
+{
+    const char *expected = "expected the absolute path of the FMU's resources folder, "
+                           "such as /tmp/unzipped/resources/";
+    if (resource == NULL || *resource == '\0') {
+        snprintf(why, why_size, "resourcePath is %s; %s",
+                 resource == NULL ? "NULL" : "empty", expected);
+        return -1;
+    }
+    if (resource[0] != '/') {
+        snprintf(why, why_size, "resourcePath '%s' is not an absolute path (FMI 3.0 passes "
+                 "a path, not a URI); %s", resource, expected);
+        return -1;
+    }
+    size_t n = strlen(resource);
+    if (n >= size) {
+        snprintf(why, why_size, "resourcePath '%s' is too long", resource);
+        return -1;
+    }
+    memcpy(path, resource, n + 1);
+    while (n > 1 && path[n - 1] == '/')
+        path[--n] = '\0';
+    DIR *dir = opendir(path);
+    if (dir == NULL) {
+        snprintf(why, why_size, "resourcePath '%s': cannot open the folder: %s", resource,
+                 strerror(errno));
+        return -1;
+    }
+    closedir(dir);
+    char file[SHIM_PATH_MAX + 64], module[256] = "";
+    snprintf(file, sizeof file, "%s/slavemodule.txt", path);
+    FILE *f = fopen(file, "r");
+    if (f != NULL) {
+        if (fgets(module, sizeof module, f) == NULL)
+            module[0] = '\0';
+        fclose(f);
+        module[strcspn(module, "\r\n")] = '\0';
+    }
+    int found = 0;
+    if (module[0] != '\0' && strchr(module, '/') == NULL) {
+        snprintf(file, sizeof file, "%s/%s.py", path, module);
+        found = access(file, R_OK) == 0;
+    }
+    if (!found) {
+        snprintf(why, why_size, "resourcePath '%s' is not the resources folder of this FMU "
+                 "(no readable slavemodule.txt naming a module file in it)", resource);
+        return -1;
+    }
+    return 0;
+}
+
+/* The path given to pythonfmu3: `path`, or a symlink to it in a new private folder
+ * (s->link_dir) if pythonfmu3 would misread it. Returns 0 or -1 with `why`. */
+static int inner_resource_path(ShimInstance *s, const char *path, char *out, size_t size,
+                               char *why, size_t why_size)
+{
+    if (strstr(path, "%20") == NULL && strstr(path, "file://") == NULL &&
+        is_utf8((const unsigned char *)path)) {
+        if ((size_t)snprintf(out, size, "%s/", path) >= size) {
+            snprintf(why, why_size, "resource path '%s' is too long", path);
+            return -1;
+        }
+        return 0;
+    }
+    const char *base = getenv("TMPDIR");
+    if (base == NULL || base[0] != '/' || strchr(base, '%') != NULL ||
+        strstr(base, "file://") != NULL || !is_utf8((const unsigned char *)base) ||
+        strlen(base) > 256)
+        base = "/tmp";
+    char dir[300];
+    snprintf(dir, sizeof dir, "%s/fmi3shim-XXXXXX", base);
+    if (mkdtemp(dir) == NULL) {
+        snprintf(why, why_size, "cannot create a folder in %s for a symlink to the "
+                 "resource path '%s': %s", base, path, strerror(errno));
+        return -1;
+    }
+    snprintf(out, size, "%s/resources", dir);
+    if (symlink(path, out) != 0) {
+        snprintf(why, why_size, "cannot create a symlink in %s to the resource path "
+                 "'%s': %s", dir, path, strerror(errno));
+        rmdir(dir);
+        return -1;
+    }
+    s->link_dir = strdup(dir);
+    if (s->link_dir == NULL) {
+        unlink(out);
+        rmdir(dir);
+        snprintf(why, why_size, "out of memory");
+        return -1;
+    }
+    strncat(out, "/", size - strlen(out) - 1);
+    return 0;
+}
+
+static void remove_link(ShimInstance *s)
+{
+    if (s->link_dir == NULL)
+        return;
+    char link[320];
+    snprintf(link, sizeof link, "%s/resources", s->link_dir);
+    unlink(link);
+    rmdir(s->link_dir);
+    free(s->link_dir);
+    s->link_dir = NULL;
+}
+
+static void free_categories(ShimInstance *s)
+{
+    for (size_t i = 0; i < s->n_categories; ++i)
+        free(s->categories[i]);
+    free(s->categories);
+    s->categories = NULL;
+    s->n_categories = 0;
+}
+
+/* Checks common to both interfaces; a new ShimInstance with the inner's resource path
+ * in `inner_path`, or NULL after a message. */
+static ShimInstance *new_instance(fmi3String instanceName, fmi3String token,
+                                  fmi3String resourcePath, fmi3Boolean loggingOn,
+                                  fmi3InstanceEnvironment env, fmi3LogMessageCallback logger,
+                                  char *inner_path, size_t inner_size)
+{
+    ShimInstance probe = {0};
+    probe.host_logger = logger;
+    probe.host_environment = env;
+    if (instanceName == NULL || instanceName[strspn(instanceName, " \t\r\n")] == '\0') {
+        shim_message(&probe, fmi3Error, "fmi3Instantiate: instanceName is %s; FMI 3.0 "
+                     "requires a non-empty name", instanceName == NULL ? "NULL" : "blank");
+        return NULL;
+    }
+    if (token == NULL || strcmp(token, SHIM_MODEL_TOKEN) != 0) {
+        shim_message(&probe, fmi3Error, "%s: fmi3Instantiate: instantiationToken '%s' does "
+                     "not match the one of this FMU's modelDescription.xml, '%s' (was "
+                     "modelDescription.xml taken from another build?)", instanceName,
+                     token == NULL ? "(NULL)" : token, SHIM_MODEL_TOKEN);
+        return NULL;
+    }
+    char path[SHIM_PATH_MAX], why[2 * SHIM_PATH_MAX];
+    if (resource_path(resourcePath, path, sizeof path, why, sizeof why) != 0) {
+        shim_message(&probe, fmi3Error, "%s: fmi3Instantiate: %s", instanceName, why);
+        return NULL;
+    }
+    pthread_once(&inner_lib_once, load_inner);
+    if (inner_lib.handle == NULL) {
+        shim_message(&probe, fmi3Fatal, "%s: %s", instanceName, inner_lib.error);
+        return NULL;
+    }
+    ShimInstance *s = calloc(1, sizeof *s);
+    if (s == NULL) {
+        shim_message(&probe, fmi3Error, "fmi3_status_shim: out of memory");
+        return NULL;
+    }
+    if (inner_resource_path(s, path, inner_path, inner_size, why, sizeof why) != 0) {
+        shim_message(&probe, fmi3Error, "%s: fmi3Instantiate: %s", instanceName, why);
+        free(s);
+        return NULL;
+    }
+    s->host_logger = logger;
+    s->host_environment = env;
+    s->host_logging_on = loggingOn;
+    return s;
+}
+
+/* After the inner instantiate: deliver the constructor's messages (an error fails the
+ * instantiation), learn the model's counts; returns s, or NULL after freeing it. */
+static ShimInstance *finish_instance(ShimInstance *s)
+{
+    if (s->inner != NULL) {
+        s->error_logged = 0;
+        fmi3Status status = inner_lib.GetString(s->inner, NULL, 0, NULL, 0);
+        if (status <= fmi3Warning && !s->error_logged)
+            status = inner_lib.GetNumberOfContinuousStates(s->inner, &s->n_states);
+        if (status <= fmi3Warning && !s->error_logged)
+            status = inner_lib.GetNumberOfEventIndicators(s->inner, &s->n_event_indicators);
+        if (s->error_logged || status > fmi3Warning) {
+            if (status != fmi3Fatal) /* after fmi3Fatal: leak, never free twice */
+                inner_lib.FreeInstance(s->inner);
+            s->inner = NULL;
+        }
+        s->error_logged = 0;
+    }
+    if (s->inner == NULL) {
+        remove_link(s);
+        free(s);
+        return NULL;
+    }
+    return s;
+}
+
+FMI3_Export fmi3Instance fmi3InstantiateModelExchange(
+    fmi3String instanceName, fmi3String instantiationToken, fmi3String resourcePath,
+    fmi3Boolean visible, fmi3Boolean loggingOn, fmi3InstanceEnvironment instanceEnvironment,
+    fmi3LogMessageCallback logMessage)
+{
+    char path[SHIM_PATH_MAX + 64];
+    ShimInstance *s = new_instance(instanceName, instantiationToken, resourcePath, loggingOn,
+                                   instanceEnvironment, logMessage, path, sizeof path);
+    if (s == NULL)
+        return NULL;
+    s->inner = inner_lib.InstantiateModelExchange(instanceName, instantiationToken, path,
+                                                  visible, fmi3True, s, shim_logger);
+    return finish_instance(s);
+}
+
+FMI3_Export fmi3Instance fmi3InstantiateCoSimulation(
+    fmi3String instanceName, fmi3String instantiationToken, fmi3String resourcePath,
+    fmi3Boolean visible, fmi3Boolean loggingOn, fmi3Boolean eventModeUsed,
+    fmi3Boolean earlyReturnAllowed, const fmi3ValueReference requiredIntermediateVariables[],
+    size_t nRequiredIntermediateVariables, fmi3InstanceEnvironment instanceEnvironment,
+    fmi3LogMessageCallback logMessage, fmi3IntermediateUpdateCallback intermediateUpdate)
+{
+    (void)intermediateUpdate; /* no intermediate updates: earlyReturn is never used */
+    char path[SHIM_PATH_MAX + 64];
+    ShimInstance *s = new_instance(instanceName, instantiationToken, resourcePath, loggingOn,
+                                   instanceEnvironment, logMessage, path, sizeof path);
+    if (s == NULL)
+        return NULL;
+    if (requiredIntermediateVariables == NULL)
+        nRequiredIntermediateVariables = 0;
+    s->inner = inner_lib.InstantiateCoSimulation(
+        instanceName, instantiationToken, path, visible, fmi3True, eventModeUsed,
+        earlyReturnAllowed, requiredIntermediateVariables, nRequiredIntermediateVariables,
+        s, shim_logger, NULL);
+    return finish_instance(s);
+}
+
+FMI3_Export fmi3Instance fmi3InstantiateScheduledExecution(
+    fmi3String instanceName, fmi3String instantiationToken, fmi3String resourcePath,
+    fmi3Boolean visible, fmi3Boolean loggingOn, fmi3InstanceEnvironment instanceEnvironment,
+    fmi3LogMessageCallback logMessage, fmi3ClockUpdateCallback clockUpdate,
+    fmi3LockPreemptionCallback lockPreemption, fmi3UnlockPreemptionCallback unlockPreemption)
+{
+    (void)instantiationToken; (void)resourcePath; (void)visible; (void)loggingOn;
+    (void)clockUpdate; (void)lockPreemption; (void)unlockPreemption;
+    ShimInstance probe = {0};
+    probe.host_logger = logMessage;
+    probe.host_environment = instanceEnvironment;
+    shim_message(&probe, fmi3Error, "%s: fmi3InstantiateScheduledExecution: this FMU "
+                 "supports Co-Simulation%s only, not Scheduled Execution",
+                 instanceName != NULL ? instanceName : "(null)",
+                 " (and Model Exchange if its modelDescription.xml says so)");
+    return NULL;
+}
+
+FMI3_Export void fmi3FreeInstance(fmi3Instance instance)
+{
+    ShimInstance *s = (ShimInstance *)instance;
+    if (s == NULL)
+        return;
+    if (!s->dead)
+        inner_lib.FreeInstance(s->inner);
+    remove_link(s);
+    free_categories(s);
+    free(s);
+}
+
+/* ---------------------------------------------------------------------------
+ * Functions with rules of their own
+ * ------------------------------------------------------------------------- */
+
+FMI3_Export const char *fmi3GetVersion(void) { return fmi3Version; }
+
+FMI3_Export fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean loggingOn,
+                                           size_t nCategories, const fmi3String categories[])
+{
+    ShimInstance *s = (ShimInstance *)instance;
+    if (s == NULL)
+        return fmi3Error;
+    if (nCategories > 0 && categories == NULL)
+        return shim_message(s, fmi3Error, "fmi3SetDebugLogging: categories is NULL "
+                            "(nCategories = %zu)", nCategories);
+    char **copy = NULL;
+    if (nCategories > 0) {
+        copy = calloc(nCategories, sizeof *copy);
+        if (copy == NULL)
+            return fmi3Error;
+        for (size_t i = 0; i < nCategories; ++i) {
+            copy[i] = strdup(categories[i] != NULL ? categories[i] : "");
+            if (copy[i] == NULL) {
+                for (size_t j = 0; j < i; ++j)
+                    free(copy[j]);
+                free(copy);
+                return fmi3Error;
+            }
+        }
+    }
+    free_categories(s);
+    s->categories = copy;
+    s->n_categories = nCategories;
+    s->host_logging_on = loggingOn;
+    return fmi3OK;
+}
+
+FMI3_Export fmi3Status fmi3EnterInitializationMode(fmi3Instance instance,
+                                                   fmi3Boolean toleranceDefined,
+                                                   fmi3Float64 tolerance, fmi3Float64 startTime,
+                                                   fmi3Boolean stopTimeDefined,
+                                                   fmi3Float64 stopTime)
+{
+    ShimInstance *s = begin_call(instance);
+    if (s == NULL)
+        return fmi3Error;
+    if (s->dead)
+        return refuse_dead(s, "fmi3EnterInitializationMode");
+    const fmi3ValueReference vr = SHIM_START_TIME_VR;
+    fmi3Status status = end_call(s, inner_lib.SetFloat64(s->inner, &vr, 1, &startTime, 1));
+    if (status > fmi3Warning)
+        return status;
+    s->error_logged = 0;
+    return end_call(s, inner_lib.EnterInitializationMode(s->inner, toleranceDefined, tolerance,
+                                                         startTime, stopTimeDefined, stopTime));
+}
+
+FMI3_Export fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoint,
+                                  fmi3Float64 communicationStepSize,
+                                  fmi3Boolean noSetFMUStatePriorToCurrentPoint,
+                                  fmi3Boolean *eventHandlingNeeded,
+                                  fmi3Boolean *terminateSimulation, fmi3Boolean *earlyReturn,
+                                  fmi3Float64 *lastSuccessfulTime)
+{
+    ShimInstance *s_ = begin_call(instance);
+    const char *fn_ = "fmi3DoStep";
+    if (s_ == NULL)
+        return fmi3Error;
+    if (s_->dead)
+        return refuse_dead(s_, fn_);
+    SHIM_CHECK_POINTER(eventHandlingNeeded)
+    SHIM_CHECK_POINTER(terminateSimulation)
+    SHIM_CHECK_POINTER(earlyReturn)
+    SHIM_CHECK_POINTER(lastSuccessfulTime)
+    *eventHandlingNeeded = fmi3False;
+    *terminateSimulation = fmi3False;
+    *earlyReturn = fmi3False;
+    *lastSuccessfulTime = currentCommunicationPoint;
+    return end_call(s_, inner_lib.DoStep(s_->inner, currentCommunicationPoint,
+                                         communicationStepSize,
+                                         noSetFMUStatePriorToCurrentPoint, eventHandlingNeeded,
+                                         terminateSimulation, earlyReturn, lastSuccessfulTime));
+}
+
+FMI3_Export fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
+{
+    ShimInstance *s_ = begin_call(instance);
+    const char *fn_ = "fmi3GetFMUState";
+    if (s_ == NULL)
+        return fmi3Error;
+    if (s_->dead)
+        return refuse_dead(s_, fn_);
+    SHIM_CHECK_POINTER(FMUState)
+    if (*FMUState != NULL) { /* a state to reuse: pythonfmu3 would leak it */
+        fmi3Status status = end_call(s_, inner_lib.FreeFMUState(s_->inner, FMUState));
+        if (status > fmi3Warning)
+            return status;
+        *FMUState = NULL;
+    }
+    return end_call(s_, inner_lib.GetFMUState(s_->inner, FMUState));
+}
+
+/* ---------------------------------------------------------------------------
+ * Serialized FMU states: a frame checked before pythonfmu3 sees the bytes
+ *
+ *   bytes 0-7    "SRFMUST3"
+ *   bytes 8-15   payload size (little endian)
+ *   bytes 16-19  CRC-32 of the payload (little endian)
+ *   bytes 20-23  CRC-32 of the model identifier (this library's file name)
+ *   bytes 24-    the inner's serialized state
+ * ------------------------------------------------------------------------- */
+
+#define STATE_MAGIC "SRFMUST3"
+#define STATE_HEADER 24
+
+static uint32_t crc32_of(const unsigned char *p, size_t n)
+{
+    uint32_t crc = 0xFFFFFFFFu;
+    while (n--) {
+        crc ^= *p++;
+        for (int k = 0; k < 8; ++k)
+            crc = (crc >> 1) ^ (0xEDB88320u & (0u - (crc & 1u)));
+    }
+    return ~crc;
+}
+
+static const char *state_model_identifier(char *buf, size_t n)
+{
+    Dl_info info;
+    const char *name = "unknown";
+    if (dladdr((void *)&crc32_of, &info) && info.dli_fname != NULL) {
+        const char *slash = strrchr(info.dli_fname, '/');
+        name = slash != NULL ? slash + 1 : info.dli_fname;
+    }
+    size_t len = strlen(name);
+    if (len > 3 && strcmp(name + len - 3, ".so") == 0)
+        len -= 3;
+    snprintf(buf, n, "%.*s", (int)len, name);
+    return buf;
+}
+
+static void put_le(unsigned char *p, uint64_t v, int nbytes)
+{
+    for (int i = 0; i < nbytes; ++i)
+        p[i] = (unsigned char)(v >> (8 * i));
+}
+
+static uint64_t get_le(const unsigned char *p, int nbytes)
+{
+    uint64_t v = 0;
+    for (int i = 0; i < nbytes; ++i)
+        v |= (uint64_t)p[i] << (8 * i);
+    return v;
+}
+
+FMI3_Export fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState,
+                                                  size_t *size)
+{
+    ShimInstance *s_ = begin_call(instance);
+    const char *fn_ = "fmi3SerializedFMUStateSize";
+    if (s_ == NULL)
+        return fmi3Error;
+    if (s_->dead)
+        return refuse_dead(s_, fn_);
+    SHIM_CHECK_POINTER(size)
+    SHIM_CHECK_POINTER(FMUState)
+    fmi3Status status = end_call(s_, inner_lib.SerializedFMUStateSize(s_->inner, FMUState, size));
+    if (status == fmi3OK || status == fmi3Warning)
+        *size += STATE_HEADER;
+    return status;
+}
+
+FMI3_Export fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState,
+                                             fmi3Byte serializedState[], size_t size)
+{
+    char model[256];
+    ShimInstance *s_ = begin_call(instance);
+    const char *fn_ = "fmi3SerializeFMUState";
+    if (s_ == NULL)
+        return fmi3Error;
+    if (s_->dead)
+        return refuse_dead(s_, fn_);
+    SHIM_CHECK_POINTER(FMUState)
+    state_model_identifier(model, sizeof model);
+    if (serializedState == NULL || size < STATE_HEADER)
+        return shim_message(s_, fmi3Error, "%s: fmi3SerializeFMUState: the buffer is smaller "
+                            "than fmi3SerializedFMUStateSize", model);
+    size_t inner_size = 0;
+    fmi3Status status = end_call(s_, inner_lib.SerializedFMUStateSize(s_->inner, FMUState,
+                                                                       &inner_size));
+    if (status > fmi3Warning)
+        return status;
+    if (inner_size != size - STATE_HEADER)
+        return shim_message(s_, fmi3Error, "%s: fmi3SerializeFMUState: size = %zu, but "
+                            "fmi3SerializedFMUStateSize is %zu", model, size,
+                            inner_size + STATE_HEADER);
+    s_->error_logged = 0;
+    unsigned char *frame = (unsigned char *)serializedState;
+    status = end_call(s_, inner_lib.SerializeFMUState(
+        s_->inner, FMUState, serializedState + STATE_HEADER, size - STATE_HEADER));
+    if (status != fmi3OK && status != fmi3Warning)
+        return status;
+    memcpy(frame, STATE_MAGIC, 8);
+    put_le(frame + 8, (uint64_t)(size - STATE_HEADER), 8);
+    put_le(frame + 16, crc32_of(frame + STATE_HEADER, size - STATE_HEADER), 4);
+    put_le(frame + 20, crc32_of((const unsigned char *)model, strlen(model)), 4);
+    return status;
+}
+
+FMI3_Export fmi3Status fmi3DeserializeFMUState(fmi3Instance instance,
+                                               const fmi3Byte serializedState[], size_t size,
+                                               fmi3FMUState *FMUState)
+{
+    char model[256];
+    ShimInstance *s_ = begin_call(instance);
+    const char *fn_ = "fmi3DeserializeFMUState";
+    if (s_ == NULL)
+        return fmi3Error;
+    if (s_->dead)
+        return refuse_dead(s_, fn_);
+    state_model_identifier(model, sizeof model);
+    const unsigned char *frame = (const unsigned char *)serializedState;
+    if (FMUState == NULL)
+        return shim_message(s_, fmi3Error, "%s: %s: FMUState is NULL", model, fn_);
+    if (frame == NULL || size < STATE_HEADER || memcmp(frame, STATE_MAGIC, 8) != 0)
+        return shim_message(s_, fmi3Error, "%s: %s refused: not a serialized FMU state of "
+                            "this model (no FMI 3.0 state header)", model, fn_);
+    if (get_le(frame + 8, 8) != (uint64_t)(size - STATE_HEADER))
+        return shim_message(s_, fmi3Error, "%s: %s refused: the serialized state is "
+                            "truncated or has extra bytes", model, fn_);
+    if (get_le(frame + 20, 4) != crc32_of((const unsigned char *)model, strlen(model)))
+        return shim_message(s_, fmi3Error, "%s: %s refused: the serialized state belongs "
+                            "to another model", model, fn_);
+    if (get_le(frame + 16, 4) != crc32_of(frame + STATE_HEADER, size - STATE_HEADER))
+        return shim_message(s_, fmi3Error, "%s: %s refused: the serialized state is "
+                            "corrupted (checksum mismatch)", model, fn_);
+    return end_call(s_, inner_lib.DeserializeFMUState(s_->inner, serializedState + STATE_HEADER,
+                                                      size - STATE_HEADER, FMUState));
+}
