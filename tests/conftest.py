@@ -1,7 +1,8 @@
 """Shared pytest fixtures: the project's FMUs, built once per test session.
 
 ``built_fmus`` gives ``{"plant": Path, "controller": Path}``; ``plant_fmu`` and
-``controller_fmu`` give one path each. A fixture fails with the build message
+``controller_fmu`` give one path each; ``fmi3_fmus`` the FMI 3.0 builds the same way
+(pythonfmu3; the plant has Co-Simulation and Model Exchange). A fixture fails with the build message
 if its package does not build; the tests of the other FMU still run.
 
 The build module is imported as ``spacerobot_build.build_fmus`` (the package
@@ -32,6 +33,16 @@ except ImportError:
 from spacerobot_build import build_fmus  # noqa: E402
 
 
+def _build_each(out_dir, fmi_version=2) -> dict[str, tuple[str, Path | str]]:
+    results = {}
+    for key, package in build_fmus.PACKAGES.items():
+        try:
+            results[key] = ("built", build_fmus.build_fmu(package, out_dir, fmi_version=fmi_version))
+        except build_fmus.BuildError as exc:
+            results[key] = ("failed", f"building {package} (FMI {fmi_version}) failed: {exc}")
+    return results
+
+
 @pytest.fixture(scope="session")
 def _project_fmus(tmp_path_factory) -> dict[str, tuple[str, Path | str]]:
     """Build each project FMU once: key -> ("built", path) | ("failed", why).
@@ -40,14 +51,19 @@ def _project_fmus(tmp_path_factory) -> dict[str, tuple[str, Path | str]]:
     ``build_all`` does), so that a broken package does not block the tests of
     the other one.
     """
-    out_dir = tmp_path_factory.mktemp("fmus")
-    results = {}
-    for key, package in build_fmus.PACKAGES.items():
-        try:
-            results[key] = ("built", build_fmus.build_fmu(package, out_dir))
-        except build_fmus.BuildError as exc:
-            results[key] = ("failed", f"building {package} failed: {exc}")
-    return results
+    return _build_each(tmp_path_factory.mktemp("fmus"))
+
+
+@pytest.fixture(scope="session")
+def _project_fmus3(tmp_path_factory) -> dict[str, tuple[str, Path | str]]:
+    """The FMI 3.0 builds, like ``_project_fmus`` (into ``<tmp>/fmi3/``)."""
+    return _build_each(tmp_path_factory.mktemp("fmus3"), fmi_version=3)
+
+
+@pytest.fixture(scope="session")
+def fmi3_fmus(_project_fmus3) -> dict[str, Path]:
+    """Both FMI 3.0 FMUs, built into a temporary folder: {"plant": Path, "controller": Path}."""
+    return {key: _project_fmu(_project_fmus3, key) for key in build_fmus.PACKAGES}
 
 
 def _project_fmu(results, key: str) -> Path:

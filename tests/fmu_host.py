@@ -1,4 +1,5 @@
-"""The tests' one FMI 2.0 co-simulation host: an fmpy FMU2Slave with a recording logger.
+"""The tests' one FMU host: an fmpy FMU2Slave (FMI 2.0), FMU3Slave or FMU3Model (FMI 3.0
+Co-Simulation / Model Exchange) with a recording logger.
 
 ``FmuHost(fmu)`` instantiates an FMU from a ``.fmu`` file (extracted into
 ``unzip_dir`` unless that already holds an extracted FMU, or into a temporary
@@ -32,19 +33,28 @@ from fmpy.fmi2 import (
     fmi2CallbackLoggerTYPE,
     fmi2Error,
 )
+from fmpy.fmi3 import FMU3Model, FMU3Slave
 
 _SETTERS = {"Real": ("setReal", float), "Integer": ("setInteger", int),
             "Enumeration": ("setInteger", int), "Boolean": ("setBoolean", bool),
-            "String": ("setString", str)}
+            "String": ("setString", str), "Float64": ("setFloat64", float),
+            "Int32": ("setInt32", int)}
 _GETTERS = {"Real": "getReal", "Integer": "getInteger", "Enumeration": "getInteger",
-            "Boolean": "getBoolean", "String": "getString"}
+            "Boolean": "getBoolean", "String": "getString", "Float64": "getFloat64",
+            "Int32": "getInt32"}
+#: fmi2Error and fmi3Error are both 3.
+FMI_ERROR = fmi2Error
 
 
 class FmuHost:
-    """One FMU2Slave instance, instantiated (unless ``instantiate=False``), logging to lists."""
+    """One FMU instance, instantiated (unless ``instantiate=False``), logging to lists.
+
+    FMI 2.0 FMUs run as FMU2Slave; FMI 3.0 FMUs as FMU3Slave, or as FMU3Model with
+    ``model_exchange=True``.
+    """
 
     def __init__(self, fmu, unzip_dir=None, name: str = "x", *, guid: str | None = None,
-                 logging_on: bool = False, instantiate: bool = True):
+                 logging_on: bool = False, instantiate: bool = True, model_exchange: bool = False):
         fmu = Path(fmu)
         self._own_dir = None
         if fmu.is_dir():
@@ -61,16 +71,25 @@ class FmuHost:
         self.type = {v.name: v.type for v in self.md.modelVariables}
         self.messages: list[tuple[int, str]] = []
         self.records: list[tuple[int, str, str]] = []
+        self._logging_on = logging_on
+        self._instantiated = False
+        self.fmi_version = int(self.md.fmiVersion[0])
+        if self.fmi_version == 3:
+            kind = FMU3Model if model_exchange else FMU3Slave
+            ident = (self.md.modelExchange if model_exchange else self.md.coSimulation).modelIdentifier
+            self.fmu = kind(guid=guid or self.md.guid, unzipDirectory=self.dir, modelIdentifier=ident,
+                            instanceName=name)
+            if instantiate:
+                self.instantiate()
+            return
         cb = fmi2CallbackFunctions()
         cb.logger = fmi2CallbackLoggerTYPE(self._log)
         cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         self._cb = cb                      # keep the ctypes callbacks alive with the instance
-        self._logging_on = logging_on
         self.fmu = FMU2Slave(guid=guid or self.md.guid, unzipDirectory=self.dir,
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
                              instanceName=name)
-        self._instantiated = False
         if instantiate:
             self.instantiate()
 
@@ -79,16 +98,28 @@ class FmuHost:
         self.messages.append((status, text))
         self.records.append((status, (category or b"").decode("utf-8", "replace"), text))
 
+    def _log3(self, env, status, category, message):
+        text = (message or b"").decode("utf-8", "replace")
+        self.messages.append((status, text))
+        self.records.append((status, (category or b"").decode("utf-8", "replace"), text))
+
     # ------------------------------------------------------------------ life cycle
     def instantiate(self) -> FmuHost:
-        self.fmu.instantiate(callbacks=self._cb, loggingOn=self._logging_on)
+        if self.fmi_version == 3:
+            self.fmu.instantiate(loggingOn=self._logging_on, logMessage=self._log3)
+        else:
+            self.fmu.instantiate(callbacks=self._cb, loggingOn=self._logging_on)
         self._instantiated = True
         return self
 
     def enter_init(self, t0: float = 0.0, **params) -> FmuHost:
-        """setupExperiment(t0), enterInitializationMode, then one set call per parameter."""
-        self.fmu.setupExperiment(startTime=t0)
-        self.fmu.enterInitializationMode()
+        """setupExperiment(t0), enterInitializationMode (FMI 3.0: with startTime t0), then one
+        set call per parameter."""
+        if self.fmi_version == 3:
+            self.fmu.enterInitializationMode(startTime=t0)
+        else:
+            self.fmu.setupExperiment(startTime=t0)
+            self.fmu.enterInitializationMode()
         self._in_init = True
         for name, value in params.items():
             self.set(**{name: value})
@@ -160,15 +191,16 @@ class FmuHost:
 
     # ------------------------------------------------------------------ errors
     def errors(self, since: int = 0) -> list[str]:
-        """The fmi2Error messages logged since message number ``since``."""
-        return [m for s, m in self.messages[since:] if s == fmi2Error]
+        """The fmi2Error / fmi3Error messages logged since message number ``since``."""
+        return [m for s, m in self.messages[since:] if s == FMI_ERROR]
 
     def error(self, call, *args, **kwargs) -> str:
-        """Call ``call(*args, **kwargs)``, expect fmi2Error; return the error messages it logged."""
+        """Call ``call(*args, **kwargs)``, expect fmi2Error / fmi3Error; return the error
+        messages it logged."""
         n = len(self.messages)
         with pytest.raises(FMICallException) as info:
             call(*args, **kwargs)
-        assert info.value.status == fmi2Error, info.value
+        assert info.value.status == FMI_ERROR, info.value
         new = self.errors(n)
-        assert new, "fmi2Error without a message"
+        assert new, "fmiError without a message"
         return " ".join(new)

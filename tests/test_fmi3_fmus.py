@@ -1,0 +1,351 @@
+"""The FMI 3.0 FMUs (pythonfmu3 + the FMI 3.0 status shim) through fmpy (docs/design.md, section 11).
+
+Built once per session (``fmi3_fmus`` in conftest.py) and compared with the FMI 2.0
+builds (``built_fmus``) in the same process: the same variables, start values and
+outputs, bit for bit; Model Exchange derivatives equal ``dynamics.derivative``; errors
+give fmi3Error naming the variable and the instance stays usable; FMU states replay
+bit-identically and bad serialized states are refused.
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+import re
+import subprocess
+import sys
+import zipfile
+from dataclasses import fields
+from xml.etree import ElementTree
+
+import pytest
+from fmpy import read_model_description
+from fmpy.fmi3 import fmi3Float64
+from fmpy.validation import validate_fmu
+from fmu_host import FmuHost
+
+from fmu_controller import interface as ctl_itf
+from fmu_controller import laws
+from fmu_plant import dynamics as dyn
+from fmu_plant import interface as plant_itf
+
+pytestmark = pytest.mark.xdist_group("fmi3")
+
+INTERFACES = {"plant": plant_itf, "controller": ctl_itf}
+FMI3_TYPE = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
+
+
+def _float64s(values):
+    return (fmi3Float64 * len(values))(*values)
+
+
+# ------------------------------------------------------------------ modelDescription
+@pytest.mark.parametrize("key", ["plant", "controller"])
+def test_validates_with_units_structure_and_experiment(fmi3_fmus, key):
+    fmu = fmi3_fmus[key]
+    assert validate_fmu(str(fmu)) == []
+    md = read_model_description(str(fmu))
+    assert md.fmiVersion == "3.0" and md.coSimulation.modelIdentifier == INTERFACES[key].MODEL_NAME
+    assert (md.modelExchange is not None) == (key == "plant")       # the plant: ME + CS in one FMU
+    assert md.defaultExperiment.stopTime == "20.0" and md.defaultExperiment.stepSize == "0.001"
+    units = {u.name for u in md.unitDefinitions}
+    reals = [v for v in md.modelVariables if v.type == "Float64"]
+    assert reals and all(v.unit in units for v in reals)
+    outputs = [v for v in md.modelVariables if v.causality == "output"]
+    assert [u.variable for u in md.outputs] == outputs
+    with zipfile.ZipFile(fmu) as z:
+        names = z.namelist()
+        root = ElementTree.fromstring(z.read("modelDescription.xml"))
+    for kind in ("CoSimulation", "ModelExchange"):            # the flags as written
+        flags = root.find(kind)
+        if flags is not None:
+            assert flags.get("canGetAndSetFMUState") == flags.get("canSerializeFMUState") == "true"
+            assert flags.get("needsExecutionTool") == "false"
+    assert root.find("CoSimulation").get("canHandleVariableCommunicationStepSize") == "true"
+    model = md.coSimulation.modelIdentifier
+    assert {f"binaries/x86_64-linux/{model}.so",
+            f"binaries/x86_64-linux/{model}_pythonfmu3.so"} <= set(names)
+    assert not [n for n in names if n.startswith("sources/") or "__pycache__" in n]
+
+
+@pytest.mark.parametrize("key", ["plant", "controller"])
+def test_variables_and_start_values_equal_the_fmi2_build_and_the_defaults(built_fmus, fmi3_fmus, key):
+    md2 = read_model_description(str(built_fmus[key]))
+    md3 = read_model_description(str(fmi3_fmus[key]))
+    table = INTERFACES[key].VARIABLES
+    v3 = md3.modelVariables[:len(table)]
+    assert [(v.name, v.valueReference, v.causality, v.variability, v.description, v.unit)
+            for v in v3] == [(v.name, v.valueReference, v.causality, v.variability,
+                              v.description, v.unit) for v in md2.modelVariables]
+    assert [v.type for v in v3] == [FMI3_TYPE[v.type] for v in md2.modelVariables]
+    # start values: the same text, hence the same doubles (the build writes repr, where
+    # pythonfmu3 writes %.16g), for every input and parameter
+    starts2 = [(v.name, v.start) for v in md2.modelVariables if v.causality != "output"]
+    assert [(v.name, v.start) for v in v3 if v.causality != "output"] == starts2
+    assert all(start is not None for _, start in starts2)
+    defaults = dyn.PlantParams() if key == "plant" else laws.ControllerParams()
+    starts = {v.name: v.start for v in v3 if v.causality == "parameter"}
+    assert set(starts) <= {f.name for f in fields(defaults)}
+    for name, text in starts.items():                   # every parameter: the dataclass default
+        value = getattr(defaults, name)
+        if isinstance(value, bool):
+            assert text == ("true" if value else "false"), name
+        else:
+            assert (float(text) if isinstance(value, float) else int(text)) == value, name
+    assert md3.modelVariables[len(table)].name == "time"
+    assert md3.modelVariables[len(table)].causality == "independent"
+
+
+def test_fmi2_and_fmi3_builds_never_share_a_module(built_fmus, fmi3_fmus):
+    for key in ("plant", "controller"):
+        with zipfile.ZipFile(built_fmus[key]) as z2, zipfile.ZipFile(fmi3_fmus[key]) as z3:
+            m2, m3 = (z.read("resources/slavemodule.txt").decode() for z in (z2, z3))
+            p2, p3 = ({n.split("/")[1] for n in z.namelist() if n.startswith("resources/fmu_")}
+                      for z in (z2, z3))
+            scripts3 = [n for n in z3.namelist() if n.startswith("resources/") and n.endswith(".py")
+                        and n.count("/") == 1]
+        assert m2 != m3 and p2.isdisjoint(p3) and len(p3) == 1
+        assert scripts3 == [f"resources/{m3}.py"]       # the FMI 2.0 slave script is not shipped
+
+
+# ------------------------------------------------------------------ Co-Simulation vs FMI 2.0
+def _plant_inputs(k):
+    return {"tau1": 0.5 * math.sin(0.01 * k), "tau2": -0.2, "d1": 0.01, "d2": 0.0}
+
+
+def test_plant_cs_outputs_equal_fmi2_bit_for_bit(built_fmus, fmi3_fmus):
+    names = [v["name"] for v in plant_itf.OUTPUTS]
+    with FmuHost(built_fmus["plant"], name="p2") as a, FmuHost(fmi3_fmus["plant"], name="p3") as b:
+        for host in (a, b):
+            host.init(K1=150.0)
+        t, h = 0.0, 1e-3
+        for k in range(300):
+            for host in (a, b):
+                host.set(**_plant_inputs(k))
+                host.step(t, h)
+            t += h
+            assert a.get(*names) == b.get(*names), k
+        assert b.value("time") == t
+        assert not a.errors() and not b.errors()
+
+
+def test_controller_cs_outputs_equal_fmi2_bit_for_bit(built_fmus, fmi3_fmus):
+    names = [v["name"] for v in ctl_itf.OUTPUTS]
+    inputs = [v["name"] for v in ctl_itf.INPUTS]
+    with FmuHost(built_fmus["controller"], name="c2") as a, \
+            FmuHost(fmi3_fmus["controller"], name="c3") as b:
+        for host in (a, b):
+            host.init(n_hidden=12, enable_fast=True, seed=3)
+        t, h = 0.0, 1e-3
+        for k in range(300):
+            u = [0.2 + 0.3 * math.sin(0.02 * k), 1.4 - 0.1 * k * h, 0.1, -0.05, 0.12, -0.04]
+            for host in (a, b):
+                host.set_values(inputs, u)
+            assert a.get(*names) == b.get(*names), k
+            for host in (a, b):
+                host.step(t, h)
+            t += h
+        assert a.get(*names) == b.get(*names)
+        assert not a.errors() and not b.errors()
+
+
+# ------------------------------------------------------------------ Model Exchange
+def test_me_states_and_derivatives_are_the_dynamics(fmi3_fmus):
+    n = len(dyn.STATE_NAMES)
+    with FmuHost(fmi3_fmus["plant"], model_exchange=True) as me:
+        md = me.md
+        assert [d.variable.derivative.name for d in md.derivatives] == list(dyn.STATE_NAMES)
+        assert [d.variable.name for d in md.derivatives] == [f"der({s})" for s in dyn.STATE_NAMES]
+        me.init(q1_0=0.3, K2=180.0)
+        p = dyn.PlantParams(q1_0=0.3, K2=180.0)
+        mdl = dyn.make_model(p)
+        y0 = dyn.initial_state(q=(p.q1_0, p.q2_0), theta=(p.theta1_0, p.theta2_0), q0=p.q0_0)
+        states = _float64s([0.0] * n)
+        me.fmu.getContinuousStates(states, n)
+        assert tuple(states) == y0
+        me.fmu.enterContinuousTimeMode()
+        y = tuple(a + 0.01 * (i + 1) for i, a in enumerate(y0))
+        me.fmu.setTime(0.25)
+        me.fmu.setContinuousStates(_float64s(y), n)
+        me.set(tau1=0.7, tau2=-0.3, d1=0.02, d2=-0.01)
+        der = _float64s([0.0] * n)
+        me.fmu.getContinuousStateDerivatives(der, n)
+        assert tuple(der) == dyn.derivative(y, 0.7, -0.3, 0.02, -0.01, mdl)
+        # the derivative variables, the outputs and p0 follow the state
+        assert me.get(*(f"der({s})" for s in dyn.STATE_NAMES)) == list(der)
+        assert me.get("q1", "dtheta2", "p0", "time") == [y[1], y[9], y[3], 0.25]
+        assert me.get("energy") == [dyn.outputs(y, dyn.centre_of_mass(y0, (p.x0_0, p.y0_0), mdl),
+                                                mdl)["energy"]]
+        assert not me.errors()
+
+
+def test_me_bad_states_and_counts_are_refused(fmi3_fmus):
+    n = len(dyn.STATE_NAMES)
+    with FmuHost(fmi3_fmus["plant"], model_exchange=True) as me:
+        me.init()
+        me.fmu.enterContinuousTimeMode()
+        good = _float64s([0.0] * n)
+        me.fmu.getContinuousStates(good, n)
+        bad = list(good)
+        bad[2] = math.nan
+        assert "q2" in me.error(me.fmu.setContinuousStates, _float64s(bad), n)
+        assert "nContinuousStates = 3" in me.error(me.fmu.getContinuousStates, _float64s([0.0] * 3), 3)
+        after = _float64s([0.0] * n)
+        me.fmu.getContinuousStates(after, n)                 # unchanged and still usable
+        assert list(after) == list(good)
+        assert "cannot be set" in me.error(me.fmu.setFloat64, [me.vr["p0"]], [1.0])
+
+
+# ------------------------------------------------------------------ errors
+def test_plant_errors_name_the_variable_and_leave_the_instance_usable(fmi3_fmus):
+    with FmuHost(fmi3_fmus["plant"]) as p:
+        assert "exitInitializationMode" in p.error(p.fmu.exitInitializationMode)   # out of order
+        p.enter_init()
+        p.set(m0=-1.0)
+        assert "m0" in p.error(p.fmu.exitInitializationMode)
+        with FmuHost(fmi3_fmus["plant"]) as q:
+            assert "not initialised" in q.error(q.step, 0.0, 1e-3)
+            q.init()
+            q.set(tau1=0.1)
+            assert "tau1" in q.error(q.set, tau1=math.nan)
+            assert q.value("tau1") == 0.1                  # the previous value is kept
+            assert "tau2" in q.error(q.set, tau2=math.inf)
+            assert "step size" in q.error(q.step, 0.0, 0.0)
+            assert "communication point" in q.error(q.step, 0.5, 1e-3)
+            assert "sub-steps" in q.error(q.step, 0.0, 100.0)
+            assert "[999]" in q.error(q.fmu.getFloat64, [999])
+            assert "999" in q.error(q.fmu.setFloat64, [999], [1.0])
+            assert "q1 is an output" in q.error(q.set, q1=1.0)
+            assert "independent variable" in q.error(q.fmu.setFloat64, [q.vr["time"]], [1.0])
+            assert "Int32" in q.error(q.fmu.getInt32, [0])
+            assert "not supported" in q.error(q.fmu.getFloat32, [0])   # pythonfmu3 alone: abort
+            n = len(q.messages)
+            q.step(0.0, 1e-3)                              # still usable
+            assert q.value("time") == 1e-3 and not q.errors(n)
+            q.fmu.terminate()
+            assert "terminated" in q.error(q.step, 1e-3, 1e-3)
+
+
+def test_controller_errors_name_the_variable(fmi3_fmus):
+    with FmuHost(fmi3_fmus["controller"]) as c:
+        c.enter_init()
+        c.set(n_hidden=0)
+        assert "n_hidden" in c.error(c.fmu.exitInitializationMode)
+    with FmuHost(fmi3_fmus["controller"]) as c:
+        c.init()
+        assert "dq1" in c.error(c.set, dq1=math.nan)
+        assert "q2" in c.error(c.set, q2=1e9)               # outside its physical range
+        assert "doStep refused" in c.error(c.step, 0.0, 1e-3)
+        c.set(dq1=0.0, q2=1.4)
+        n = len(c.messages)
+        c.step(0.0, 1e-3)
+        assert not c.errors(n) and c.value("time") == 1e-3
+        assert "Float64" in c.error(c.fmu.getFloat64, [c.vr["enable_nn"]])
+        assert "Int32" in c.error(c.fmu.getInt32, [c.vr["q1"]])
+
+
+def test_start_time_of_enter_initialization_mode_reaches_the_slaves(fmi3_fmus):
+    for key in ("plant", "controller"):
+        with FmuHost(fmi3_fmus[key]) as host:
+            host.init(t0=5.0)
+            assert host.value("time") == 5.0
+            assert "communication point" in host.error(host.step, 0.0, 1e-3)
+            host.step(5.0, 1e-3)
+            assert host.value("time") == 5.0 + 1e-3
+
+
+def test_instantiation_checks_token_and_resource_path(fmi3_fmus, tmp_path):
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        FmuHost(fmi3_fmus["plant"], tmp_path / "a", guid="not-this-build")
+    host = FmuHost(fmi3_fmus["plant"], tmp_path / "b", instantiate=False)
+    host.fmu.unzipDirectory = str(tmp_path / "nowhere")
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        host.instantiate()
+    assert any("resourcePath" in m for m in host.errors())
+    host2 = FmuHost(fmi3_fmus["plant"], tmp_path / "c", instantiate=False)
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        FmuHost(fmi3_fmus["plant"], tmp_path / "a2", guid="x")
+    host2.instantiate()                                     # a good one still works after
+    host2.close()
+
+
+# ------------------------------------------------------------------ FMU state
+@pytest.mark.parametrize("key", ["plant", "controller"])
+def test_fmu_state_replays_bit_identically_and_bad_bytes_are_refused(built_fmus, fmi3_fmus, key):
+    outputs = [v["name"] for v in INTERFACES[key].OUTPUTS]
+    with FmuHost(fmi3_fmus[key]) as host:
+        host.init()
+        t, h = 0.0, 1e-3
+
+        def run(t0, k):
+            for i in range(k):
+                if key == "plant":
+                    host.set(**_plant_inputs(i))
+                else:
+                    host.set(q1=0.2 + 0.01 * i, dq1=0.05)
+                host.step(t0 + i * h, h)
+            return host.get(*outputs)
+
+        run(t, 20)
+        t = 20 * h
+        state = host.fmu.getFMUState()
+        blob = host.fmu.serializeFMUState(state)
+        first = run(t, 20)
+        host.fmu.setFMUState(state)
+        assert run(t, 20) == first
+        host.fmu.setFMUState(host.fmu.deserializeFMUState(blob))
+        assert run(t, 20) == first
+        host.fmu.getFMUState()                               # reuse/free the state handles
+        corrupt = bytearray(blob)
+        corrupt[len(blob) // 2] ^= 0x20
+        assert "corrupted" in host.error(host.fmu.deserializeFMUState, bytes(corrupt))
+        assert "truncated" in host.error(host.fmu.deserializeFMUState, blob[:-5])
+        with FmuHost(built_fmus[key]) as fmi2:
+            fmi2.init()
+            foreign = fmi2.fmu.serializeFMUstate(fmi2.fmu.getFMUstate())
+        assert "state header" in host.error(host.fmu.deserializeFMUState, foreign)
+        host.fmu.setFMUState(state)                          # still restores after refusals
+        assert run(t, 20) == first
+        host.fmu.freeFMUState(state)
+
+
+# ------------------------------------------------------------------ --no-shim
+def test_no_shim_fmi3_build_needs_no_compiler_and_still_fails_bad_steps(tmp_path):
+    cli = [sys.executable, "-m", "orchestrator.cli", "build", "--fmi", "3", "--no-shim",
+           "--out", str(tmp_path)]
+    p = subprocess.run(cli, capture_output=True, text=True, timeout=600,
+                       env=dict(os.environ, CC="no-such-cc"))
+    assert p.returncode == 0, p.stderr
+    fmu = tmp_path / "fmi3" / "SpaceRobotPlant.fmu"
+    with zipfile.ZipFile(fmu) as z:
+        libs = [n for n in z.namelist() if n.startswith("binaries/x86_64-linux/")]
+    assert libs == ["binaries/x86_64-linux/SpaceRobotPlant.so"]
+    assert validate_fmu(str(fmu)) == []
+    with FmuHost(fmu) as host:
+        host.init()
+        assert "step size" in host.error(host.step, 0.0, -1.0)   # do_step's own fmi3Error
+        n = len(host.messages)
+        host.set(tau1=math.nan)               # without the shim: only a message, fmi3OK
+        assert any("tau1" in m for m in host.errors(n))
+        host.step(0.0, 1e-3)
+
+
+def test_shim_source_compiles_without_warnings(tmp_path):
+    from spacerobot_build import build_fmus
+
+    header = (build_fmus._fmi3_headers() / "fmi3FunctionTypes.h").read_text()
+    (tmp_path / "fmi3_forwarders.h").write_text(build_fmus.fmi3_forwarders(header))
+    command = build_fmus.shim3_compile_command(tmp_path / "shim.so", "token", tmp_path,
+                                               0x7FFFFF00, ["-Wall", "-Wextra"])
+    proc = subprocess.run(command, capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+    listing = subprocess.run(["nm", "-D", "--defined-only", str(tmp_path / "shim.so")],
+                             capture_output=True, text=True, check=True).stdout
+    exported = {line.split()[-1] for line in listing.splitlines() if " T fmi3" in line}
+    declared = set(re.findall(r"fmi3(\w+)TYPE\s*\(", header))
+    assert exported == {f"fmi3{n}" for n in declared}
+    versions = subprocess.run(["objdump", "-T", str(tmp_path / "shim.so")], capture_output=True,
+                              text=True, check=True).stdout
+    glibc = {tuple(map(int, v.split("."))) for v in re.findall(r"GLIBC_([0-9.]+)", versions)}
+    assert max(glibc) <= (2, 17)
+    assert ctypes.CDLL(str(tmp_path / "shim.so")).fmi3GetVersion
