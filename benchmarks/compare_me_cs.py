@@ -6,7 +6,7 @@ Usage: python benchmarks/compare_me_cs.py [--build-dir DIR] [--stop-time 20] [--
 Both runs: the paper's tau_f-on case (unless --tau-f off), Gauss-Seidel, 1 ms steps, the
 FMI 3.0 controller sampled every 1 ms. Co-Simulation: the plant's own RK4 (1 ms sub-step).
 Model Exchange: fmpy's CVode between the samples, relative tolerance --rtol, restarted at
-every sample (docs/design.md, section 11). Prints the largest |difference| of q0, q1, q2,
+every sample (docs/design.md, section 12). Prints the largest |difference| of q0, q1, q2,
 theta1, theta2 over every 1 ms sample, and the CPU time and right-hand sides of each run.
 The test suite runs the same comparison over a short horizon (tests/test_fmi3_master.py);
 this script is the full 20 s run quoted in the README.

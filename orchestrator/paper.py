@@ -40,7 +40,7 @@ def run_cases(build_dir, out: Path, stop_time=20.0, step=1e-3, cases=CASES, fmus
     """Run the cases in order; stop after the one a Ctrl-C interrupted (its partial
     result is written and marked 'interrupted'; the cases after it are not run).
     ``fmus``: {'plant': path, 'controller': path} (default: the FMI 2.0 build in
-    ``build_dir``; FMI 3.0 FMUs run the same way, docs/design.md, section 11)."""
+    ``build_dir``; FMI 3.0 FMUs run the same way, docs/design.md, section 12)."""
     results, table = {}, {}
     with INTERRUPT:
         for key, title, params in cases:

@@ -2,7 +2,8 @@
 
 ``built_fmus`` gives ``{"plant": Path, "controller": Path}``; ``plant_fmu`` and
 ``controller_fmu`` give one path each; ``fmi3_fmus`` the FMI 3.0 builds the same way
-(pythonfmu3; the plant has Co-Simulation and Model Exchange). A fixture fails with the build message
+(pythonfmu3; the plant has Co-Simulation and Model Exchange), ``build_dir_both`` a folder
+holding both versions as the command line expects. A fixture fails with the build message
 if its package does not build; the tests of the other FMU still run.
 
 The build module is imported as ``spacerobot_build.build_fmus`` (the package
@@ -90,3 +91,16 @@ def plant_fmu(_project_fmus) -> Path:
 def controller_fmu(_project_fmus) -> Path:
     """The FlexJointController FMU."""
     return _project_fmu(_project_fmus, "controller")
+
+
+@pytest.fixture(scope="session")
+def build_dir_both(built_fmus, fmi3_fmus) -> Path:
+    """A build folder as ``spacerobot build --fmi all`` leaves it: the FMI 2.0 FMUs at the
+    top, the FMI 3.0 ones in ``fmi3/`` (for the command-line tests)."""
+    import shutil
+
+    root = fmi3_fmus["plant"].parent.parent
+    for p in built_fmus.values():
+        if not (root / p.name).exists():
+            shutil.copy2(p, root / p.name)          # keeps the mtime: not stale
+    return root

@@ -54,10 +54,7 @@ def built_fmus(args, force: bool = False) -> dict:
     then ``--plant-fmu`` / ``--controller-fmu`` in their place (any FMI version: mixed
     loops). {'plant': Path, 'controller': Path}."""
     build_dir = Path(args.build_dir)
-    if args.fmi == 2:
-        paths = dict(ensure_built(build_dir, force=force))
-    else:
-        paths = dict(ensure_built(build_dir, force=force, fmi_version=args.fmi))
+    paths = dict(ensure_built(build_dir, force=force, fmi_version=args.fmi))
     for role in ("plant", "controller"):
         chosen = getattr(args, f"{role}_fmu", None)
         if chosen is not None:

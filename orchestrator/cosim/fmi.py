@@ -1,4 +1,4 @@
-"""The FMI-version specifics of the master, in one place (docs/design.md, section 11).
+"""The FMI-version specifics of the master, in one place (docs/design.md, section 12).
 
 :class:`orchestrator.cosim.master.Slave` drives an FMI 2.0 or an FMI 3.0 co-simulation
 FMU through fmpy (``FMU2Slave`` / ``FMU3Slave``); everything that differs between the two

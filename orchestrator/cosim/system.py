@@ -134,7 +134,7 @@ def build_master(scenario: Scenario, build_dir=None, fmus: dict | None = None,
     """Slaves + default (equal-name) connections for the plant/controller loop.
 
     ``fmus``: {'plant': path, 'controller': path} (default: the FMI 2.0 FMUs of
-    ``build_dir``); each may be FMI 2.0 or FMI 3.0 (docs/design.md, section 11).
+    ``build_dir``); each may be FMI 2.0 or FMI 3.0 (docs/design.md, section 12).
     ``plant_interface`` 'me' runs the plant as FMI 3.0 Model Exchange FMU with CVode at
     relative tolerance ``rtol`` (default :data:`orchestrator.cosim.me_loop.DEFAULT_RTOL`)."""
     paths = dict(fmus) if fmus is not None else fmu_paths(build_dir)
