@@ -246,6 +246,12 @@ def test_simulate_fmi3_cs_and_me_from_the_command_line(build_dir_both, tmp_path,
     assert "add --fmi 3" in capsys.readouterr().err
 
 
+def test_validate_fmi3_build_from_the_command_line(build_dir_both, capsys):
+    assert main(["validate", "--fmi", "3", "--build-dir", str(build_dir_both)]) == 0
+    out = capsys.readouterr().out
+    assert "plant: SpaceRobotPlant.fmu: 0 problem(s)" in out and "controller:" in out
+
+
 def test_simulate_mixed_loop_from_the_command_line(build_dir_both, fmi3_fmus, tmp_path):
     import json
 

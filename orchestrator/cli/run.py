@@ -179,10 +179,10 @@ def cmd_validate(args):
     from fmpy.validation import validate_fmu
 
     from orchestrator.checks import fmu_archive
-    from orchestrator.cosim.system import fmu_paths
+    from orchestrator.fmus import fmu_paths
 
     bad = 0
-    for name, p in fmu_paths(args.build_dir).items():
+    for name, p in fmu_paths(Path(args.build_dir), args.fmi).items():
         if not p.exists():
             print(f"{name}: {p} missing (run 'spacerobot build')")
             bad += 1
@@ -296,6 +296,8 @@ def register(sub) -> None:
 
     p = sub.add_parser("validate", help="fmpy.validation.validate_fmu on the built FMUs")
     p.add_argument("--build-dir", default=str(DEFAULT_BUILD))
+    p.add_argument("--fmi", type=int, choices=(2, 3), default=2,
+                   help="which build to validate: 2 (default) or 3 (the FMI 3.0 FMUs in fmi3/)")
     p.set_defaults(fn=cmd_validate)
 
     p = sub.add_parser("paper", help="main job: build if needed, run all paper cases, write "

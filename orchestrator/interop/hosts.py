@@ -1,4 +1,10 @@
-"""The closed loop in other FMI hosts: OSP libcosim, ecos, fmpy's SSP runner, C hosts.
+"""The closed loop in other FMI hosts: OSP libcosim, ecos, fmpy's SSP runner, C hosts,
+fmu-manipulation-toolbox (``fmutool -check``, ``fmucontainer``).
+
+FMI 3.0 (docs/design.md, section 12): ecos and fmu-manipulation-toolbox take the FMI 3.0
+co-simulation FMUs; libcosimpy 0.0.6 imports FMI 1.0/2.0 only and crashes on an FMI 3.0
+FMU, so :func:`run_libcosim` refuses one before loading it; the SSP archives stay FMI 2.0
+(:data:`orchestrator.interop.ssp.SSP_FMI_VERSIONS`).
 
 Every runner returns an :class:`orchestrator.cosim.master.Result` with the master's
 column names ('plant.q1', 'controller.tau1', ...), so :mod:`orchestrator.analysis.metrics`
