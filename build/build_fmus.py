@@ -121,6 +121,8 @@ SHIM_SOURCE = BUILD_DIR / "fmi2_status_shim.c"
 #: The FMI 3.0 status shim's hand-written C; its plain forwarders are generated at build
 #: time from fmpy's fmi3FunctionTypes.h (:func:`fmi3_forwarders`), never stored.
 SHIM3_SOURCE = BUILD_DIR / "fmi3_status_shim.c"
+#: C that both shims include (the parts that do not depend on the FMI version).
+SHIM_COMMON = BUILD_DIR / "shim_common.h"
 
 #: FMU packages of the project, by the short names of the ``--only`` option.
 PACKAGES = {"plant": "fmu_plant", "controller": "fmu_controller"}
@@ -621,7 +623,7 @@ def content_digest(package: str | os.PathLike, *, shim: bool = True, fmi_version
     for f in _package_files(pkg_dir):
         feed(f"package/{f.relative_to(pkg_dir).as_posix()}", f.read_bytes())
     feed("build_fmus.py", Path(__file__).read_bytes())
-    feed("shim", SHIM_SOURCE.read_bytes() if shim else b"no shim")
+    feed("shim", SHIM_SOURCE.read_bytes() + SHIM_COMMON.read_bytes() if shim else b"no shim")
     feed("pythonfmu", importlib.metadata.version("pythonfmu").encode())
     feed("options", json.dumps(PYTHONFMU_OPTIONS, sort_keys=True).encode())
     if fmi_version != 2:

@@ -94,6 +94,7 @@
 #include <unistd.h>
 
 #include "fmi2Functions.h"
+#include "shim_common.h" /* shared with fmi3_status_shim.c */
 
 #ifndef SHIM_MODEL_GUID
 #error "compile with -DSHIM_MODEL_GUID='\"<guid of modelDescription.xml>\"'"
@@ -112,7 +113,6 @@ __asm__(".symver pthread_once,pthread_once@GLIBC_2.2.5");
 
 /* Suffix that turns this library's file name into the inner library's. */
 #define INNER_SUFFIX "_pythonfmu.so"
-#define SHIM_PATH_MAX 4096
 
 /* FMI functions forwarded to the inner library. Not in the list:
  * fmi2GetTypesPlatform and fmi2GetVersion (answered from the FMI 2.0 headers)
@@ -167,24 +167,11 @@ static void finalize_inner_at_exit(void)
 /* pthread_once routine: open the inner library and resolve its functions. */
 static void load_inner(void)
 {
-    Dl_info info;
-    if (!dladdr((void *)&load_inner, &info) || info.dli_fname == NULL) {
-        snprintf(inner_lib.error, sizeof inner_lib.error,
-                 "fmi2_status_shim: cannot determine the path of the shim library");
-        return;
-    }
-
     /* "<dir>/<MODEL_NAME>.so" -> "<dir>/<MODEL_NAME>_pythonfmu.so" */
-    size_t stem = strlen(info.dli_fname);
-    if (stem > 3 && strcmp(info.dli_fname + stem - 3, ".so") == 0)
-        stem -= 3;
     char path[SHIM_PATH_MAX];
-    if ((size_t)snprintf(path, sizeof path, "%.*s%s", (int)stem, info.dli_fname,
-                         INNER_SUFFIX) >= sizeof path) {
-        snprintf(inner_lib.error, sizeof inner_lib.error,
-                 "fmi2_status_shim: path of the inner library too long");
+    if (inner_library_path((void *)&load_inner, "fmi2_status_shim", INNER_SUFFIX, path,
+                           sizeof path, inner_lib.error, sizeof inner_lib.error) != 0)
         return;
-    }
 
     void *handle = dlopen(path, RTLD_NOW | RTLD_LOCAL);
     if (handle == NULL) {
@@ -218,21 +205,15 @@ static void load_inner(void)
      * unloads the FMU before exit; pythonfmu's library cannot be unloaded anyway (it has
      * GNU_UNIQUE symbols). */
     inner_lib.finalize = (void (*)(void))dlsym(handle, "finalizePythonInterpreter");
-    if (inner_lib.finalize != NULL && dlopen(info.dli_fname, RTLD_NOW | RTLD_NOLOAD |
-                                             RTLD_NODELETE) != NULL)
+    Dl_info info;
+    if (inner_lib.finalize != NULL && dladdr((void *)&load_inner, &info) &&
+        dlopen(info.dli_fname, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE) != NULL)
         atexit(finalize_inner_at_exit);
 }
 
 static int host_wants_category(const ShimComponent *s, fmi2String category)
 {
-    if (!s->host_logging_on)
-        return 0;
-    if (s->n_categories == 0)
-        return 1;
-    for (size_t i = 0; i < s->n_categories; ++i)
-        if (category != NULL && strcmp(s->categories[i], category) == 0)
-            return 1;
-    return 0;
+    return wants_category(s->host_logging_on, s->n_categories, s->categories, category);
 }
 
 /* Pass `text` to the host logger as a format string that prints verbatim. */
@@ -265,19 +246,6 @@ static void log_to_host(fmi2CallbackLogger logger, fmi2ComponentEnvironment env,
     free(escaped);
 }
 
-/* The declared log category (modelDescription.xml, from pythonfmu's
- * Fmi2Slave.log_categories) of a message of `status` that came without one. */
-static const char *status_category(fmi2Status status)
-{
-    switch (status) {
-    case fmi2Warning: return "logStatusWarning";
-    case fmi2Discard: return "logStatusDiscard";
-    case fmi2Error: return "logStatusError";
-    case fmi2Fatal: return "logStatusFatal";
-    default: return "logAll";
-    }
-}
-
 /* The logger given to the inner instance (see the rules at the top). */
 static void shim_logger(fmi2ComponentEnvironment env, fmi2String instanceName,
                         fmi2Status status, fmi2String category,
@@ -300,11 +268,7 @@ static void shim_logger(fmi2ComponentEnvironment env, fmi2String instanceName,
 
 static void free_categories(ShimComponent *s)
 {
-    for (size_t i = 0; i < s->n_categories; ++i)
-        free(s->categories[i]);
-    free(s->categories);
-    s->categories = NULL;
-    s->n_categories = 0;
+    free_category_list(&s->categories, &s->n_categories);
 }
 
 /* Start of a forwarded call: forget errors logged by earlier calls. */
@@ -391,26 +355,6 @@ static int hex_value(char c)
     return -1;
 }
 
-/* 1 if the NUL-terminated bytes are well-formed UTF-8 (RFC 3629: no overlong
- * forms, no surrogates, nothing above U+10FFFF), which Python decodes. */
-static int is_utf8(const unsigned char *p)
-{
-    while (*p) {
-        unsigned char c = p[0], d = p[1];
-        int n = c < 0x80 ? 0 : (c >> 5) == 0x6 ? 1 : (c >> 4) == 0xe ? 2
-                : (c >> 3) == 0x1e ? 3 : -1;
-        if (n < 0 || (n == 1 && c < 0xc2) || (c == 0xe0 && d < 0xa0) ||
-            (c == 0xed && d >= 0xa0) || (c == 0xf0 && d < 0x90) ||
-            (c == 0xf4 && d >= 0x90) || c > 0xf4)
-            return 0;
-        for (int i = 1; i <= n; ++i)
-            if ((p[i] & 0xc0) != 0x80)
-                return 0;
-        p += n + 1;
-    }
-    return 1;
-}
-
 /* Turn fmuResourceLocation into an absolute local path (no trailing '/').
  * Returns 0, or -1 with the reason in `why`. */
 static int resource_path(const char *uri, char *path, size_t size, char *why,
@@ -485,36 +429,8 @@ static int resource_path(const char *uri, char *path, size_t size, char *why,
         --n;
     path[n] = '\0';
 
-    DIR *dir = opendir(path);
-    if (dir == NULL) {
-        snprintf(why, why_size, "fmuResourceLocation '%s': cannot open the folder "
-                 "'%s': %s", uri, path, strerror(errno));
-        return -1;
-    }
-    closedir(dir);
-
     /* pythonfmu crashes the host if the folder lacks its slave module. */
-    char file[SHIM_PATH_MAX + 64], module[256] = "";
-    snprintf(file, sizeof file, "%s/slavemodule.txt", path);
-    FILE *f = fopen(file, "r");
-    if (f != NULL) {
-        if (fgets(module, sizeof module, f) == NULL)
-            module[0] = '\0';
-        fclose(f);
-        module[strcspn(module, "\r\n")] = '\0';
-    }
-    int found = 0;
-    if (module[0] != '\0' && strchr(module, '/') == NULL) {
-        snprintf(file, sizeof file, "%s/%s.py", path, module);
-        found = access(file, R_OK) == 0;
-    }
-    if (!found) {
-        snprintf(why, why_size, "fmuResourceLocation '%s': the folder '%s' is not the "
-                 "resources folder of this FMU (no readable slavemodule.txt naming a "
-                 "module file in it)", uri, path);
-        return -1;
-    }
-    return 0;
+    return is_slave_resources("fmuResourceLocation", uri, path, why, why_size) ? 0 : -1;
 }
 
 /* The location given to pythonfmu for `path`: "file://" + path, or a symlink
@@ -530,44 +446,17 @@ static int pythonfmu_location(ShimComponent *s, const char *path, char *location
         }
         return 0;
     }
-    const char *base = getenv("TMPDIR");
-    if (base == NULL || base[0] != '/' || strchr(base, '%') != NULL ||
-        !is_utf8((const unsigned char *)base) || strlen(base) > 256)
-        base = "/tmp";
-    char dir[300];
-    snprintf(dir, sizeof dir, "%s/fmi2shim-XXXXXX", base);
-    if (mkdtemp(dir) == NULL) {
-        snprintf(why, why_size, "cannot create a folder in %s for a symlink to the "
-                 "resource path '%s': %s", base, path, strerror(errno));
+    char link[320];
+    if (make_private_link("fmi2shim-", path, link, sizeof link, &s->link_dir, why,
+                          why_size) != 0)
         return -1;
-    }
-    snprintf(location, size, "file://%s/resources", dir);
-    if (symlink(path, location + 7) != 0) {
-        snprintf(why, why_size, "cannot create a symlink in %s to the resource path "
-                 "'%s': %s", dir, path, strerror(errno));
-        rmdir(dir);
-        return -1;
-    }
-    s->link_dir = strdup(dir);
-    if (s->link_dir == NULL) {
-        unlink(location + 7);
-        rmdir(dir);
-        snprintf(why, why_size, "out of memory");
-        return -1;
-    }
+    snprintf(location, size, "file://%s", link);
     return 0;
 }
 
 static void remove_link(ShimComponent *s)
 {
-    if (s->link_dir == NULL)
-        return;
-    char link[320];
-    snprintf(link, sizeof link, "%s/resources", s->link_dir);
-    unlink(link);
-    rmdir(s->link_dir);
-    free(s->link_dir);
-    s->link_dir = NULL;
+    remove_private_link(&s->link_dir);
 }
 
 /* ---------------------------------------------------------------------------
@@ -586,20 +475,8 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn,
         return fmi2Error;
 
     char **copy = NULL;
-    if (nCategories > 0) {
-        copy = calloc(nCategories, sizeof *copy);
-        if (copy == NULL)
-            return fmi2Error;
-        for (size_t i = 0; i < nCategories; ++i) {
-            copy[i] = strdup(categories[i] != NULL ? categories[i] : "");
-            if (copy[i] == NULL) {
-                for (size_t j = 0; j < i; ++j)
-                    free(copy[j]);
-                free(copy);
-                return fmi2Error;
-            }
-        }
-    }
+    if (copy_categories(nCategories, categories, &copy) != 0)
+        return fmi2Error;
     free_categories(s);
     s->categories = copy;
     s->n_categories = nCategories;
@@ -806,49 +683,7 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
  * bytes that are truncated, corrupted or from another model before forwarding.
  * ------------------------------------------------------------------------- */
 
-#define STATE_MAGIC "SRFMUST1"
-#define STATE_HEADER 24
-
-static uint32_t crc32_of(const unsigned char *p, size_t n)
-{
-    uint32_t crc = 0xFFFFFFFFu;
-    while (n--) {
-        crc ^= *p++;
-        for (int k = 0; k < 8; ++k)
-            crc = (crc >> 1) ^ (0xEDB88320u & (0u - (crc & 1u)));
-    }
-    return ~crc;
-}
-
-/* Model identifier (file name of this library without ".so") into buf. */
-static const char *state_model_identifier(char *buf, size_t n)
-{
-    Dl_info info;
-    const char *name = "unknown";
-    if (dladdr((void *)&crc32_of, &info) && info.dli_fname != NULL) {
-        const char *slash = strrchr(info.dli_fname, '/');
-        name = slash != NULL ? slash + 1 : info.dli_fname;
-    }
-    size_t len = strlen(name);
-    if (len > 3 && strcmp(name + len - 3, ".so") == 0)
-        len -= 3;
-    snprintf(buf, n, "%.*s", (int)len, name);
-    return buf;
-}
-
-static void put_le(unsigned char *p, uint64_t v, int nbytes)
-{
-    for (int i = 0; i < nbytes; ++i)
-        p[i] = (unsigned char)(v >> (8 * i));
-}
-
-static uint64_t get_le(const unsigned char *p, int nbytes)
-{
-    uint64_t v = 0;
-    for (int i = 0; i < nbytes; ++i)
-        v |= (uint64_t)p[i] << (8 * i);
-    return v;
-}
+#define STATE_MAGIC "SRFMUST1" /* the frame of shim_common.h */
 
 static fmi2Status state_error(const ShimComponent *s, const char *model, const char *what)
 {
@@ -888,11 +723,7 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
         s->inner, FMUstate, serializedState + STATE_HEADER, size - STATE_HEADER));
     if (status != fmi2OK && status != fmi2Warning)
         return status;
-    state_model_identifier(model, sizeof model);
-    memcpy(frame, STATE_MAGIC, 8);
-    put_le(frame + 8, (uint64_t)(size - STATE_HEADER), 8);
-    put_le(frame + 16, crc32_of(frame + STATE_HEADER, size - STATE_HEADER), 4);
-    put_le(frame + 20, crc32_of((const unsigned char *)model, strlen(model)), 4);
+    write_state_frame(frame, size, STATE_MAGIC, state_model_identifier(model, sizeof model));
     return status;
 }
 
@@ -908,18 +739,12 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c,
     const unsigned char *frame = (const unsigned char *)serializedState;
     if (FMUstate == NULL)
         return state_error(s, model, "fmi2DeSerializeFMUstate: FMUstate is NULL");
-    if (frame == NULL || size < STATE_HEADER || memcmp(frame, STATE_MAGIC, 8) != 0)
-        return state_error(s, model, "fmi2DeSerializeFMUstate refused: not a serialized "
-                                     "FMU state of this model (no state header)");
-    if (get_le(frame + 8, 8) != (uint64_t)(size - STATE_HEADER))
-        return state_error(s, model, "fmi2DeSerializeFMUstate refused: the serialized "
-                                     "state is truncated or has extra bytes");
-    if (get_le(frame + 20, 4) != crc32_of((const unsigned char *)model, strlen(model)))
-        return state_error(s, model, "fmi2DeSerializeFMUstate refused: the serialized "
-                                     "state belongs to another model");
-    if (get_le(frame + 16, 4) != crc32_of(frame + STATE_HEADER, size - STATE_HEADER))
-        return state_error(s, model, "fmi2DeSerializeFMUstate refused: the serialized "
-                                     "state is corrupted (checksum mismatch)");
+    const char *problem = state_frame_problem(frame, size, STATE_MAGIC, model);
+    if (problem != NULL) {
+        char text[256];
+        snprintf(text, sizeof text, "fmi2DeSerializeFMUstate refused: %s", problem);
+        return state_error(s, model, text);
+    }
     return end_call(s, inner_lib.DeSerializeFMUstate(s->inner, serializedState + STATE_HEADER,
                                                      size - STATE_HEADER, FMUstate));
 }

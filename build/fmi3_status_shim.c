@@ -86,6 +86,7 @@
 #include <unistd.h>
 
 #include "fmi3Functions.h"
+#include "shim_common.h" /* shared with fmi2_status_shim.c */
 
 #ifndef SHIM_MODEL_TOKEN
 #error "compile with -DSHIM_MODEL_TOKEN='\"<instantiationToken of modelDescription.xml>\"'"
@@ -104,7 +105,6 @@ __asm__(".symver pthread_once,pthread_once@GLIBC_2.2.5");
 #endif
 
 #define INNER_SUFFIX "_pythonfmu3.so"
-#define SHIM_PATH_MAX 4096
 
 #include "fmi3_forwarders.h" /* SHIM_INNER_FUNCTIONS: the functions used in the inner */
 
@@ -134,22 +134,10 @@ typedef struct {
 
 static void load_inner(void)
 {
-    Dl_info info;
-    if (!dladdr((void *)&load_inner, &info) || info.dli_fname == NULL) {
-        snprintf(inner_lib.error, sizeof inner_lib.error,
-                 "fmi3_status_shim: cannot determine the path of the shim library");
-        return;
-    }
-    size_t stem = strlen(info.dli_fname);
-    if (stem > 3 && strcmp(info.dli_fname + stem - 3, ".so") == 0)
-        stem -= 3;
     char path[SHIM_PATH_MAX];
-    if ((size_t)snprintf(path, sizeof path, "%.*s%s", (int)stem, info.dli_fname,
-                         INNER_SUFFIX) >= sizeof path) {
-        snprintf(inner_lib.error, sizeof inner_lib.error,
-                 "fmi3_status_shim: path of the inner library too long");
+    if (inner_library_path((void *)&load_inner, "fmi3_status_shim", INNER_SUFFIX, path,
+                           sizeof path, inner_lib.error, sizeof inner_lib.error) != 0)
         return;
-    }
     void *handle = dlopen(path, RTLD_NOW | RTLD_LOCAL);
     if (handle == NULL) {
         snprintf(inner_lib.error, sizeof inner_lib.error,
@@ -171,27 +159,9 @@ static void load_inner(void)
     inner_lib.handle = handle;
 }
 
-static const char *status_category(fmi3Status status)
-{
-    switch (status) {
-    case fmi3Warning: return "logStatusWarning";
-    case fmi3Discard: return "logStatusDiscard";
-    case fmi3Error: return "logStatusError";
-    case fmi3Fatal: return "logStatusFatal";
-    default: return "logAll";
-    }
-}
-
 static int host_wants_category(const ShimInstance *s, fmi3String category)
 {
-    if (!s->host_logging_on)
-        return 0;
-    if (s->n_categories == 0)
-        return 1;
-    for (size_t i = 0; i < s->n_categories; ++i)
-        if (category != NULL && strcmp(s->categories[i], category) == 0)
-            return 1;
-    return 0;
+    return wants_category(s->host_logging_on, s->n_categories, s->categories, category);
 }
 
 /* The logger given to the inner instance (see the rules at the top). */
@@ -297,24 +267,6 @@ static fmi3Status refuse_dead(const ShimInstance *s, const char *function)
  * Instantiation
  * ------------------------------------------------------------------------- */
 
-static int is_utf8(const unsigned char *p)
-{
-    while (*p) {
-        unsigned char c = p[0], d = p[1];
-        int n = c < 0x80 ? 0 : (c >> 5) == 0x6 ? 1 : (c >> 4) == 0xe ? 2
-                : (c >> 3) == 0x1e ? 3 : -1;
-        if (n < 0 || (n == 1 && c < 0xc2) || (c == 0xe0 && d < 0xa0) ||
-            (c == 0xed && d >= 0xa0) || (c == 0xf0 && d < 0x90) ||
-            (c == 0xf4 && d >= 0x90) || c > 0xf4)
-            return 0;
-        for (int i = 1; i <= n; ++i)
-            if ((p[i] & 0xc0) != 0x80)
-                return 0;
-        p += n + 1;
-    }
-    return 1;
-}
-
 /* Check resourcePath (an absolute path of this FMU's resources folder) and copy it
  * without trailing '/' into `path`. Returns 0, or -1 with the reason in `why`. */
 static int resource_path(const char *resource, char *path, size_t size, char *why,
@@ -340,33 +292,7 @@ static int resource_path(const char *resource, char *path, size_t size, char *wh
     memcpy(path, resource, n + 1);
     while (n > 1 && path[n - 1] == '/')
         path[--n] = '\0';
-    DIR *dir = opendir(path);
-    if (dir == NULL) {
-        snprintf(why, why_size, "resourcePath '%s': cannot open the folder: %s", resource,
-                 strerror(errno));
-        return -1;
-    }
-    closedir(dir);
-    char file[SHIM_PATH_MAX + 64], module[256] = "";
-    snprintf(file, sizeof file, "%s/slavemodule.txt", path);
-    FILE *f = fopen(file, "r");
-    if (f != NULL) {
-        if (fgets(module, sizeof module, f) == NULL)
-            module[0] = '\0';
-        fclose(f);
-        module[strcspn(module, "\r\n")] = '\0';
-    }
-    int found = 0;
-    if (module[0] != '\0' && strchr(module, '/') == NULL) {
-        snprintf(file, sizeof file, "%s/%s.py", path, module);
-        found = access(file, R_OK) == 0;
-    }
-    if (!found) {
-        snprintf(why, why_size, "resourcePath '%s' is not the resources folder of this FMU "
-                 "(no readable slavemodule.txt naming a module file in it)", resource);
-        return -1;
-    }
-    return 0;
+    return is_slave_resources("resourcePath", resource, path, why, why_size) ? 0 : -1;
 }
 
 /* The path given to pythonfmu3: `path`, or a symlink to it in a new private folder
@@ -382,55 +308,12 @@ static int inner_resource_path(ShimInstance *s, const char *path, char *out, siz
         }
         return 0;
     }
-    const char *base = getenv("TMPDIR");
-    if (base == NULL || base[0] != '/' || strchr(base, '%') != NULL ||
-        strstr(base, "file://") != NULL || !is_utf8((const unsigned char *)base) ||
-        strlen(base) > 256)
-        base = "/tmp";
-    char dir[300];
-    snprintf(dir, sizeof dir, "%s/fmi3shim-XXXXXX", base);
-    if (mkdtemp(dir) == NULL) {
-        snprintf(why, why_size, "cannot create a folder in %s for a symlink to the "
-                 "resource path '%s': %s", base, path, strerror(errno));
-        return -1;
-    }
-    snprintf(out, size, "%s/resources", dir);
-    if (symlink(path, out) != 0) {
-        snprintf(why, why_size, "cannot create a symlink in %s to the resource path "
-                 "'%s': %s", dir, path, strerror(errno));
-        rmdir(dir);
-        return -1;
-    }
-    s->link_dir = strdup(dir);
-    if (s->link_dir == NULL) {
-        unlink(out);
-        rmdir(dir);
-        snprintf(why, why_size, "out of memory");
-        return -1;
-    }
-    strncat(out, "/", size - strlen(out) - 1);
-    return 0;
-}
-
-static void remove_link(ShimInstance *s)
-{
-    if (s->link_dir == NULL)
-        return;
     char link[320];
-    snprintf(link, sizeof link, "%s/resources", s->link_dir);
-    unlink(link);
-    rmdir(s->link_dir);
-    free(s->link_dir);
-    s->link_dir = NULL;
-}
-
-static void free_categories(ShimInstance *s)
-{
-    for (size_t i = 0; i < s->n_categories; ++i)
-        free(s->categories[i]);
-    free(s->categories);
-    s->categories = NULL;
-    s->n_categories = 0;
+    if (make_private_link("fmi3shim-", path, link, sizeof link, &s->link_dir, why,
+                          why_size) != 0)
+        return -1;
+    snprintf(out, size, "%s/", link);
+    return 0;
 }
 
 /* Checks common to both interfaces; a new ShimInstance with the inner's resource path
@@ -500,7 +383,7 @@ static ShimInstance *finish_instance(ShimInstance *s)
         s->error_logged = 0;
     }
     if (s->inner == NULL) {
-        remove_link(s);
+        remove_private_link(&s->link_dir);
         free(s);
         return NULL;
     }
@@ -569,8 +452,8 @@ FMI3_Export void fmi3FreeInstance(fmi3Instance instance)
         return;
     if (!s->dead)
         inner_lib.FreeInstance(s->inner);
-    remove_link(s);
-    free_categories(s);
+    remove_private_link(&s->link_dir);
+    free_category_list(&s->categories, &s->n_categories);
     free(s);
 }
 
@@ -590,21 +473,9 @@ FMI3_Export fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean lo
         return shim_message(s, fmi3Error, "fmi3SetDebugLogging: categories is NULL "
                             "(nCategories = %zu)", nCategories);
     char **copy = NULL;
-    if (nCategories > 0) {
-        copy = calloc(nCategories, sizeof *copy);
-        if (copy == NULL)
-            return fmi3Error;
-        for (size_t i = 0; i < nCategories; ++i) {
-            copy[i] = strdup(categories[i] != NULL ? categories[i] : "");
-            if (copy[i] == NULL) {
-                for (size_t j = 0; j < i; ++j)
-                    free(copy[j]);
-                free(copy);
-                return fmi3Error;
-            }
-        }
-    }
-    free_categories(s);
+    if (copy_categories(nCategories, categories, &copy) != 0)
+        return fmi3Error;
+    free_category_list(&s->categories, &s->n_categories);
     s->categories = copy;
     s->n_categories = nCategories;
     s->host_logging_on = loggingOn;
@@ -677,57 +548,11 @@ FMI3_Export fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUS
 }
 
 /* ---------------------------------------------------------------------------
- * Serialized FMU states: a frame checked before pythonfmu3 sees the bytes
- *
- *   bytes 0-7    "SRFMUST3"
- *   bytes 8-15   payload size (little endian)
- *   bytes 16-19  CRC-32 of the payload (little endian)
- *   bytes 20-23  CRC-32 of the model identifier (this library's file name)
- *   bytes 24-    the inner's serialized state
+ * Serialized FMU states: the frame of shim_common.h, checked before pythonfmu3
+ * sees the bytes
  * ------------------------------------------------------------------------- */
 
 #define STATE_MAGIC "SRFMUST3"
-#define STATE_HEADER 24
-
-static uint32_t crc32_of(const unsigned char *p, size_t n)
-{
-    uint32_t crc = 0xFFFFFFFFu;
-    while (n--) {
-        crc ^= *p++;
-        for (int k = 0; k < 8; ++k)
-            crc = (crc >> 1) ^ (0xEDB88320u & (0u - (crc & 1u)));
-    }
-    return ~crc;
-}
-
-static const char *state_model_identifier(char *buf, size_t n)
-{
-    Dl_info info;
-    const char *name = "unknown";
-    if (dladdr((void *)&crc32_of, &info) && info.dli_fname != NULL) {
-        const char *slash = strrchr(info.dli_fname, '/');
-        name = slash != NULL ? slash + 1 : info.dli_fname;
-    }
-    size_t len = strlen(name);
-    if (len > 3 && strcmp(name + len - 3, ".so") == 0)
-        len -= 3;
-    snprintf(buf, n, "%.*s", (int)len, name);
-    return buf;
-}
-
-static void put_le(unsigned char *p, uint64_t v, int nbytes)
-{
-    for (int i = 0; i < nbytes; ++i)
-        p[i] = (unsigned char)(v >> (8 * i));
-}
-
-static uint64_t get_le(const unsigned char *p, int nbytes)
-{
-    uint64_t v = 0;
-    for (int i = 0; i < nbytes; ++i)
-        v |= (uint64_t)p[i] << (8 * i);
-    return v;
-}
 
 FMI3_Export fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState,
                                                   size_t *size)
@@ -776,10 +601,7 @@ FMI3_Export fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState
         s_->inner, FMUState, serializedState + STATE_HEADER, size - STATE_HEADER));
     if (status != fmi3OK && status != fmi3Warning)
         return status;
-    memcpy(frame, STATE_MAGIC, 8);
-    put_le(frame + 8, (uint64_t)(size - STATE_HEADER), 8);
-    put_le(frame + 16, crc32_of(frame + STATE_HEADER, size - STATE_HEADER), 4);
-    put_le(frame + 20, crc32_of((const unsigned char *)model, strlen(model)), 4);
+    write_state_frame(frame, size, STATE_MAGIC, model);
     return status;
 }
 
@@ -798,18 +620,9 @@ FMI3_Export fmi3Status fmi3DeserializeFMUState(fmi3Instance instance,
     const unsigned char *frame = (const unsigned char *)serializedState;
     if (FMUState == NULL)
         return shim_message(s_, fmi3Error, "%s: %s: FMUState is NULL", model, fn_);
-    if (frame == NULL || size < STATE_HEADER || memcmp(frame, STATE_MAGIC, 8) != 0)
-        return shim_message(s_, fmi3Error, "%s: %s refused: not a serialized FMU state of "
-                            "this model (no FMI 3.0 state header)", model, fn_);
-    if (get_le(frame + 8, 8) != (uint64_t)(size - STATE_HEADER))
-        return shim_message(s_, fmi3Error, "%s: %s refused: the serialized state is "
-                            "truncated or has extra bytes", model, fn_);
-    if (get_le(frame + 20, 4) != crc32_of((const unsigned char *)model, strlen(model)))
-        return shim_message(s_, fmi3Error, "%s: %s refused: the serialized state belongs "
-                            "to another model", model, fn_);
-    if (get_le(frame + 16, 4) != crc32_of(frame + STATE_HEADER, size - STATE_HEADER))
-        return shim_message(s_, fmi3Error, "%s: %s refused: the serialized state is "
-                            "corrupted (checksum mismatch)", model, fn_);
+    const char *problem = state_frame_problem(frame, size, STATE_MAGIC, model);
+    if (problem != NULL)
+        return shim_message(s_, fmi3Error, "%s: %s refused: %s", model, fn_, problem);
     return end_call(s_, inner_lib.DeserializeFMUState(s_->inner, serializedState + STATE_HEADER,
                                                       size - STATE_HEADER, FMUState));
 }

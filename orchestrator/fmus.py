@@ -1,7 +1,7 @@
 """Where the built FMUs are, and building them when any build input changed.
 
 The FMUs are build products of ``fmu_plant/``, ``fmu_controller/`` and
-``build/`` (the build script and the status shims' C sources). They are
+``build/`` (the build script and the status shims' C sources and header). They are
 rebuilt when one is missing or older than any of those inputs.
 
 Both FMI versions live in one build folder: the FMI 2.0 FMUs in it, the FMI 3.0
@@ -18,7 +18,7 @@ from orchestrator.cosim import system
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_BUILD = REPO / "build"
 BUILD_INPUTS = (("fmu_plant", "*.py"), ("fmu_controller", "*.py"), ("build", "*.py"),
-                ("build", "*.c"))
+                ("build", "*.c"), ("build", "*.h"))
 
 
 def build_inputs() -> list[Path]:
