@@ -836,6 +836,44 @@ def _dependency_unknown(parent: ET.Element, index: int, dependencies: list[int])
     ET.SubElement(parent, "Unknown", attrib)
 
 
+def _variable_facts(var: dict, vr: str, slave_start: str | None, where: str) -> tuple[dict, dict]:
+    """The attributes the build writes for a table variable (FMI 2.0 and 3.0): its own
+    (name, value reference, description, causality, variability, initial) and its value's
+    (start from the table, which must equal the slave's; unit). Parameters are
+    ``initial="exact"``, outputs ``initial="calculated"``."""
+    attrib = {"name": var["name"], "valueReference": vr, "description": var["description"],
+              "causality": var["causality"], "variability": var["variability"]}
+    value = {}
+    if var["causality"] == "parameter":
+        attrib["initial"] = "exact"
+    elif var["causality"] == "output":
+        attrib["initial"] = "calculated"
+    if var["causality"] != "output":
+        if not _same_start(slave_start, var):
+            raise BuildError(f"{where}: the slave starts at {slave_start}, "
+                             f"the table at {var['start']!r}")
+        value["start"] = _format_start(var)
+    if var["type"] == "Real":
+        value["unit"] = var["unit"]
+    return attrib, value
+
+
+def _units_categories_experiment(root: ET.Element, source: ET.Element, units: list[str]) -> None:
+    """Append UnitDefinitions (SI base-unit exponents of ``units``, each once; none if empty),
+    the tool's LogCategories and DefaultExperiment: the elements between the interface
+    elements and ModelVariables, in schema order (FMI 2.0 and 3.0 alike)."""
+    definitions = ET.SubElement(root, "UnitDefinitions")
+    for name in dict.fromkeys(units):
+        unit = ET.SubElement(definitions, "Unit", name=name)
+        ET.SubElement(unit, "BaseUnit", {b: str(e) for b, e in parse_unit(name).items()})
+    if not len(definitions):
+        root.remove(definitions)
+    if source.find("LogCategories") is not None:
+        root.append(source.find("LogCategories"))
+    ET.SubElement(root, "DefaultExperiment",
+                  {key: repr(value) for key, value in DEFAULT_EXPERIMENT.items()})
+
+
 def _rewrite_model_description(xml: bytes, interface: ModuleType, guid: str) -> bytes:
     """Return modelDescription.xml regenerated from pythonfmu's and the table."""
     source = ET.fromstring(xml)
@@ -854,17 +892,8 @@ def _rewrite_model_description(xml: bytes, interface: ModuleType, guid: str) -> 
                       dict(source.attrib, description=interface.MODEL_DESCRIPTION, guid=guid))
     root.append(source.find("CoSimulation"))
 
-    units = ET.SubElement(root, "UnitDefinitions")
-    for name in dict.fromkeys(var["unit"] for var in table if var["type"] == "Real"):
-        unit = ET.SubElement(units, "Unit", name=name)
-        ET.SubElement(unit, "BaseUnit", {b: str(e) for b, e in parse_unit(name).items()})
-    if not len(units):
-        root.remove(units)
-
-    if source.find("LogCategories") is not None:
-        root.append(source.find("LogCategories"))
-    ET.SubElement(root, "DefaultExperiment",
-                  {key: repr(value) for key, value in DEFAULT_EXPERIMENT.items()})
+    _units_categories_experiment(root, source, [var["unit"] for var in table
+                                                if var["type"] == "Real"])
 
     variables = ET.SubElement(root, "ModelVariables")
     for sv, var in zip(registered, table):
@@ -876,21 +905,8 @@ def _rewrite_model_description(xml: bytes, interface: ModuleType, guid: str) -> 
         if sv.get("causality") != var["causality"]:
             raise BuildError(f"{where} is registered with causality "
                              f"{sv.get('causality')!r}, not {var['causality']!r}")
-        attrib = {"name": var["name"], "valueReference": sv.get("valueReference"),
-                  "description": var["description"], "causality": var["causality"],
-                  "variability": var["variability"]}
-        value = {}
-        if var["causality"] == "parameter":
-            attrib["initial"] = "exact"
-        elif var["causality"] == "output":
-            attrib["initial"] = "calculated"
-        if var["causality"] != "output":
-            if not _same_start(slave_value.get("start"), var):
-                raise BuildError(f"{where}: the slave starts at {slave_value.get('start')}, "
-                                 f"the table at {var['start']!r}")
-            value["start"] = _format_start(var)
-        if var["type"] == "Real":
-            value["unit"] = var["unit"]
+        attrib, value = _variable_facts(var, sv.get("valueReference"), slave_value.get("start"),
+                                        where)
         ET.SubElement(ET.SubElement(variables, "ScalarVariable", attrib), var["type"], value)
 
     index = {var["name"]: i for i, var in enumerate(table, start=1)}
@@ -912,7 +928,6 @@ def _rewrite_model_description(xml: bytes, interface: ModuleType, guid: str) -> 
 
 
 _FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
-_FMI3_INITIAL = {"parameter": "exact", "output": "calculated"}
 
 
 def time_derivative_unit(unit: str) -> str:
@@ -985,14 +1000,7 @@ def _rewrite_model_description3(xml: bytes, interface: ModuleType, guid: str) ->
             raise BuildError(f"{model}: the FMI 3.0 slave registers {name!r}, which is neither "
                              f"in the table nor in STATE_LOCALS nor a derivative")
 
-    units = ET.SubElement(root, "UnitDefinitions")
-    for name in dict.fromkeys(unit_of.values()):
-        unit = ET.SubElement(units, "Unit", name=name)
-        ET.SubElement(unit, "BaseUnit", {b: str(e) for b, e in parse_unit(name).items()})
-    if source.find("LogCategories") is not None:
-        root.append(source.find("LogCategories"))
-    ET.SubElement(root, "DefaultExperiment",
-                  {key: repr(value) for key, value in DEFAULT_EXPERIMENT.items()})
+    _units_categories_experiment(root, source, list(unit_of.values()))
 
     variables = ET.SubElement(root, "ModelVariables")
     for sv, var in zip(registered, table):
@@ -1002,19 +1010,8 @@ def _rewrite_model_description3(xml: bytes, interface: ModuleType, guid: str) ->
         if sv.get("causality") != var["causality"]:
             raise BuildError(f"{where} is registered with causality "
                              f"{sv.get('causality')!r}, not {var['causality']!r}")
-        attrib = {"name": var["name"], "valueReference": sv.get("valueReference"),
-                  "description": var["description"], "causality": var["causality"],
-                  "variability": var["variability"]}
-        if var["causality"] in _FMI3_INITIAL:
-            attrib["initial"] = _FMI3_INITIAL[var["causality"]]
-        if var["causality"] != "output":
-            if not _same_start(sv.get("start"), var):
-                raise BuildError(f"{where}: the slave starts at {sv.get('start')}, "
-                                 f"the table at {var['start']!r}")
-            attrib["start"] = _format_start(var)
-        if var["type"] == "Real":
-            attrib["unit"] = var["unit"]
-        ET.SubElement(variables, sv.tag, attrib)
+        attrib, value = _variable_facts(var, sv.get("valueReference"), sv.get("start"), where)
+        ET.SubElement(variables, sv.tag, {**attrib, **value})   # FMI 3.0: one element
     for sv in extra:
         attrib = dict(sv.attrib)
         name = attrib["name"]

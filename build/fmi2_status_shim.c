@@ -283,12 +283,7 @@ static ShimComponent *begin_call(fmi2Component c)
 /* End of a forwarded call: an error logged during it makes it fail. */
 static fmi2Status end_call(ShimComponent *s, fmi2Status status)
 {
-    if (status == fmi2Fatal)
-        s->dead = 1;
-    if (s->error_logged &&
-        (status == fmi2OK || status == fmi2Warning || status == fmi2Discard))
-        return fmi2Error;
-    return status;
+    return (fmi2Status)call_status(&s->dead, s->error_logged, status);
 }
 
 /* A call on an instance that had fmi2Fatal: refused (see the rules at the top). */

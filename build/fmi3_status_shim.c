@@ -203,14 +203,10 @@ static ShimInstance *begin_call(fmi3Instance instance)
     return s;
 }
 
+/* End of a forwarded call: an error logged during it makes it fail. */
 static fmi3Status end_call(ShimInstance *s, fmi3Status status)
 {
-    if (status == fmi3Fatal)
-        s->dead = 1;
-    if (s->error_logged &&
-        (status == fmi3OK || status == fmi3Warning || status == fmi3Discard))
-        return fmi3Error;
-    return status;
+    return (fmi3Status)call_status(&s->dead, s->error_logged, status);
 }
 
 static fmi3Status refuse_dead(const ShimInstance *s, const char *function)
@@ -219,16 +215,20 @@ static fmi3Status refuse_dead(const ShimInstance *s, const char *function)
                         "fatal error (fmi3Fatal) and can only be freed", function);
 }
 
+/* Start of every function of an instance: s_ (NULL: fmi3Error; dead: refused), fn_. */
+#define SHIM_BEGIN(instance, function)                                         \
+    ShimInstance *s_ = begin_call(instance);                                   \
+    const char *fn_ = function;                                                \
+    (void)fn_;                                                                 \
+    if (s_ == NULL)                                                            \
+        return fmi3Error;                                                      \
+    if (s_->dead)                                                              \
+        return refuse_dead(s_, fn_);
+
 /* Macros of the generated forwarders (fmi3_forwarders.h). */
 #define SHIM_FORWARD(instance, function, checks, call)                         \
     do {                                                                       \
-        ShimInstance *s_ = begin_call(instance);                               \
-        const char *fn_ = function;                                            \
-        (void)fn_;                                                             \
-        if (s_ == NULL)                                                        \
-            return fmi3Error;                                                  \
-        if (s_->dead)                                                          \
-            return refuse_dead(s_, function);                                  \
+        SHIM_BEGIN(instance, function)                                         \
         checks                                                                 \
         return end_call(s_, call);                                             \
     } while (0)
@@ -488,18 +488,14 @@ FMI3_Export fmi3Status fmi3EnterInitializationMode(fmi3Instance instance,
                                                    fmi3Boolean stopTimeDefined,
                                                    fmi3Float64 stopTime)
 {
-    ShimInstance *s = begin_call(instance);
-    if (s == NULL)
-        return fmi3Error;
-    if (s->dead)
-        return refuse_dead(s, "fmi3EnterInitializationMode");
+    SHIM_BEGIN(instance, "fmi3EnterInitializationMode")
     const fmi3ValueReference vr = SHIM_START_TIME_VR;
-    fmi3Status status = end_call(s, inner_lib.SetFloat64(s->inner, &vr, 1, &startTime, 1));
+    fmi3Status status = end_call(s_, inner_lib.SetFloat64(s_->inner, &vr, 1, &startTime, 1));
     if (status > fmi3Warning)
         return status;
-    s->error_logged = 0;
-    return end_call(s, inner_lib.EnterInitializationMode(s->inner, toleranceDefined, tolerance,
-                                                         startTime, stopTimeDefined, stopTime));
+    s_->error_logged = 0;
+    return end_call(s_, inner_lib.EnterInitializationMode(s_->inner, toleranceDefined, tolerance,
+                                                          startTime, stopTimeDefined, stopTime));
 }
 
 FMI3_Export fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoint,
@@ -509,12 +505,7 @@ FMI3_Export fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentComm
                                   fmi3Boolean *terminateSimulation, fmi3Boolean *earlyReturn,
                                   fmi3Float64 *lastSuccessfulTime)
 {
-    ShimInstance *s_ = begin_call(instance);
-    const char *fn_ = "fmi3DoStep";
-    if (s_ == NULL)
-        return fmi3Error;
-    if (s_->dead)
-        return refuse_dead(s_, fn_);
+    SHIM_BEGIN(instance, "fmi3DoStep")
     SHIM_CHECK_POINTER(eventHandlingNeeded)
     SHIM_CHECK_POINTER(terminateSimulation)
     SHIM_CHECK_POINTER(earlyReturn)
@@ -531,12 +522,7 @@ FMI3_Export fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentComm
 
 FMI3_Export fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
 {
-    ShimInstance *s_ = begin_call(instance);
-    const char *fn_ = "fmi3GetFMUState";
-    if (s_ == NULL)
-        return fmi3Error;
-    if (s_->dead)
-        return refuse_dead(s_, fn_);
+    SHIM_BEGIN(instance, "fmi3GetFMUState")
     SHIM_CHECK_POINTER(FMUState)
     if (*FMUState != NULL) { /* a state to reuse: pythonfmu3 would leak it */
         fmi3Status status = end_call(s_, inner_lib.FreeFMUState(s_->inner, FMUState));
@@ -557,12 +543,7 @@ FMI3_Export fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUS
 FMI3_Export fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState,
                                                   size_t *size)
 {
-    ShimInstance *s_ = begin_call(instance);
-    const char *fn_ = "fmi3SerializedFMUStateSize";
-    if (s_ == NULL)
-        return fmi3Error;
-    if (s_->dead)
-        return refuse_dead(s_, fn_);
+    SHIM_BEGIN(instance, "fmi3SerializedFMUStateSize")
     SHIM_CHECK_POINTER(size)
     SHIM_CHECK_POINTER(FMUState)
     fmi3Status status = end_call(s_, inner_lib.SerializedFMUStateSize(s_->inner, FMUState, size));
@@ -575,12 +556,7 @@ FMI3_Export fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState
                                              fmi3Byte serializedState[], size_t size)
 {
     char model[256];
-    ShimInstance *s_ = begin_call(instance);
-    const char *fn_ = "fmi3SerializeFMUState";
-    if (s_ == NULL)
-        return fmi3Error;
-    if (s_->dead)
-        return refuse_dead(s_, fn_);
+    SHIM_BEGIN(instance, "fmi3SerializeFMUState")
     SHIM_CHECK_POINTER(FMUState)
     state_model_identifier(model, sizeof model);
     if (serializedState == NULL || size < STATE_HEADER)
@@ -610,12 +586,7 @@ FMI3_Export fmi3Status fmi3DeserializeFMUState(fmi3Instance instance,
                                                fmi3FMUState *FMUState)
 {
     char model[256];
-    ShimInstance *s_ = begin_call(instance);
-    const char *fn_ = "fmi3DeserializeFMUState";
-    if (s_ == NULL)
-        return fmi3Error;
-    if (s_->dead)
-        return refuse_dead(s_, fn_);
+    SHIM_BEGIN(instance, "fmi3DeserializeFMUState")
     state_model_identifier(model, sizeof model);
     const unsigned char *frame = (const unsigned char *)serializedState;
     if (FMUState == NULL)

@@ -30,6 +30,17 @@ static const char *status_category(int status)
     }
 }
 
+/* The status of a forwarded call that returned `status`: an inner Fatal (4) marks the
+ * instance dead; an error logged during the call turns OK, Warning, Discard into Error (3). */
+static int call_status(int *dead, int error_logged, int status)
+{
+    if (status == 4)
+        *dead = 1;
+    if (error_logged && status >= 0 && status <= 2)
+        return 3;
+    return status;
+}
+
 /* 1 if the host wants messages of `category`: logging on and (no filter or listed). */
 static int wants_category(int logging_on, size_t n, char *const *list, const char *category)
 {

@@ -44,14 +44,14 @@ from pythonfmu.enums import Fmi2Status
 
 from fmu_controller import interface
 from fmu_controller import slave_core as core
-from fmu_controller.pythonfmu_compat import drop_duplicate_paths, first_definition, missing_dependency
+from fmu_controller.pythonfmu_compat import CoreSlave, drop_duplicate_paths, first_definition, missing_dependency
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
 _WORDS = core.Words(real="Real", integer="Integer", reset="fmi2Reset", set_state="setFMUstate")
 
 
 @first_definition
-class FlexJointController(Fmi2Slave):
+class FlexJointController(CoreSlave, Fmi2Slave):
     """Adaptive RBF-NN + robust + VDFC controller (Zhou); see the module docstring."""
 
     description = interface.MODEL_DESCRIPTION
@@ -76,26 +76,12 @@ class FlexJointController(Fmi2Slave):
         self.get_integer, self.set_integer = c.get_integers, c.set_integers
         self.get_boolean, self.set_boolean = c.get_booleans, c.set_booleans
         self.get_string, self.set_string = c.get_strings, c.set_strings
-        self.enter_initialization_mode = c.enter_initialization_mode
-        self.exit_initialization_mode = c.exit_initialization_mode
-        self.terminate = c.terminate
 
     def _error(self, msg):
         self.log(f"{self.instance_name}: {msg}", Fmi2Status.error)
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self._core.setup(start_time)
-
-    def do_step(self, current_time, step_size):
-        self._core.do_step(current_time, step_size)
-        return True                          # a failed step logged an error: fmi2Error
-
-    # ------------------------------------------------------------------ FMU state
-    def _get_fmu_state(self):
-        return self._core.get_state()
-
-    def _set_fmu_state(self, state):
-        self._core.set_state(state)
 
     _fmu_state_to_bytes = staticmethod(core.state_to_bytes)
     _fmu_state_from_bytes = staticmethod(core.state_from_bytes)

@@ -28,25 +28,25 @@ from pythonfmu3 import (
 
 from fmu_controller import interface
 from fmu_controller import slave_core as core
-from fmu_controller.pythonfmu_compat import START_TIME_VR, missing_dependency
+from fmu_controller.pythonfmu_compat import START_TIME_VR, CoreSlave, missing_dependency, refuse_type
 
 _TYPES = {"Real": Float64, "Integer": Int32, "Boolean": Boolean}
 _WORDS = core.Words(real="Float64", integer="Int32", reset="fmi3Reset", set_state="setFMUState")
 _INITIAL = {"input": None, "output": Fmi3Initial.calculated, "parameter": Fmi3Initial.exact}
-_STEP_FAILED = Fmi3StepResult(status=Fmi3Status.error)
 
 
-class FlexJointControllerFmi3(Fmi3Slave):
+class FlexJointControllerFmi3(CoreSlave, Fmi3Slave):
     """Adaptive RBF-NN + robust + VDFC controller (Zhou), FMI 3.0; see the module docstring."""
+
+    _step_failed = Fmi3StepResult(status=Fmi3Status.error)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.modelName = interface.MODEL_NAME
         self.description = interface.MODEL_DESCRIPTION
         self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=1e-3)
-        self._failed = False
+        self._core = None
         if core.IMPORT_ERROR is not None:
-            self._core = None
             self._error(missing_dependency(interface.MODEL_NAME, core.IMPORT_ERROR, self.resources))
             return
         self._core = c = core.ControllerCore(self._error, _WORDS)
@@ -63,10 +63,7 @@ class FlexJointControllerFmi3(Fmi3Slave):
         # the FMI calls that map one to one onto the core
         self.get_int32, self.set_int32 = c.get_integers, c.set_integers
         self.get_boolean, self.set_boolean = c.get_booleans, c.set_booleans
-        self.set_string = c.set_strings
-        self.enter_initialization_mode = c.enter_initialization_mode
-        self.exit_initialization_mode = c.exit_initialization_mode
-        self.terminate = c.terminate
+        self.get_string, self.set_string = c.get_strings, c.set_strings
 
     def _error(self, msg):
         self._failed = True
@@ -92,37 +89,9 @@ class FlexJointControllerFmi3(Fmi3Slave):
             else:
                 self._core.set_reals([vr], [x])
 
-    def get_string(self, vrs):
-        if self._core is None:               # the shim's probe after a failed __init__
-            return [""] * len(vrs)
-        return self._core.get_strings(vrs)
-
-    def get_int64(self, vrs):
-        self._core.no_such_type("getInt64", vrs)
-        return [0] * len(vrs)
-
-    def get_uint64(self, vrs):
-        self._core.no_such_type("getUInt64", vrs)
-        return [0] * len(vrs)
-
-    def set_int64(self, vrs, values):
-        self._core.no_such_type("setInt64", vrs)
-
-    def set_uint64(self, vrs, values):
-        self._core.no_such_type("setUInt64", vrs)
-
-    # --------------------------------------------------------------- Co-Simulation
-    def do_step(self, current_time, step_size):
-        self._failed = False
-        self._core.do_step(current_time, step_size)
-        return _STEP_FAILED if self._failed else True
-
-    # -------------------------------------------------------------- FMU state
-    def _get_fmu_state(self):
-        return self._core.get_state()
-
-    def _set_fmu_state(self, state):
-        self._core.set_state(state)
-
+    get_int64 = refuse_type("getInt64", 0)
+    get_uint64 = refuse_type("getUInt64", 0)
+    set_int64 = refuse_type("setInt64")
+    set_uint64 = refuse_type("setUInt64")
     _fmu_state_to_bytes = staticmethod(core.state_to_bytes)
     _fmu_state_from_bytes = staticmethod(core.state_from_bytes)

@@ -74,3 +74,52 @@ def missing_dependency(model_name, exc, resources):
             f"install -r {resources}/requirements.txt' or 'pythonfmu deploy -f "
             f"{model_name}.fmu'; a C host may instead set PYTHONPATH to a "
             f"site-packages that has it (see documentation/externalDependencies.txt)")
+
+
+class CoreSlave:
+    """Mixin of the slave classes (FMI 2.0 and 3.0, docs/design.md, section 11): the life
+    cycle, the step and the FMU state are those of ``self._core`` (the package's
+    ``slave_core`` object). ``_step_failed`` is what ``do_step`` returns after a step that
+    logged an error (``self._failed``): True for pythonfmu (the status shim makes it
+    fmi2Error), an error ``Fmi3StepResult`` for pythonfmu3 (fmi3Error even without the shim).
+    """
+
+    _step_failed = True
+    _failed = False
+
+    def enter_initialization_mode(self):
+        self._core.enter_initialization_mode()
+
+    def exit_initialization_mode(self):
+        self._core.exit_initialization_mode()
+
+    def terminate(self):
+        self._core.terminate()
+
+    def do_step(self, current_time, step_size):
+        self._failed = False
+        self._core.do_step(current_time, step_size)
+        return self._step_failed if self._failed else True
+
+    def _get_fmu_state(self):
+        return self._core.get_state()
+
+    def _set_fmu_state(self, state):
+        self._core.set_state(state)
+
+
+def refuse_type(call, value=None):
+    """A slave method for an FMI type the model has no variables of (``call``: its FMI name,
+    e.g. "getInteger"): the core reports the access; a getter returns ``value`` per reference.
+    Harmless before the core exists (the status shim's probe after a failed ``__init__``)."""
+    if call.startswith("get"):
+        def method(self, vrs):
+            if getattr(self, "_core", None) is not None:
+                self._core.no_such_type(call, vrs)
+            return [value] * len(vrs)
+    else:
+        def method(self, vrs, values):
+            if getattr(self, "_core", None) is not None:
+                self._core.no_such_type(call, vrs)
+    method.__name__ = call
+    return method

@@ -36,7 +36,13 @@ from pythonfmu.enums import Fmi2Status
 
 from fmu_plant import interface as itf
 from fmu_plant import slave_core as core
-from fmu_plant.pythonfmu_compat import drop_duplicate_paths, first_definition, missing_dependency
+from fmu_plant.pythonfmu_compat import (
+    CoreSlave,
+    drop_duplicate_paths,
+    first_definition,
+    missing_dependency,
+    refuse_type,
+)
 
 _WORDS = core.Words(real="Real", reset="fmi2Reset", set_state="setFMUstate",
                     other_types={f"{op}{t}": t for op in ("get", "set")
@@ -44,7 +50,7 @@ _WORDS = core.Words(real="Real", reset="fmi2Reset", set_state="setFMUstate",
 
 
 @first_definition
-class SpaceRobotPlant(Fmi2Slave):
+class SpaceRobotPlant(CoreSlave, Fmi2Slave):
     author = "spacerobot"
     description = itf.MODEL_DESCRIPTION
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=1e-3)
@@ -53,6 +59,7 @@ class SpaceRobotPlant(Fmi2Slave):
         super().__init__(**kwargs)
         drop_duplicate_paths()
         self.modelName = itf.MODEL_NAME
+        self._core = None
         if core.IMPORT_ERROR is not None:
             self._error(missing_dependency(itf.MODEL_NAME, core.IMPORT_ERROR, self.resources))
             return
@@ -66,12 +73,10 @@ class SpaceRobotPlant(Fmi2Slave):
                 getter=(lambda i=i: c.get_reals([i])[0]),
                 setter=(lambda x, i=i: c.set_reals([i], [x])),
             ))
-        # the FMI calls, mapped one to one onto the core
+        # the value calls, mapped one to one onto the core (life cycle, step, FMU state:
+        # CoreSlave)
         self.set_real = c.set_reals
         self.get_real = c.get_reals
-        self.enter_initialization_mode = c.enter_initialization_mode
-        self.exit_initialization_mode = c.exit_initialization_mode
-        self.terminate = c.terminate
 
     def _error(self, msg):
         self.log(msg, Fmi2Status.error)
@@ -79,37 +84,11 @@ class SpaceRobotPlant(Fmi2Slave):
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self._core.setup(start_time)
 
-    def do_step(self, current_time, step_size):
-        self._core.do_step(current_time, step_size)
-        return True                          # a failed step logged an error: fmi2Error
-
-    def get_integer(self, vrs):
-        self._core.no_such_type("getInteger", vrs)
-        return [0] * len(vrs)
-
-    def get_boolean(self, vrs):
-        self._core.no_such_type("getBoolean", vrs)
-        return [False] * len(vrs)
-
-    def get_string(self, vrs):
-        self._core.no_such_type("getString", vrs)
-        return [""] * len(vrs)
-
-    def set_integer(self, vrs, values):
-        self._core.no_such_type("setInteger", vrs)
-
-    def set_boolean(self, vrs, values):
-        self._core.no_such_type("setBoolean", vrs)
-
-    def set_string(self, vrs, values):
-        self._core.no_such_type("setString", vrs)
-
-    # -------------------------------------------------------------- FMU state
-    def _get_fmu_state(self):
-        return self._core.get_state()
-
-    def _set_fmu_state(self, state):
-        self._core.set_state(state)
-
+    get_integer = refuse_type("getInteger", 0)
+    get_boolean = refuse_type("getBoolean", False)
+    get_string = refuse_type("getString", "")
+    set_integer = refuse_type("setInteger")
+    set_boolean = refuse_type("setBoolean")
+    set_string = refuse_type("setString")
     _fmu_state_to_bytes = staticmethod(core.state_to_bytes)
     _fmu_state_from_bytes = staticmethod(core.state_from_bytes)

@@ -36,18 +36,19 @@ from pythonfmu3 import (
 
 from fmu_plant import interface as itf
 from fmu_plant import slave_core as core
-from fmu_plant.pythonfmu_compat import START_TIME_VR, missing_dependency
+from fmu_plant.pythonfmu_compat import START_TIME_VR, CoreSlave, missing_dependency, refuse_type
 
 _OTHER_TYPES = ("Int32", "Int64", "UInt64", "Boolean", "String")
 _WORDS = core.Words(real="Float64", reset="fmi3Reset", set_state="setFMUState",
                     other_types={f"{op}{t}": t for op in ("get", "set") for t in _OTHER_TYPES})
 _INITIAL = {"input": None, "output": Fmi3Initial.calculated, "parameter": Fmi3Initial.exact,
             "local": Fmi3Initial.calculated}
-_STEP_FAILED = Fmi3StepResult(status=Fmi3Status.error)
 
 
-class SpaceRobotPlantFmi3(Fmi3SlaveBase, ModelExchange, CoSimulation):
+class SpaceRobotPlantFmi3(CoreSlave, Fmi3SlaveBase, ModelExchange, CoSimulation):
     """The plant, FMI 3.0 Model Exchange and Co-Simulation; see the module docstring."""
+
+    _step_failed = Fmi3StepResult(status=Fmi3Status.error)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -55,9 +56,8 @@ class SpaceRobotPlantFmi3(Fmi3SlaveBase, ModelExchange, CoSimulation):
         self.author = "spacerobot"
         self.description = itf.MODEL_DESCRIPTION
         self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=1e-3)
-        self._failed = False
+        self._core = None
         if core.IMPORT_ERROR is not None:
-            self._core = None
             self._error(missing_dependency(itf.MODEL_NAME, core.IMPORT_ERROR, self.resources))
             return
         self._core = c = core.PlantCore(self._error, _WORDS)
@@ -80,10 +80,6 @@ class SpaceRobotPlantFmi3(Fmi3SlaveBase, ModelExchange, CoSimulation):
                 derivative=names.index(state), getter=lambda i=i: c.state_derivatives()[i]))
         self._extra = {vr: var.getter for vr, var in self.vars.items() if vr >= n}
         self._n_states = len(core.dyn.STATE_NAMES)
-        # the FMI calls that map one to one onto the core
-        self.enter_initialization_mode = c.enter_initialization_mode
-        self.exit_initialization_mode = c.exit_initialization_mode
-        self.terminate = c.terminate
 
     @property
     def time(self):
@@ -131,47 +127,16 @@ class SpaceRobotPlantFmi3(Fmi3SlaveBase, ModelExchange, CoSimulation):
                 self._error(f"{itf.MODEL_NAME}: setFloat64: unknown value reference {vr} (the "
                             f"Float64 variables are 0..{len(self.vars) - 1}); value ignored")
 
-    def _none(self, call, vrs, value):
-        self._core.no_such_type(call, vrs)
-        return [value] * len(vrs)
-
-    def get_int32(self, vrs):
-        return self._none("getInt32", vrs, 0)
-
-    def get_int64(self, vrs):
-        return self._none("getInt64", vrs, 0)
-
-    def get_uint64(self, vrs):
-        return self._none("getUInt64", vrs, 0)
-
-    def get_boolean(self, vrs):
-        return self._none("getBoolean", vrs, False)
-
-    def get_string(self, vrs):
-        if self._core is None:               # the shim's probe after a failed __init__
-            return [""] * len(vrs)
-        return self._none("getString", vrs, "")
-
-    def set_int32(self, vrs, values):
-        self._core.no_such_type("setInt32", vrs)
-
-    def set_int64(self, vrs, values):
-        self._core.no_such_type("setInt64", vrs)
-
-    def set_uint64(self, vrs, values):
-        self._core.no_such_type("setUInt64", vrs)
-
-    def set_boolean(self, vrs, values):
-        self._core.no_such_type("setBoolean", vrs)
-
-    def set_string(self, vrs, values):
-        self._core.no_such_type("setString", vrs)
-
-    # --------------------------------------------------------------- Co-Simulation
-    def do_step(self, current_time, step_size):
-        self._failed = False
-        self._core.do_step(current_time, step_size)
-        return _STEP_FAILED if self._failed else True
+    get_int32 = refuse_type("getInt32", 0)
+    get_int64 = refuse_type("getInt64", 0)
+    get_uint64 = refuse_type("getUInt64", 0)
+    get_boolean = refuse_type("getBoolean", False)
+    get_string = refuse_type("getString", "")
+    set_int32 = refuse_type("setInt32")
+    set_int64 = refuse_type("setInt64")
+    set_uint64 = refuse_type("setUInt64")
+    set_boolean = refuse_type("setBoolean")
+    set_string = refuse_type("setString")
 
     # --------------------------------------------------------------- Model Exchange
     def get_number_of_continuous_states(self):
@@ -188,13 +153,6 @@ class SpaceRobotPlantFmi3(Fmi3SlaveBase, ModelExchange, CoSimulation):
 
     def set_time(self, time):
         self._core.set_time(time)
-
-    # -------------------------------------------------------------- FMU state
-    def _get_fmu_state(self):
-        return self._core.get_state()
-
-    def _set_fmu_state(self, state):
-        self._core.set_state(state)
 
     _fmu_state_to_bytes = staticmethod(core.state_to_bytes)
     _fmu_state_from_bytes = staticmethod(core.state_from_bytes)
