@@ -2,10 +2,13 @@
 
 Usage::
 
-    python build/build_fmus.py [--out DIR] [--only plant|controller] [--no-shim]
+    python build/build_fmus.py [--out DIR] [--only plant|controller] [--no-shim] [--fmi 2|3|all]
 
 or from Python ``from spacerobot_build.build_fmus import build_all, build_fmu``.
-The FMUs land in ``build/`` unless another directory is given.
+The FMUs land in ``build/`` unless another directory is given; the FMI 3.0 ones
+(``--fmi 3``: pythonfmu3, slave scripts ``<MODEL_NAME>_fmi3.py``, the FMI 3.0 status shim
+``build/fmi3_status_shim.c``) in its ``fmi3`` sub-folder. The steps below are those of
+FMI 2.0; docs/design.md, section 11 says what differs for FMI 3.0.
 
 Per FMU package ``<pkg>`` (``fmu_plant``, ``fmu_controller``, or any directory
 laid out the same way) the build
