@@ -47,7 +47,8 @@ class FlexJointControllerFmi3(CoreSlave, Fmi3Slave):
         self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=1e-3)
         self._core = None
         if core.IMPORT_ERROR is not None:
-            self._error(missing_dependency(interface.MODEL_NAME, core.IMPORT_ERROR, self.resources))
+            self._error(missing_dependency(interface.MODEL_NAME, core.IMPORT_ERROR, self.resources,
+                                           "pythonfmu3"))
             return
         self._core = c = core.ControllerCore(self._error, _WORDS)
         for vr, var in enumerate(interface.VARIABLES):

@@ -61,7 +61,7 @@ def drop_duplicate_paths():
     sys.path[:] = [p for p in sys.path if not (p in seen or seen.add(p))]
 
 
-def missing_dependency(model_name, exc, resources):
+def missing_dependency(model_name, exc, resources, tool="pythonfmu"):
     """The message for a Python that lacks a package of ``resources/requirements.txt``.
 
     Both slaves import numpy (through their pure functions) in a ``try`` and report
@@ -71,7 +71,7 @@ def missing_dependency(model_name, exc, resources):
             f"{sys.version.split()[0]}, prefix {sys.prefix}) cannot import "
             f"{getattr(exc, 'name', None) or 'numpy'} ({exc}); install the packages "
             f"listed in {resources}/requirements.txt into it, e.g. 'python3 -m pip "
-            f"install -r {resources}/requirements.txt' or 'pythonfmu deploy -f "
+            f"install -r {resources}/requirements.txt' or '{tool} deploy -f "
             f"{model_name}.fmu'; a C host may instead set PYTHONPATH to a "
             f"site-packages that has it (see documentation/externalDependencies.txt)")
 

@@ -58,7 +58,8 @@ class SpaceRobotPlantFmi3(CoreSlave, Fmi3SlaveBase, ModelExchange, CoSimulation)
         self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=1e-3)
         self._core = None
         if core.IMPORT_ERROR is not None:
-            self._error(missing_dependency(itf.MODEL_NAME, core.IMPORT_ERROR, self.resources))
+            self._error(missing_dependency(itf.MODEL_NAME, core.IMPORT_ERROR, self.resources,
+                                           "pythonfmu3"))
             return
         self._core = c = core.PlantCore(self._error, _WORDS)
         self._n = n = c.n_variables

@@ -269,6 +269,39 @@ def test_instantiation_checks_token_and_resource_path(fmi3_fmus, tmp_path):
     host2.close()
 
 
+_NO_NUMPY = """
+import sys
+from fmpy import extract, read_model_description
+from fmpy.fmi3 import FMU3Slave
+path = sys.argv[1]
+md = read_model_description(path)
+log = []
+fmu = FMU3Slave(guid=md.guid, unzipDirectory=extract(path), instanceName="n",
+                modelIdentifier=md.coSimulation.modelIdentifier)
+sys.modules["numpy"] = None          # fmpy has loaded its numpy; the FMU's import fails
+try:
+    fmu.instantiate(logMessage=lambda env, status, category, message: log.append((status, message)))
+    print("INSTANTIATED")
+except Exception:
+    print("NULL")
+for status, message in log:
+    print(status, message.decode())
+"""
+
+
+@pytest.mark.parametrize("key", ["plant", "controller"])
+def test_missing_numpy_fails_instantiation_and_says_what_to_install(fmi3_fmus, key):
+    p = subprocess.run([sys.executable, "-c", _NO_NUMPY, str(fmi3_fmus[key])],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    lines = p.stdout.splitlines()
+    assert lines[0] == "NULL"
+    errors = [line for line in lines[1:] if line.startswith("3 ")]
+    assert len(errors) == 1, lines
+    assert "cannot import numpy" in errors[0] and "requirements.txt" in errors[0]
+    assert "pythonfmu3 deploy" in errors[0]
+
+
 # ------------------------------------------------------------------ FMU state
 @pytest.mark.parametrize("key", ["plant", "controller"])
 def test_fmu_state_replays_bit_identically_and_bad_bytes_are_refused(built_fmus, fmi3_fmus, key):
