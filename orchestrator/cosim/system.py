@@ -8,10 +8,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from orchestrator import values
-from orchestrator.cosim.master import Master, Slave
 from orchestrator.errors import ConfigurationError
+
+if TYPE_CHECKING:  # the master (numpy, fmpy) loads when a master is built, not with the
+    # settings types: the command line parses its arguments without it
+    from orchestrator.cosim.master import Master, Slave
 
 PLANT = "plant"
 CONTROLLER = "controller"
@@ -137,6 +141,8 @@ def build_master(scenario: Scenario, build_dir=None, fmus: dict | None = None,
     ``build_dir``); each may be FMI 2.0 or FMI 3.0 (docs/design.md, section 12).
     ``plant_interface`` 'me' runs the plant as FMI 3.0 Model Exchange FMU with CVode at
     relative tolerance ``rtol`` (default :data:`orchestrator.cosim.me_loop.DEFAULT_RTOL`)."""
+    from orchestrator.cosim.master import Master, Slave
+
     paths = dict(fmus) if fmus is not None else fmu_paths(build_dir)
     plant_multiple = scenario.multiple(scenario.plant_step, "plant")
     if plant_interface == "me":
