@@ -1,5 +1,5 @@
-"""Work-arounds for pythonfmu 0.7.0's native library, and the missing-dependency message
-(no FMI import, no model code).
+"""Work-arounds for the native libraries of pythonfmu 0.7.0 and pythonfmu3 0.3.4, and the
+missing-dependency message (no FMI import, no model code).
 
 The same file is in ``fmu_plant`` and ``fmu_controller`` (each FMU bundles only its own
 package; tests/test_fmu_robustness.py checks that the copies are identical).
@@ -20,6 +20,14 @@ in ``PySlaveInstance.cpp``) leaks at every instance:
 instance (a list and a few short strings that only pythonfmu's C++ could release).
 """
 import sys
+
+#: Value reference on which the FMI 3.0 status shim (build/fmi3_status_shim.c) hands the
+#: ``startTime`` of fmi3EnterInitializationMode to the slave, with an fmi3SetFloat64 just
+#: before it forwards that call: pythonfmu3 0.3.4 drops the argument (its
+#: ``setup_experiment`` is never called). It is no variable of modelDescription.xml; the FMI 3.0
+#: slaves accept it only before initialisation (docs/design.md, section 11). Below 2**31:
+#: pythonfmu3 hands value references to Python as C ints.
+START_TIME_VR = 0x7FFFFF00
 
 
 def first_definition(cls):
@@ -53,7 +61,7 @@ def drop_duplicate_paths():
     sys.path[:] = [p for p in sys.path if not (p in seen or seen.add(p))]
 
 
-def missing_dependency(model_name, exc, resources):
+def missing_dependency(model_name, exc, resources, tool="pythonfmu"):
     """The message for a Python that lacks a package of ``resources/requirements.txt``.
 
     Both slaves import numpy (through their pure functions) in a ``try`` and report
@@ -63,6 +71,55 @@ def missing_dependency(model_name, exc, resources):
             f"{sys.version.split()[0]}, prefix {sys.prefix}) cannot import "
             f"{getattr(exc, 'name', None) or 'numpy'} ({exc}); install the packages "
             f"listed in {resources}/requirements.txt into it, e.g. 'python3 -m pip "
-            f"install -r {resources}/requirements.txt' or 'pythonfmu deploy -f "
+            f"install -r {resources}/requirements.txt' or '{tool} deploy -f "
             f"{model_name}.fmu'; a C host may instead set PYTHONPATH to a "
             f"site-packages that has it (see documentation/externalDependencies.txt)")
+
+
+class CoreSlave:
+    """Mixin of the slave classes (FMI 2.0 and 3.0, docs/design.md, section 11): the life
+    cycle, the step and the FMU state are those of ``self._core`` (the package's
+    ``slave_core`` object). ``_step_failed`` is what ``do_step`` returns after a step that
+    logged an error (``self._failed``): True for pythonfmu (the status shim makes it
+    fmi2Error), an error ``Fmi3StepResult`` for pythonfmu3 (fmi3Error even without the shim).
+    """
+
+    _step_failed = True
+    _failed = False
+
+    def enter_initialization_mode(self):
+        self._core.enter_initialization_mode()
+
+    def exit_initialization_mode(self):
+        self._core.exit_initialization_mode()
+
+    def terminate(self):
+        self._core.terminate()
+
+    def do_step(self, current_time, step_size):
+        self._failed = False
+        self._core.do_step(current_time, step_size)
+        return self._step_failed if self._failed else True
+
+    def _get_fmu_state(self):
+        return self._core.get_state()
+
+    def _set_fmu_state(self, state):
+        self._core.set_state(state)
+
+
+def refuse_type(call, value=None):
+    """A slave method for an FMI type the model has no variables of (``call``: its FMI name,
+    e.g. "getInteger"): the core reports the access; a getter returns ``value`` per reference.
+    Harmless before the core exists (the status shim's probe after a failed ``__init__``)."""
+    if call.startswith("get"):
+        def method(self, vrs):
+            if getattr(self, "_core", None) is not None:
+                self._core.no_such_type(call, vrs)
+            return [value] * len(vrs)
+    else:
+        def method(self, vrs, values):
+            if getattr(self, "_core", None) is not None:
+                self._core.no_such_type(call, vrs)
+    method.__name__ = call
+    return method

@@ -2,7 +2,9 @@
 xdist workers), and the order in which the work units run.
 
 ``built_fmus`` gives ``{"plant": Path, "controller": Path}``; ``plant_fmu`` and
-``controller_fmu`` give one path each. A fixture fails with the build message
+``controller_fmu`` give one path each; ``fmi3_fmus`` the FMI 3.0 builds the same way
+(pythonfmu3; the plant has Co-Simulation and Model Exchange), ``build_dir_both`` a folder
+holding both versions as the command line expects. A fixture fails with the build message
 if its package does not build; the tests of the other FMU still run.
 
 The build module is imported as ``spacerobot_build.build_fmus`` (the package
@@ -36,43 +38,61 @@ except ImportError:
 from spacerobot_build import build_fmus  # noqa: E402
 
 
-def _build_project_fmus(out_dir: Path) -> dict[str, tuple[str, str]]:
+def _build_project_fmus(out_dir: Path, fmi_version: int) -> dict[str, tuple[str, str]]:
     """Build each project FMU into out_dir: key -> ("built", path) | ("failed", why).
 
     The packages are built one by one with ``build_fmu`` (which is all that
     ``build_all`` does), so that a broken package does not block the tests of
-    the other one.
+    the other one. FMI 3.0 builds go into ``out_dir/fmi3/``, as ``spacerobot build``
+    writes them.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     results = {}
     for key, package in build_fmus.PACKAGES.items():
         try:
-            results[key] = ("built", str(build_fmus.build_fmu(package, out_dir)))
+            results[key] = ("built", str(build_fmus.build_fmu(package, out_dir,
+                                                              fmi_version=fmi_version)))
         except build_fmus.BuildError as exc:
-            results[key] = ("failed", f"building {package} failed: {exc}")
+            results[key] = ("failed", f"building {package} (FMI {fmi_version}) failed: {exc}")
     return results
 
 
-@pytest.fixture(scope="session")
-def _project_fmus(tmp_path_factory) -> dict[str, tuple[str, Path | str]]:
-    """The project FMUs, built once per test run: key -> ("built", path) | ("failed", why).
+def _shared_build(tmp_path_factory, fmi_version: int) -> dict[str, tuple[str, Path | str]]:
+    """The project FMUs of one FMI version, built once per test run into one folder that
+    holds both versions: key -> ("built", path) | ("failed", why).
 
     Under pytest-xdist the workers of one run share them: the first worker to take the
     lock builds into the run's common temporary folder and records the outcome, the others
     wait for it and read the record. The tests only read the FMUs.
     """
-    if os.environ.get("PYTEST_XDIST_WORKER") is None:
-        results = _build_project_fmus(tmp_path_factory.mktemp("fmus"))
-    else:
-        root = tmp_path_factory.getbasetemp().parent      # common to this run's workers
-        record = root / "project_fmus.json"
-        with open(root / "project_fmus.lock", "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)
-            if not record.exists():
-                record.write_text(json.dumps(_build_project_fmus(root / "project_fmus")))
-            results = json.loads(record.read_text())
+    base = tmp_path_factory.getbasetemp()
+    root = base if os.environ.get("PYTEST_XDIST_WORKER") is None else base.parent
+    record = root / f"project_fmus_fmi{fmi_version}.json"
+    with open(root / "project_fmus.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not record.exists():
+            record.write_text(json.dumps(_build_project_fmus(root / "project_fmus", fmi_version)))
+        results = json.loads(record.read_text())
     return {key: (status, Path(value) if status == "built" else value)
             for key, (status, value) in results.items()}
+
+
+@pytest.fixture(scope="session")
+def _project_fmus(tmp_path_factory) -> dict[str, tuple[str, Path | str]]:
+    """The FMI 2.0 project FMUs (see :func:`_shared_build`)."""
+    return _shared_build(tmp_path_factory, 2)
+
+
+@pytest.fixture(scope="session")
+def _project_fmus3(tmp_path_factory) -> dict[str, tuple[str, Path | str]]:
+    """The FMI 3.0 builds, like ``_project_fmus`` (into ``<folder>/fmi3/``)."""
+    return _shared_build(tmp_path_factory, 3)
+
+
+@pytest.fixture(scope="session")
+def fmi3_fmus(_project_fmus3) -> dict[str, Path]:
+    """Both FMI 3.0 FMUs, built into a temporary folder: {"plant": Path, "controller": Path}."""
+    return {key: _project_fmu(_project_fmus3, key) for key in build_fmus.PACKAGES}
 
 
 def _project_fmu(results, key: str) -> Path:
@@ -99,6 +119,15 @@ def plant_fmu(_project_fmus) -> Path:
 def controller_fmu(_project_fmus) -> Path:
     """The FlexJointController FMU."""
     return _project_fmu(_project_fmus, "controller")
+
+
+@pytest.fixture(scope="session")
+def build_dir_both(built_fmus, fmi3_fmus) -> Path:
+    """A build folder as ``spacerobot build --fmi all`` leaves it: the FMI 2.0 FMUs at the
+    top, the FMI 3.0 ones in ``fmi3/`` (for the command-line tests)."""
+    root = built_fmus["plant"].parent
+    assert all(p.parent == root / "fmi3" for p in fmi3_fmus.values()), fmi3_fmus
+    return root
 
 
 # --------------------------------------------------------------------------- scheduling
