@@ -465,7 +465,7 @@ def _run_compiler(command: list[str]) -> Path:
         raise BuildError(
             f"no C compiler found ({command[0] or 'CC is empty'}): the FMI status "
             "shim needs one (e.g. 'apt-get install gcc', or set CC); or build with "
-            "--no-shim, at the price of fmi2OK instead of fmi2Error for bad inputs")
+            "--no-shim, at the price of fmi2OK/fmi3OK instead of fmi2Error/fmi3Error for bad inputs")
     proc = subprocess.run(command, capture_output=True, text=True)
     if proc.returncode != 0:
         raise BuildError(f"compiling the FMI status shim failed ({shlex.join(command)}):\n"

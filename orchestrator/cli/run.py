@@ -233,8 +233,8 @@ def register(sub) -> None:
     p.add_argument("--out", default=str(DEFAULT_BUILD), help="output folder (default: build/)")
     p.add_argument("--no-shim", action="store_true",
                    help="ship pythonfmu's binary without the FMI status shim (no C compiler "
-                        "needed; bad inputs then give fmi2OK with a logged message instead of "
-                        "fmi2Error, and neither the GUID nor the resource URI is checked)")
+                        "needed; bad inputs then give fmi2OK/fmi3OK with a logged message instead of "
+                        "fmi2Error/fmi3Error, and neither the GUID nor the resource URI is checked)")
     p.add_argument("--fmi", default="2", metavar="2|3|all",
                    help="FMI version: 2 (pythonfmu, into --out), 3 (pythonfmu3: Co-Simulation "
                         "FMUs, the plant also Model Exchange, into --out/fmi3) or all "
