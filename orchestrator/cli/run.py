@@ -303,11 +303,15 @@ def register(sub) -> None:
 
     p = sub.add_parser("paper", help="main job: build if needed, run all paper cases, write "
                                      "figures and report.md")
-    p.add_argument("--out", default="paper_results")
-    p.add_argument("--build-dir", default=str(DEFAULT_BUILD))
-    p.add_argument("--stop-time", type=seconds("--stop-time"), default=20.0)
-    p.add_argument("--step", type=seconds("--step"), default=1e-3)
-    p.add_argument("--rebuild", action="store_true")
+    p.add_argument("--out", default="paper_results",
+                   help="folder for the case results, figures and report.md (default: %(default)s)")
+    p.add_argument("--build-dir", default=str(DEFAULT_BUILD),
+                   help="folder of the FMUs, built there if missing or stale (default: %(default)s)")
+    p.add_argument("--stop-time", type=seconds("--stop-time"), default=20.0,
+                   help="simulated time per case, s (default: %(default)s, the paper's)")
+    p.add_argument("--step", type=seconds("--step"), default=1e-3,
+                   help="communication step of plant and controller, s (default: %(default)s)")
+    p.add_argument("--rebuild", action="store_true", help="rebuild the FMUs even if they are current")
     _fmu_arguments(p, mixed=False)
     p.set_defaults(fn=cmd_paper)
 
