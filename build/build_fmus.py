@@ -271,6 +271,7 @@ def build_fmu(package: str | os.PathLike, out_dir: str | os.PathLike | None = No
         tmp = Path(tmp)
         shim_library = _compile_shim(tmp / f"{model_name}.so", guid) if shim else None
         staged_script, staged_pkg = _stage(pkg_dir, script, tag, tmp / "stage")
+        _build_kernel(pkg_dir, staged_pkg)
         raw_fmu = _run_pythonfmu(staged_script, staged_pkg, tmp)
         with zipfile.ZipFile(raw_fmu) as raw:
             model_description = _rewrite_model_description(
@@ -441,7 +442,7 @@ def _stage(pkg_dir: Path, script: Path, tag: str, stage: Path) -> tuple[Path, Pa
     old, new = pkg_dir.name, f"{pkg_dir.name}_{tag}"
     staged_pkg = stage / new
     for f in _package_files(pkg_dir):
-        if f == script:
+        if f == script or f.suffix == ".c":     # C sources are compiled, not shipped
             continue
         dest = staged_pkg / f.relative_to(pkg_dir)
         dest.parent.mkdir(parents=True, exist_ok=True)
@@ -455,6 +456,29 @@ def _stage(pkg_dir: Path, script: Path, tag: str, stage: Path) -> tuple[Path, Pa
     staged_script.write_text(_rename_package(script.read_text(encoding="utf-8"), old, new,
                                              str(script)), encoding="utf-8")
     return staged_script, staged_pkg
+
+
+def _build_kernel(pkg_dir: Path, staged_pkg: Path) -> Path | None:
+    """Compile the package's optional kernel ``_kernel.c`` into the staged package.
+
+    With the package's own ``native.build`` (the one compile command of the kernels),
+    as ``_kernel<EXT_SUFFIX>`` of this Python. A failure only warns: the FMU then runs
+    its pure-Python code, with the same results. Returns the library, or None.
+    """
+    source = pkg_dir / "_kernel.c"
+    if not source.is_file():
+        return None
+    spec = importlib.util.spec_from_file_location(f"_native_of_{pkg_dir.name}",
+                                                  pkg_dir / "native.py")
+    native = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(native)
+    target = staged_pkg / f"{native.KERNEL}{native.EXT_SUFFIX}"
+    why = native.build(source, target)
+    if why is not None:
+        warnings.warn(f"{pkg_dir.name}: its compiled kernel was not built, the FMU will run "
+                      f"the pure-Python code (same results, slower): {why}", stacklevel=3)
+        return None
+    return target
 
 
 # --------------------------------------------------------- what the FMU needs

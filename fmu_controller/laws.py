@@ -221,14 +221,13 @@ def evaluate(t: float, meas, net: Network, p: ControllerParams):
     qd, dqd, ddqd = desired_trajectory(t, p)
     e, s, qr_d, qr_dd = sliding_surface(qd, dqd, ddqd, q, dq, (p.Lambda1, p.Lambda2))
     s_norm = math.hypot(s[0], s[1])
-    W = net.W
-    w_norm = math.sqrt(float(np.vdot(W, W)))
     if p.enable_nn:
         x = nn_input(q, dq, qr_d, qr_dd)
-        phi, Z = rbf.gaussian(x, net.c, net.sigma)
-        tau_nn = tuple(rbf.nn_output(W, phi).tolist())
+        phi, Z, tau_nn, w_sq = rbf.hidden_layer(x, net.c, net.sigma, net.W)
+        w_norm = math.sqrt(w_sq)
         tau_r = robust_term(s, s_norm, w_norm, p.gamma, p.delta)
     else:
+        w_norm = math.sqrt(float(np.vdot(net.W, net.W)))
         x = phi = Z = None
         tau_nn = tau_r = _ZERO2
     tau_s = slow_torque(tau_nn, s, (p.Kv1, p.Kv2), tau_r)

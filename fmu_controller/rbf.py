@@ -42,6 +42,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import native
+
+_KERNEL = native.load(__package__, __file__)
+
 N_INPUTS = 8
 N_OUTPUTS = 2
 INPUT_NAMES = ("q1", "q2", "dq1", "dq2", "qr_d1", "qr_d2", "qr_dd1", "qr_dd2")
@@ -95,6 +99,27 @@ def phi(x: np.ndarray, c: np.ndarray, sigma: np.ndarray) -> np.ndarray:
 def nn_output(W: np.ndarray, phi_: np.ndarray) -> np.ndarray:
     """Network output tau_NN = W' phi (2,) [N m] (eq 20)."""
     return phi_ @ W
+
+
+def hidden_layer(x: np.ndarray, c: np.ndarray, sigma: np.ndarray, W: np.ndarray, kernel=True):
+    """One evaluation of the network: ``(phi, Z, tau_NN, ||W||^2)`` (eq 20, :func:`gaussian`).
+
+    tau_NN = W' phi is a tuple of 2 floats [N m]. Runs in the compiled kernel when it
+    is loaded (:mod:`fmu_controller.native`) and ``kernel`` is true: the same element-wise
+    operations, with the sums in index order instead of numpy's BLAS order and libm's
+    exp, so the results agree with numpy's to a few units in the last place.
+    """
+    if kernel and _KERNEL is not None:
+        Z = np.empty_like(c)
+        phi_ = np.empty(len(c))
+        try:
+            t1, t2, w_sq = _KERNEL.hidden(x, c, sigma, W, Z, phi_)
+        except ValueError:                   # not float64 / C-contiguous: numpy below
+            pass
+        else:
+            return phi_, Z, (t1, t2), w_sq
+    phi_, Z = gaussian(x, c, sigma)
+    return phi_, Z, tuple(nn_output(W, phi_).tolist()), float(np.vdot(W, W))
 
 
 def hidden_jacobians(phi_: np.ndarray, Z: np.ndarray, sigma: np.ndarray):
@@ -175,15 +200,30 @@ def adaptation_rates(net: Network, phi_: np.ndarray, Z: np.ndarray, s: np.ndarra
 def euler_step(net: Network, phi_: np.ndarray, Z: np.ndarray, s: np.ndarray, s_norm: float, h: float,
                K1: float, K2: float, K3: float, lam: float,
                adapt_centres: bool = True, adapt_widths: bool = True,
-               sigma_min: float = 1e-3) -> Network:
+               sigma_min: float = 1e-3, kernel=True) -> Network:
     """Advance the estimates over one sampling period h [s] by explicit Euler (sampled-data law).
 
     ``X(t + h) = X(t) + h X_d(t)`` with X_d of :func:`adaptation_rates` evaluated
     at the sample t (inputs held over the step). Widths are then projected onto
     ``sigma >= sigma_min`` so the Gaussians stay defined. Returns a new
-    :class:`Network`; the arrays of ``net`` are not modified.
+    :class:`Network`; the arrays of ``net`` are not modified. Runs in the compiled
+    kernel when it is loaded and ``kernel`` is true (see :func:`hidden_layer`; the one
+    sum, W s, is not BLAS's there).
     """
     leak = lam * s_norm
+    if kernel and _KERNEL is not None:
+        W, c, sigma = net
+        W2 = np.empty_like(W)
+        c2 = np.empty_like(c) if adapt_centres else c
+        sigma2 = np.empty_like(sigma) if adapt_widths else sigma
+        coef = np.array((s[0], s[1], leak, h, K1, K2, K3, sigma_min,
+                         bool(adapt_centres), bool(adapt_widths)))
+        try:
+            _KERNEL.euler(W, c, sigma, phi_, Z, coef, W2, c2, sigma2)
+        except ValueError:                   # not float64 / C-contiguous: numpy below
+            pass
+        else:
+            return Network(W2, c2, sigma2)
     F_W, F_c, F_s = adaptation_forcing(net, phi_, Z, s, adapt_centres, adapt_widths)
     W, c, sigma = net
     W = leaky_euler(W, F_W, K1, leak, h)

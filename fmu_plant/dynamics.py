@@ -57,6 +57,9 @@ from dataclasses import dataclass, field, make_dataclass
 import numpy as np
 
 from . import interface as itf
+from . import native
+
+_KERNEL = native.load(__package__, __file__)
 
 N_STATE = 10
 STATE_NAMES = ("q0", "q1", "q2", "p0", "dq1", "dq2", "theta1", "theta2", "dtheta1", "dtheta2")
@@ -271,6 +274,11 @@ class Model:
     m: tuple            # body masses (4,)
     J: tuple            # body rotational inertias (4,)
     l: tuple            # lever arms (4, 3)
+    kernel_constants: tuple = ()    # the constants of the compiled kernel (KERNEL_CONSTANTS)
+
+
+KERNEL_CONSTANTS = ("G00", "G11", "G22", "W01", "W02", "W12", "K1", "K2", "B1", "B2", "Jm1", "Jm2")
+"""Order of the model constants passed to the compiled kernel (``_kernel.c``, enum)."""
 
 
 def make_model(p: PlantParams) -> Model:
@@ -280,10 +288,13 @@ def make_model(p: PlantParams) -> Model:
     g, u = barycentric_arms(p)
     W = chain_matrix(m, u)
     # plain Python floats: numpy scalars would slow the scalar hot path down
-    return Model(p=p, G00=float(W[0, 0] + J[0]), G11=float(W[1, 1] + J[1]),
+    chain = dict(G00=float(W[0, 0] + J[0]), G11=float(W[1, 1] + J[1]),
                  G22=float(W[2, 2] + J[2]), W01=float(W[0, 1]), W02=float(W[0, 2]),
-                 W12=float(W[1, 2]), g=tuple(g.tolist()), m=tuple(m.tolist()),
-                 J=tuple(J.tolist()), l=tuple(map(tuple, l.tolist())))
+                 W12=float(W[1, 2]))
+    consts = {**chain, **{n: float(getattr(p, n)) for n in KERNEL_CONSTANTS if n not in chain}}
+    return Model(p=p, **chain, g=tuple(g.tolist()), m=tuple(m.tolist()),
+                 J=tuple(J.tolist()), l=tuple(map(tuple, l.tolist())),
+                 kernel_constants=tuple(consts[n] for n in KERNEL_CONSTANTS))
 
 
 def joint_torques(y, p: PlantParams) -> tuple[float, float]:
@@ -363,9 +374,16 @@ def substeps(dt: float, max_substep: float) -> tuple[int, float]:
     return n, dt / n
 
 
-def advance(y, dt, max_substep, tau1, tau2, d1, d2, mdl: Model):
-    """Integrate over a communication step dt [s] with inputs held, in equal RK4 sub-steps."""
+def advance(y, dt, max_substep, tau1, tau2, d1, d2, mdl: Model, kernel=True):
+    """Integrate over a communication step dt [s] with inputs held, in equal RK4 sub-steps.
+
+    Runs in the compiled kernel when it is loaded (:mod:`fmu_plant.native`) and
+    ``kernel`` is true: the same operations in the same order, bit-identical results;
+    otherwise (or with ``kernel=False``) :func:`rk4_step` in Python.
+    """
     n, h = substeps(dt, max_substep)
+    if kernel and _KERNEL is not None and mdl.kernel_constants:
+        return _KERNEL.advance(y, n, h, tau1, tau2, d1, d2, mdl.kernel_constants)
     for _ in range(n):
         y = rk4_step(y, h, tau1, tau2, d1, d2, mdl)
     return y

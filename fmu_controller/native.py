@@ -1,0 +1,103 @@
+"""Optional compiled kernels of the pure functions, with an automatic pure-Python fallback.
+
+The same file is in ``fmu_plant`` and ``fmu_controller`` (each FMU bundles only its own
+package; tests/test_fmu_robustness.py checks that the copies are identical). No FMI
+import, no model code.
+
+A package's kernel is the CPython extension module ``_kernel`` compiled from
+``<package>/_kernel.c`` (docs/design.md, section 7):
+
+* in an FMU it is compiled at build time (``build/build_fmus.py`` calls :func:`build`)
+  and shipped in the package as ``_kernel<EXT_SUFFIX>``; the C source is not shipped, so
+  the host that loads the FMU never compiles anything;
+* in a source checkout (the in-process runner, the tests) it is compiled on first use
+  into a cache folder (:func:`cache_dir`), named by the SHA-256 of the source and the
+  Python it is built for, and reused after that.
+
+Whenever the kernel is absent or unusable -- another Python version or platform than
+the build's (the file name carries the ABI tag), no C compiler in a source checkout, a
+failed compile or load, or ``SPACEROBOT_PURE_PYTHON=1`` in the environment -- :func:`load`
+returns None and the pure-Python functions run instead, with the same results.
+"""
+import hashlib
+import importlib.util
+import os
+import shlex
+import subprocess
+import sys
+import sysconfig
+import tempfile
+from pathlib import Path
+
+#: Set to a non-empty value other than "0" to run the pure-Python functions only.
+PURE_PYTHON_ENV = "SPACEROBOT_PURE_PYTHON"
+
+#: Flags of every kernel compile. -ffp-contract=off: no fused multiply-add, so each
+#: operation rounds as Python's float arithmetic does (no -ffast-math either).
+COMPILE_FLAGS = ("-O2", "-shared", "-fPIC", "-ffp-contract=off", "-fno-strict-aliasing")
+
+KERNEL = "_kernel"
+EXT_SUFFIX = sysconfig.get_config_var("EXT_SUFFIX") or ".so"
+
+
+def compile_command(source, target) -> list:
+    """The compiler command line that builds ``source`` into the extension ``target``."""
+    cc = shlex.split(os.environ.get("CC", "cc")) or ["cc"]
+    return [*cc, *COMPILE_FLAGS, f"-I{sysconfig.get_paths()['include']}", "-o", str(target),
+            str(source), "-lm"]
+
+
+def build(source, target) -> str | None:
+    """Compile ``source`` into ``target`` (atomically); None on success, else why not."""
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, partial = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
+    os.close(fd)
+    try:
+        proc = subprocess.run(compile_command(source, partial), capture_output=True, text=True)
+    except OSError as exc:                       # no compiler
+        os.unlink(partial)
+        return str(exc)
+    if proc.returncode != 0:
+        os.unlink(partial)
+        return (proc.stderr or proc.stdout).strip()[-2000:] or f"exit status {proc.returncode}"
+    os.replace(partial, target)
+    return None
+
+
+def cache_dir() -> Path:
+    """Where a source checkout keeps its compiled kernels ($XDG_CACHE_HOME/spacerobot)."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "spacerobot" / "kernels"
+
+
+def disabled() -> bool:
+    """True when the environment asks for the pure-Python functions only."""
+    return os.environ.get(PURE_PYTHON_ENV, "") not in ("", "0")
+
+
+def load(package: str, package_file: str):
+    """The kernel module of ``package`` (its ``__name__`` and ``__file__``), or None.
+
+    Never raises: any problem means None, i.e. the pure-Python fallback.
+    """
+    if disabled():
+        return None
+    here = Path(package_file).resolve().parent
+    built = here / f"{KERNEL}{EXT_SUFFIX}"
+    try:
+        if not built.is_file():
+            source = here / f"{KERNEL}.c"
+            if not source.is_file():
+                return None
+            digest = hashlib.sha256(source.read_bytes() + repr(
+                (COMPILE_FLAGS, sys.version, sys.executable)).encode()).hexdigest()[:16]
+            built = cache_dir() / f"{package.replace('.', '_')}-{digest}{EXT_SUFFIX}"
+            if not built.is_file() and build(source, built) is not None:
+                return None
+        spec = importlib.util.spec_from_file_location(f"{package}.{KERNEL}", built)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+    except Exception:  # noqa: BLE001 - an unusable kernel is the fallback, never an error
+        return None
