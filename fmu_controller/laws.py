@@ -141,9 +141,12 @@ def sliding_surface(qd, dqd, ddqd, q, dq, Lam):
             (ddqd[0] + Lam[0] * de1, ddqd[1] + Lam[1] * de2))
 
 
-def nn_input(q, dq, qr_d, qr_dd) -> np.ndarray:
-    """Network input x = [q1, q2, dq1, dq2, qr_d1, qr_d2, qr_dd1, qr_dd2] (8,), unscaled."""
-    return np.array((q[0], q[1], dq[0], dq[1], qr_d[0], qr_d[1], qr_dd[0], qr_dd[1]))
+def nn_input(q, dq, qr_d, qr_dd) -> tuple:
+    """Network input x = [q1, q2, dq1, dq2, qr_d1, qr_d2, qr_dd1, qr_dd2], 8 floats, unscaled.
+
+    A tuple (the kernel reads it directly; numpy takes it wherever an (8,) array is used).
+    """
+    return (q[0], q[1], dq[0], dq[1], qr_d[0], qr_d[1], qr_dd[0], qr_dd[1])
 
 
 def robust_term(s, s_norm: float, w_norm: float, gamma: float, delta: float):
@@ -197,12 +200,12 @@ def flatten(out: ControlOutput) -> list:
 
 
 class Sample(NamedTuple):
-    """Quantities of one sample that the adaptation step reuses: s (2,) array [rad/s],
-    ||s||, network input x (8,), phi (N,), Z (N, m); phi/Z/x are None with the NN off."""
+    """Quantities of one sample that the adaptation step reuses: s (2 floats) [rad/s],
+    ||s||, network input x (8 floats), phi (N,), Z (N, m); phi/Z/x are None with the NN off."""
 
-    s: np.ndarray
+    s: tuple
     s_norm: float
-    x: np.ndarray
+    x: tuple
     phi: np.ndarray
     Z: np.ndarray
 
@@ -234,7 +237,7 @@ def evaluate(t: float, meas, net: Network, p: ControllerParams):
     tau_f = fast_torque(dq, (meas[4], meas[5]), (p.Kf1, p.Kf2)) if p.enable_fast else _ZERO2
     tau = total_torque(tau_s, tau_f, p.tau_max)
     out = ControlOutput(tau, tau_s, tau_f, tau_nn, tau_r, qd, e, s, w_norm)
-    return out, Sample(np.array(s), s_norm, x, phi, Z)
+    return out, Sample(s, s_norm, x, phi, Z)
 
 
 def adapt(net: Network, sample: Sample, p: ControllerParams, h: float) -> Network:

@@ -5,7 +5,8 @@ package; tests/test_fmu_robustness.py checks that the copies are identical). No 
 import, no model code.
 
 A package's kernel is the CPython extension module ``_kernel`` compiled from
-``<package>/_kernel.c`` (docs/design.md, section 7):
+``<package>/_kernel.c`` against this Python's (and numpy's) headers (docs/design.md,
+section 7):
 
 * in an FMU it is compiled at build time (``build/build_fmus.py`` calls :func:`build`)
   and shipped in the package as ``_kernel<EXT_SUFFIX>``; the C source is not shipped, so
@@ -43,7 +44,13 @@ EXT_SUFFIX = sysconfig.get_config_var("EXT_SUFFIX") or ".so"
 def compile_command(source, target) -> list:
     """The compiler command line that builds ``source`` into the extension ``target``."""
     cc = shlex.split(os.environ.get("CC", "cc")) or ["cc"]
-    return [*cc, *COMPILE_FLAGS, f"-I{sysconfig.get_paths()['include']}", "-o", str(target),
+    includes = [sysconfig.get_paths()["include"]]
+    try:                                         # numpy's C API (the controller's kernel)
+        import numpy
+        includes.append(numpy.get_include())
+    except ImportError:
+        pass
+    return [*cc, *COMPILE_FLAGS, *(f"-I{d}" for d in includes), "-o", str(target),
             str(source), "-lm"]
 
 
@@ -90,8 +97,10 @@ def load(package: str, package_file: str):
             source = here / f"{KERNEL}.c"
             if not source.is_file():
                 return None
+            numpy = sys.modules.get("numpy")
             digest = hashlib.sha256(source.read_bytes() + repr(
-                (COMPILE_FLAGS, sys.version, sys.executable)).encode()).hexdigest()[:16]
+                (compile_command(source, ""), sys.version, sys.executable,
+                 getattr(numpy, "__version__", None))).encode()).hexdigest()[:16]
             built = cache_dir() / f"{package.replace('.', '_')}-{digest}{EXT_SUFFIX}"
             if not built.is_file() and build(source, built) is not None:
                 return None

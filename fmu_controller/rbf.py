@@ -104,16 +104,16 @@ def nn_output(W: np.ndarray, phi_: np.ndarray) -> np.ndarray:
 def hidden_layer(x: np.ndarray, c: np.ndarray, sigma: np.ndarray, W: np.ndarray, kernel=True):
     """One evaluation of the network: ``(phi, Z, tau_NN, ||W||^2)`` (eq 20, :func:`gaussian`).
 
+    ``x``: the 8 inputs, a tuple or an (8,) array.
+
     tau_NN = W' phi is a tuple of 2 floats [N m]. Runs in the compiled kernel when it
     is loaded (:mod:`fmu_controller.native`) and ``kernel`` is true: the same element-wise
     operations, with the sums in index order instead of numpy's BLAS order and libm's
     exp, so the results agree with numpy's to a few units in the last place.
     """
     if kernel and _KERNEL is not None:
-        Z = np.empty_like(c)
-        phi_ = np.empty(len(c))
         try:
-            t1, t2, w_sq = _KERNEL.hidden(x, c, sigma, W, Z, phi_)
+            phi_, Z, t1, t2, w_sq = _KERNEL.hidden(x, c, sigma, W)
         except ValueError:                   # not float64 / C-contiguous: numpy below
             pass
         else:
@@ -212,18 +212,12 @@ def euler_step(net: Network, phi_: np.ndarray, Z: np.ndarray, s: np.ndarray, s_n
     """
     leak = lam * s_norm
     if kernel and _KERNEL is not None:
-        W, c, sigma = net
-        W2 = np.empty_like(W)
-        c2 = np.empty_like(c) if adapt_centres else c
-        sigma2 = np.empty_like(sigma) if adapt_widths else sigma
-        coef = np.array((s[0], s[1], leak, h, K1, K2, K3, sigma_min,
-                         bool(adapt_centres), bool(adapt_widths)))
+        coef = (s[0], s[1], leak, h, K1, K2, K3, sigma_min,
+                1.0 if adapt_centres else 0.0, 1.0 if adapt_widths else 0.0)
         try:
-            _KERNEL.euler(W, c, sigma, phi_, Z, coef, W2, c2, sigma2)
+            return Network(*_KERNEL.euler(*net, phi_, Z, coef))
         except ValueError:                   # not float64 / C-contiguous: numpy below
             pass
-        else:
-            return Network(W2, c2, sigma2)
     F_W, F_c, F_s = adaptation_forcing(net, phi_, Z, s, adapt_centres, adapt_widths)
     W, c, sigma = net
     W = leaky_euler(W, F_W, K1, leak, h)
@@ -242,5 +236,11 @@ def is_finite(net: Network) -> bool:
     every element is finite (sigma > 0 after the projection, so an infinite or
     NaN entry cannot cancel), except for magnitudes whose products overflow
     (|W| > ~1e154, |c sigma| > ~1e308), which are reported as not finite too.
+    The compiled kernel, when loaded, forms the same sum in index order.
     """
+    if _KERNEL is not None:
+        try:
+            return math.isfinite(_KERNEL.finite_sum(*net))
+        except ValueError:                   # not float64 / C-contiguous: numpy below
+            pass
     return math.isfinite(float(np.vdot(net.W, net.W)) + float(np.vdot(net.c, net.sigma)))

@@ -132,6 +132,20 @@ def test_euler_step_kernel_projection_keeps_nan_like_numpy_maximum():
     assert np.all(fast.sigma[~np.isnan(fast.sigma)] >= 0.05)
 
 
+def test_is_finite_kernel_agrees_with_numpy(monkeypatch):
+    rng = np.random.default_rng(4)
+    net = _random_network(rng, 5)
+    cases = [net]
+    for name, bad in (("W", np.inf), ("c", np.nan), ("sigma", -np.inf), ("W", 1e200)):
+        arrays = net._asdict()
+        arrays[name] = arrays[name].copy()
+        arrays[name][2, 1] = bad
+        cases.append(rbf.Network(**arrays))
+    fast = [rbf.is_finite(n) for n in cases]
+    monkeypatch.setattr(rbf, "_KERNEL", None)
+    assert fast == [rbf.is_finite(n) for n in cases] == [True, False, False, False, False]
+
+
 def test_arrays_the_kernel_cannot_take_fall_back_to_numpy():
     """Non-contiguous or non-float64 arrays: the numpy code runs (same values)."""
     rng = np.random.default_rng(3)
