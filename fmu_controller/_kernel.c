@@ -163,16 +163,22 @@ static PyObject *euler(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
             /* F_W = phi s' (26); X + h K (F - leak X) as rbf.leaky_euler rounds it */
             W2[2 * j] = phi[j] * sa * hk1 + W[2 * j] * d1;
             W2[2 * j + 1] = phi[j] * sb * hk1 + W[2 * j + 1] * d1;
-            if (ac || as) {
+        }
+        if (ac || as) {
+            for (j = 0; j < n; j++) {
                 /* u_j = phi_j (W s)_j; (H W s)_jk = u_j Z_jk / sigma_jk (27), (Q W s) = that Z_jk (28) */
-                double u = phi[j] * (W[2 * j] * sa + W[2 * j + 1] * sb);
-                for (k = 0; k < M; k++) {
-                    npy_intp i = j * M + k;
-                    double jc = u * (Z[i] / sg[i]);
-                    if (ac) c2[i] = jc * hk2 + c[i] * d2;
-                    if (as) {
-                        double s = (jc * Z[i]) * hk3 + sg[i] * d3;
-                        s2[i] = s < smin ? smin : s;      /* np.maximum keeps NaN */
+                const double u = phi[j] * (W[2 * j] * sa + W[2 * j + 1] * sb);
+                const double *zj = Z + j * M, *sj = sg + j * M;
+                if (ac) {
+                    const double *cj = c + j * M;
+                    double *c2j = c2 + j * M;
+                    for (k = 0; k < M; k++) c2j[k] = u * (zj[k] / sj[k]) * hk2 + cj[k] * d2;
+                }
+                if (as) {
+                    double *s2j = s2 + j * M;
+                    for (k = 0; k < M; k++) {
+                        double s = (u * (zj[k] / sj[k]) * zj[k]) * hk3 + sj[k] * d3;
+                        s2j[k] = s < smin ? smin : s;     /* np.maximum keeps NaN */
                     }
                 }
             }

@@ -78,6 +78,7 @@ class ControllerCore:
         for vr, var in enumerate(interface.VARIABLES):
             self._index(vr, var)
         self._all_inputs = [vr for vr, (kind, _) in self._rmap.items() if kind == _IN]
+        self._out_index = {vr: i for vr, (kind, i) in self._rmap.items() if kind == _OUT}
 
     def _index(self, vr, var):
         name = var["name"]
@@ -254,6 +255,16 @@ class ControllerCore:
     # ------------------------------------------------------------------ get/set
     def get_reals(self, vrs):
         """Values of the Real variables ``vrs`` (outputs evaluated lazily, at most once)."""
+        out = self._out_index
+        try:
+            if out.keys() >= set(vrs):         # fast path (a master's every step): outputs only
+                if self._dirty:
+                    self._evaluate()
+                y = self._y
+                return [y[out[vr]] for vr in vrs]
+        except Exception as exc:  # noqa: BLE001 - never raise out of the slave
+            self._error(f"get{self.words.real} failed: {exc!r}")
+            return [math.nan] * len(vrs)
         res = []
         try:
             rmap = self._rmap

@@ -384,19 +384,25 @@ def substeps(dt: float, max_substep: float) -> tuple[int, float]:
     return n, dt / n
 
 
-def advance(y, dt, max_substep, tau1, tau2, d1, d2, mdl: Model, kernel=True):
-    """Integrate over a communication step dt [s] with inputs held, in equal RK4 sub-steps.
+def integrate(y, n, h, tau1, tau2, d1, d2, mdl: Model, kernel=True):
+    """n RK4 steps of length h [s] with the inputs held; returns the new state tuple.
 
     Runs in the compiled kernel when it is loaded (:mod:`fmu_plant.native`) and
     ``kernel`` is true: the same operations in the same order, bit-identical results;
     otherwise (or with ``kernel=False``) :func:`rk4_step` in Python.
     """
-    n, h = substeps(dt, max_substep)
     if kernel and _KERNEL is not None and mdl.kernel_constants:
         return _KERNEL.advance(y, n, h, tau1, tau2, d1, d2, mdl.kernel_constants)
     for _ in range(n):
         y = rk4_step(y, h, tau1, tau2, d1, d2, mdl)
     return y
+
+
+def advance(y, dt, max_substep, tau1, tau2, d1, d2, mdl: Model, kernel=True):
+    """Integrate over a communication step dt [s] with inputs held, in equal RK4 sub-steps
+    (:func:`substeps`, :func:`integrate`)."""
+    n, h = substeps(dt, max_substep)
+    return integrate(y, n, h, tau1, tau2, d1, d2, mdl, kernel)
 
 
 # --------------------------------------------------------------------------------------

@@ -34,8 +34,9 @@ from pathlib import Path
 PURE_PYTHON_ENV = "SPACEROBOT_PURE_PYTHON"
 
 #: Flags of every kernel compile. -ffp-contract=off: no fused multiply-add, so each
-#: operation rounds as Python's float arithmetic does (no -ffast-math either).
-COMPILE_FLAGS = ("-O2", "-shared", "-fPIC", "-ffp-contract=off", "-fno-strict-aliasing")
+#: operation rounds as Python's float arithmetic does; no -ffast-math, so sums are never
+#: reordered (-O3 vectorises element-wise loops only, which rounds the same).
+COMPILE_FLAGS = ("-O3", "-shared", "-fPIC", "-ffp-contract=off", "-fno-strict-aliasing")
 
 KERNEL = "_kernel"
 EXT_SUFFIX = sysconfig.get_config_var("EXT_SUFFIX") or ".so"

@@ -30,6 +30,7 @@ Conventions (docs/design.md, section 5):
 import json
 import math
 from dataclasses import dataclass
+from operator import itemgetter
 
 from fmu_plant import interface as itf
 
@@ -68,6 +69,8 @@ class PlantCore:
         self._causality = [v["causality"] for v in itf.VARIABLES]
         self._fixed = [v.get("variability") == "fixed" for v in itf.VARIABLES]
         self._in_vr = [self._vr[v["name"]] for v in itf.INPUTS]
+        self._held = itemgetter(*self._in_vr)      # the held inputs from the values, in order
+        self._input_vrs = frozenset(self._in_vr)
         out_vr = [self._vr[n] for n in dyn.OUTPUT_NAMES]
         # outputs are contiguous in the table and in dyn.OUTPUT_NAMES order: one slice update
         assert out_vr == list(range(out_vr[0], out_vr[0] + len(out_vr))), "output order"
@@ -76,6 +79,7 @@ class PlantCore:
         self._direct = [(self._vr[n], i) for i, n in enumerate(dyn.STATE_NAMES)
                         if n in self._vr]
         self._direct_vrs = frozenset(vr for vr, _ in self._direct)
+        self._state_index = dict(self._direct)      # vr -> index in the state tuple
         self._all_vrs = frozenset(range(len(self._names)))
         self._stale = False
         self._initialized = False
@@ -83,6 +87,7 @@ class PlantCore:
         self._time = 0.0                      # expected next communication point
         self._model = None
         self._checked_step = None
+        self._substeps = None                 # (n, h) of RK4 sub-steps for _checked_step
         self._y = None
         self._rc = (0.0, 0.0)
         self._reset_state()
@@ -173,6 +178,15 @@ class PlantCore:
     # --------------------------------------------------------------- values
     def set_reals(self, vrs, values):
         """Set table variables ``vrs`` (the adapter's setReal / setFloat64)."""
+        if not self._terminated and self._input_vrs.issuperset(vrs):
+            # fast path (a master's every step): inputs only, all finite -- what _set
+            # accepts without a message; otherwise _set below checks each and reports
+            values = [float(x) for x in values]
+            if math.isfinite(sum(values)):
+                vals = self._vals
+                for vr, x in zip(vrs, values):
+                    vals[vr] = x
+                return
         if not self._all_vrs.issuperset(vrs):
             self._unknown(f"set{self.words.real}", vrs)
             return
@@ -185,12 +199,11 @@ class PlantCore:
         # (what a controller needs every step) skips the kinematics/momentum/energy outputs
         vals = self._vals
         if self._stale:
-            if self._direct_vrs.issuperset(vrs):
+            if self._direct_vrs.issuperset(vrs):    # state components: read from the state
                 y = self._y
-                for vr, i in self._direct:
-                    vals[vr] = y[i]
-            else:
-                self._publish()
+                index = self._state_index
+                return [y[index[vr]] for vr in vrs]
+            self._publish()
         if not self._all_vrs.issuperset(vrs):
             self._unknown(f"get{self.words.real}", vrs)
             return [math.nan] * len(vrs)
@@ -251,7 +264,7 @@ class PlantCore:
                         f"does not continue the previous step (expected {expected!r} s)")
             return
         if step_size != self._checked_step:  # bounded work, checked once per step size
-            n = dyn.substeps(step_size, self._max_substep)[0]
+            n, h = dyn.substeps(step_size, self._max_substep)
             if n > itf.MAX_SUBSTEPS:
                 self._error(f"{itf.MODEL_NAME}: doStep refused: a step of {step_size!r} s needs "
                             f"{n} RK4 sub-steps of at most max_substep = {self._max_substep!r} s, "
@@ -259,9 +272,11 @@ class PlantCore:
                             f"communication steps")
                 return
             self._checked_step = step_size
-        vals = self._vals
-        tau1, tau2, d1, d2 = (vals[vr] for vr in self._in_vr)
-        y = dyn.advance(self._y, step_size, self._max_substep, tau1, tau2, d1, d2, self._model)
+            self._substeps = n, h
+        n, h = self._substeps
+        tau1, tau2, d1, d2 = self._held(self._vals)
+        # dyn.advance(y, step_size, max_substep, ...) with its sub-steps computed once above
+        y = dyn.integrate(self._y, n, h, tau1, tau2, d1, d2, self._model)
         if not math.isfinite(sum(y)):                  # NaN/Inf anywhere in the state
             self._error(f"{itf.MODEL_NAME}: state became non-finite in [{current_time}, "
                         f"{current_time + step_size}] s; step rejected, state unchanged")
@@ -305,8 +320,7 @@ class PlantCore:
 
     def state_derivatives(self):
         """dy/dt of the current state and held inputs: ``dynamics.derivative`` (eqs 1-2)."""
-        vals = self._vals
-        tau1, tau2, d1, d2 = (vals[vr] for vr in self._in_vr)
+        tau1, tau2, d1, d2 = self._held(self._vals)
         dy = dyn.derivative(self._y, tau1, tau2, d1, d2, self._model)
         if not math.isfinite(sum(dy)):
             bad = [n for n, v in zip(dyn.STATE_NAMES, dy) if not math.isfinite(v)]
