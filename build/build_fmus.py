@@ -534,6 +534,11 @@ def external_dependencies(model_name: str, shim: bool = True) -> str:
         "",
         "Without them fmi2Instantiate returns NULL and logs (status fmi2Error) what to",
         "install. Several instances and several builds of this FMU can share one process.",
+        "",
+        "Optional: resources/<package>/_kernel.<ABI tag>.so (if present), the compiled hot",
+        "path, is used when the interpreter has the ABI tag of the Python that built the FMU",
+        "(its name says which); any other interpreter runs the FMU's Python code instead,",
+        "with the same results.",
     ]
     return "\n".join(lines) + "\n"
 
