@@ -36,7 +36,12 @@ def main(argv=None):
         fmu.append(r.wall_time)
         inp.append(run_inprocess(sc).wall_time)
     mf, mi = statistics.median(fmu), statistics.median(inp)
-    print(f"paper scenario, {a.stop_time:g} s at 1 ms, median of {a.repeats}:")
+    from fmu_controller import rbf
+    from fmu_plant import dynamics
+
+    kernels = "on" if dynamics._KERNEL is not None and rbf._KERNEL is not None else "off"
+    print(f"paper scenario, {a.stop_time:g} s at 1 ms, median of {a.repeats} "
+          f"(compiled kernels {kernels}, in the FMUs and in-process alike):")
     print(f"  through the FMUs (fmpy master) : {mf:6.3f} s   ({', '.join(f'{x:.3f}' for x in fmu)})")
     print(f"  in-process pure functions      : {mi:6.3f} s   ({', '.join(f'{x:.3f}' for x in inp)})")
     print(f"  ratio FMU / in-process         : {mf / mi:6.2f}")
