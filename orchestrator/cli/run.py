@@ -9,17 +9,20 @@ import json
 import sys
 from pathlib import Path
 
+from orchestrator import values
 from orchestrator.checks import output_dir, result_name
 from orchestrator.cli.common import (
     EXIT_INCOMPLETE,
     EXIT_INTERRUPTED,
     EXIT_OK,
+    arg,
     assignment,
     finish_run,
     integer,
     on_off,
     seconds,
 )
+from orchestrator.cosim.system import PLANT_INTERFACES
 from orchestrator.errors import ConfigurationError
 from orchestrator.fmus import DEFAULT_BUILD, ensure_built
 
@@ -36,12 +39,38 @@ def _geometry(res) -> dict:
 
 
 def cmd_build(args):
-    from spacerobot_build.build_fmus import build_all
+    from spacerobot_build.build_fmus import build_all, fmi_versions
 
     output_dir(args.out)
-    for p in build_all(args.out, shim=not args.no_shim):
-        print(f"built {p}")
+    for version in fmi_versions(args.fmi):
+        for p in build_all(args.out, shim=not args.no_shim, fmi_version=version):
+            print(f"built {p}")
     return 0
+
+
+def built_fmus(args, force: bool = False) -> dict:
+    """The FMUs a run uses: the build of ``--fmi`` in ``--build-dir`` (built when stale),
+    then ``--plant-fmu`` / ``--controller-fmu`` in their place (any FMI version: mixed
+    loops). {'plant': Path, 'controller': Path}."""
+    build_dir = Path(args.build_dir)
+    paths = dict(ensure_built(build_dir, force=force, fmi_version=args.fmi))
+    for role in ("plant", "controller"):
+        chosen = getattr(args, f"{role}_fmu", None)
+        if chosen is not None:
+            paths[role] = Path(chosen)
+    if getattr(args, "plant_interface", "cs") == "me":
+        paths["plant"] = Path(getattr(args, "plant_fmu", None) or paths.get("plant_me")
+                              or paths["plant"])
+    return paths
+
+
+def _check_interface(args):
+    if args.plant_interface == "me" and args.fmi != 3 and args.plant_fmu is None:
+        raise ConfigurationError("--plant-interface me runs the FMI 3.0 Model Exchange plant: "
+                                 "add --fmi 3 (or give it with --plant-fmu)")
+    if args.rtol is not None and args.plant_interface != "me":
+        raise ConfigurationError("--rtol is the Model Exchange plant's solver tolerance: use it "
+                                 "with --plant-interface me")
 
 
 def scenario_from_args(args):
@@ -70,15 +99,16 @@ def cmd_simulate(args):
 
     name = result_name(args.name)
     out = output_dir(args.out)
-    build_dir = Path(args.build_dir)
-    ensure_built(build_dir)
+    _check_interface(args)
+    fmus = built_fmus(args)
     sc = scenario_from_args(args)
     record = None
     if args.record:
         chosen = [n.strip() for item in args.record for n in item.split(",") if n.strip()]
         record = list(dict.fromkeys(chosen + list(metrics.REQUIRED) + list(sc.bounds)))
     with INTERRUPT:       # a Ctrl-C from here on stops the run and still writes the result
-        res = run_scenario(sc, build_dir, record=record)
+        res = run_scenario(sc, fmus=fmus, record=record, plant_interface=args.plant_interface,
+                           rtol=args.rtol)
         m = metrics.compute(res)
         paths = write_result(res, out, name, extra={"scenario": sc.__dict__, "metrics": m})
     print(f"wrote {paths['csv']} and {paths['json']} ({len(res.time)} samples, "
@@ -149,10 +179,10 @@ def cmd_validate(args):
     from fmpy.validation import validate_fmu
 
     from orchestrator.checks import fmu_archive
-    from orchestrator.cosim.system import fmu_paths
+    from orchestrator.fmus import fmu_paths
 
     bad = 0
-    for name, p in fmu_paths(args.build_dir).items():
+    for name, p in fmu_paths(Path(args.build_dir), args.fmi).items():
         if not p.exists():
             print(f"{name}: {p} missing (run 'spacerobot build')")
             bad += 1
@@ -181,9 +211,10 @@ def cmd_paper(args):
         raise ConfigurationError(f"--stop-time {args.stop_time} s is not a positive multiple "
                                  f"of --step {args.step} s")
     build_dir = Path(args.build_dir)
-    ensure_built(build_dir, force=args.rebuild)
+    fmus = built_fmus(args, force=args.rebuild)
     with INTERRUPT:
-        report, status = run_paper(build_dir, out, stop_time=args.stop_time, step=args.step)
+        report, status = run_paper(build_dir, out, stop_time=args.stop_time, step=args.step,
+                                   fmus=fmus)
     print(f"wrote {report}")
     if status == "interrupted":
         print(f"INTERRUPTED: the finished cases and the interrupted one are in {out}; the "
@@ -204,6 +235,10 @@ def register(sub) -> None:
                    help="ship pythonfmu's binary without the FMI status shim (no C compiler "
                         "needed; bad inputs then give fmi2OK with a logged message instead of "
                         "fmi2Error, and neither the GUID nor the resource URI is checked)")
+    p.add_argument("--fmi", default="2", metavar="2|3|all",
+                   help="FMI version: 2 (pythonfmu, into --out), 3 (pythonfmu3: Co-Simulation "
+                        "FMUs, the plant also Model Exchange, into --out/fmi3) or all "
+                        "(default: 2)")
     p.set_defaults(fn=cmd_build)
 
     p = sub.add_parser("simulate", help="run one closed-loop co-simulation through the FMUs")
@@ -232,6 +267,13 @@ def register(sub) -> None:
     p.add_argument("--name", default="run", help="result file stem")
     p.add_argument("--out", default="results", help="output folder")
     p.add_argument("--build-dir", default=str(DEFAULT_BUILD))
+    _fmu_arguments(p)
+    p.add_argument("--plant-interface", choices=PLANT_INTERFACES, default="cs",
+                   help="cs: the plant as co-simulation FMU (default); me: the FMI 3.0 Model "
+                        "Exchange plant, integrated by fmpy's CVode between the controller's "
+                        "samples (needs --fmi 3; much slower, see README)")
+    p.add_argument("--rtol", type=arg(values.to_real, "--rtol"), default=None,
+                   help="CVode relative tolerance of the Model Exchange plant (default 1e-8)")
     p.set_defaults(fn=cmd_simulate)
 
     p = sub.add_parser("plot", help="PNG figures like the paper's Figs 3-6 from a result")
@@ -255,6 +297,8 @@ def register(sub) -> None:
 
     p = sub.add_parser("validate", help="fmpy.validation.validate_fmu on the built FMUs")
     p.add_argument("--build-dir", default=str(DEFAULT_BUILD))
+    p.add_argument("--fmi", type=int, choices=(2, 3), default=2,
+                   help="which build to validate: 2 (default) or 3 (the FMI 3.0 FMUs in fmi3/)")
     p.set_defaults(fn=cmd_validate)
 
     p = sub.add_parser("paper", help="main job: build if needed, run all paper cases, write "
@@ -264,5 +308,19 @@ def register(sub) -> None:
     p.add_argument("--stop-time", type=seconds("--stop-time"), default=20.0)
     p.add_argument("--step", type=seconds("--step"), default=1e-3)
     p.add_argument("--rebuild", action="store_true")
+    _fmu_arguments(p, mixed=False)
     p.set_defaults(fn=cmd_paper)
+
+
+def _fmu_arguments(p, mixed: bool = True) -> None:
+    """--fmi (which build of --build-dir), and for simulate --plant-fmu/--controller-fmu."""
+    p.add_argument("--fmi", type=int, choices=(2, 3), default=2,
+                   help="FMI version of the FMUs to build and run: 2 (FMI 2.0, default) or 3 "
+                        "(FMI 3.0 co-simulation)")
+    if mixed:
+        p.add_argument("--plant-fmu", default=None, metavar="PATH",
+                       help="run this plant FMU instead of the build's (FMI 2.0 or 3.0: mixed "
+                            "loops)")
+        p.add_argument("--controller-fmu", default=None, metavar="PATH",
+                       help="run this controller FMU instead of the build's (FMI 2.0 or 3.0)")
 
