@@ -348,6 +348,7 @@ def build_fmu(package: str | os.PathLike, out_dir: str | os.PathLike | None = No
             shim_library = (_compile_shim(tmp / f"{model_name}.so", guid) if fmi_version == 2
                             else _compile_shim3(tmp / f"{model_name}.so", guid, pkg_dir))
         staged_script, staged_pkg = _stage(pkg_dir, script, tag, tmp / "stage")
+        _build_kernel(pkg_dir, staged_pkg)
         raw_fmu = _run_pythonfmu(staged_script, staged_pkg, tmp, fmi_version)
         with zipfile.ZipFile(raw_fmu) as raw:
             rewrite = (_rewrite_model_description if fmi_version == 2
@@ -659,8 +660,9 @@ def _stage(pkg_dir: Path, script: Path, tag: str, stage: Path) -> tuple[Path, Pa
     staged_pkg = stage / new
     scripts = {script} | {slave_script(pkg_dir, v) for v in FMI_VERSIONS}
     for f in _package_files(pkg_dir):
-        if f in scripts:                     # this build's script is staged below; the
-            continue                         # other FMI version's is not shipped
+        if f in scripts or f.suffix == ".c":  # this build's script is staged below; the
+            continue                         # other FMI version's is not shipped; C sources
+                                             # are compiled (_build_kernel), not shipped
         dest = staged_pkg / f.relative_to(pkg_dir)
         dest.parent.mkdir(parents=True, exist_ok=True)
         if f.suffix == ".py":
@@ -673,6 +675,29 @@ def _stage(pkg_dir: Path, script: Path, tag: str, stage: Path) -> tuple[Path, Pa
     staged_script.write_text(_rename_package(script.read_text(encoding="utf-8"), old, new,
                                              str(script)), encoding="utf-8")
     return staged_script, staged_pkg
+
+
+def _build_kernel(pkg_dir: Path, staged_pkg: Path) -> Path | None:
+    """Compile the package's optional kernel ``_kernel.c`` into the staged package.
+
+    With the package's own ``native.build`` (the one compile command of the kernels),
+    as ``_kernel<EXT_SUFFIX>`` of this Python. A failure only warns: the FMU then runs
+    its pure-Python code, with the same results. Returns the library, or None.
+    """
+    source = pkg_dir / "_kernel.c"
+    if not source.is_file():
+        return None
+    spec = importlib.util.spec_from_file_location(f"_native_of_{pkg_dir.name}",
+                                                  pkg_dir / "native.py")
+    native = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(native)
+    target = staged_pkg / f"{native.KERNEL}{native.EXT_SUFFIX}"
+    why = native.build(source, target)
+    if why is not None:
+        warnings.warn(f"{pkg_dir.name}: its compiled kernel was not built, the FMU will run "
+                      f"the pure-Python code (same results, slower): {why}", stacklevel=3)
+        return None
+    return target
 
 
 # --------------------------------------------------------- what the FMU needs
@@ -732,6 +757,11 @@ def external_dependencies(model_name: str, shim: bool = True, fmi_version: int =
         f"Without them fmi{fmi_version}Instantiate{'' if fmi_version == 2 else '<Interface>'} returns NULL "
         f"and logs (status fmi{fmi_version}Error) what to",
         "install. Several instances and several builds of this FMU can share one process.",
+        "",
+        "Optional: resources/<package>/_kernel.<ABI tag>.so (if present), the compiled hot",
+        "path, is used when the interpreter has the ABI tag of the Python that built the FMU",
+        "(its name says which); any other interpreter runs the FMU's Python code instead,",
+        "with the same results.",
     ]
     return "\n".join(lines) + "\n"
 
