@@ -28,6 +28,10 @@ Knows FMI and connections, not physics. Semantics (docs/design.md, section 5):
   what it computed and is marked ``interrupted`` (or ``timeout``).
 * The recording buffer is allocated up front; a run whose buffer would exceed
   ``max_record_bytes`` is refused before anything runs.
+* A slave with ``keep_instance`` (the sweep workers' cached slaves) keeps its FMU
+  instance after a run that completed: fmi2Terminate only, and the next run starts with
+  fmi2Reset (all variables back to their start values) instead of a new instance. Any
+  other ending frees the instance; the next run instantiates afresh.
 """
 from __future__ import annotations
 
@@ -219,9 +223,25 @@ class Slave:
         self.messages: deque = deque(maxlen=200)
         self.fmu = None
         self.fatal = False
+        self.keep_instance = False     # True: reuse the instance with fmi2Reset (see above)
 
     # ------------------------------------------------------------ lifecycle
     def instantiate(self, start_time: float, stop_time: float, logging_on: bool = False):
+        if self.fmu is not None and self._logging_on == logging_on:
+            # an instance kept from a completed run (keep_instance): back to its start values
+            self.messages.clear()
+            try:
+                self.call("reset", self.fmu.reset)
+            except SimulationFailure:       # not expected; a new instance then
+                self._release(terminate=False)
+        else:
+            self._release()
+        if self.fmu is None:
+            self._instantiate(logging_on)
+        self.call("setupExperiment", self.fmu.setupExperiment, startTime=start_time,
+                  stopTime=stop_time)
+
+    def _instantiate(self, logging_on: bool):
         folder = self.unzip_dir or extract_once(self.path, self.sha256)
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=folder,
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
@@ -236,9 +256,8 @@ class Slave:
         cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(_calloc)
         cb.freeMemory = fmi2CallbackFreeMemoryTYPE(_free)
         self._callbacks = cb  # keep alive
+        self._logging_on, self.fatal = logging_on, False
         self.call("instantiate", self.fmu.instantiate, callbacks=cb, loggingOn=logging_on)
-        self.call("setupExperiment", self.fmu.setupExperiment, startTime=start_time,
-                  stopTime=stop_time)
 
     def initialize(self, t: float):
         self.call("enterInitializationMode", self.fmu.enterInitializationMode, t=t)
@@ -267,7 +286,22 @@ class Slave:
             args = (setter, getattr(self.fmu, setter), [v.valueReference], [value])
             self.call(f"{args[0]}({n})", *args[1:], t=t)
 
-    def terminate(self):
+    def terminate(self, keep: bool = False):
+        """fmi2Terminate and fmi2FreeInstance; with ``keep`` (a run that completed) and
+        :attr:`keep_instance`, fmi2Terminate only: the next run resets the instance."""
+        if self.fmu is None:
+            return
+        if keep and self.keep_instance and not self.fatal:
+            try:
+                if self.fmu.terminate() <= fmi2Warning:
+                    return
+            except Exception:
+                pass
+            self._release(terminate=False)
+            return
+        self._release()
+
+    def _release(self, terminate: bool = True):
         if self.fmu is None:
             return
         if self.fatal:
@@ -276,10 +310,11 @@ class Slave:
             # The instance (and its library) are deliberately leaked instead.
             self.fmu = None
             return
-        try:
-            self.fmu.terminate()
-        except Exception:
-            pass
+        if terminate:
+            try:
+                self.fmu.terminate()
+            except Exception:
+                pass
         try:
             self.fmu.freeInstance()
         except Exception:
@@ -510,6 +545,9 @@ class Result:
     wall_time: float = 0.0
     meta: dict = field(default_factory=dict)
     stop_reason: str | None = None     # 'interrupted' | 'timeout': stopped from outside
+    # seconds of the stepping loop alone (after initialisation, until the last step):
+    # 'stepping' wall, 'stepping_cpu' CPU of the calling thread (the FMUs run in it)
+    timing: dict = field(default_factory=dict)
 
     def __getitem__(self, key):
         return self.data[key]
@@ -615,10 +653,13 @@ class Master:
         diverged = None
         stop_reason = None
         flag = INTERRUPT
+        completed = False
+        self._stepping_from = None
         with INTERRUPT:
             try:
                 k_rec, _ = self._loop(N, h, start_time, stop_time, every, rec, record, bounds,
                                       buf, logging_on, flag, deadline)
+                completed = True
             except _Done as done:
                 k_rec, exc = done.k_rec, done.exc
                 error = str(exc)
@@ -626,13 +667,17 @@ class Master:
                 if isinstance(exc, Stopped):
                     stop_reason = exc.reason
             finally:
+                t_end = (_time.perf_counter(), _time.thread_time())
                 for s in self.slaves:
-                    s.terminate()
+                    s.terminate(keep=completed)
         wall = _time.perf_counter() - t_wall
+        t0 = self._stepping_from or t_end
+        timing = {"stepping": t_end[0] - t0[0], "stepping_cpu": t_end[1] - t0[1]}
         data = {r: buf[:k_rec, j].copy() for j, r in enumerate(record)}
         units = {r: (s.vars[v].unit or "") for r, (s, v) in zip(record, rec)}
         return Result(time=times[:k_rec], data=data, units=units, complete=error is None,
                       error=error, diverged=diverged, wall_time=wall, stop_reason=stop_reason,
+                      timing=timing,
                       meta=self.describe(stop_time=stop_time, start_time=start_time,
                                          output_interval=h * every))
 
@@ -656,6 +701,7 @@ class Master:
             for s in self.slaves:
                 s.pull(t)
                 s.pull_extra(t)
+            self._stepping_from = (_time.perf_counter(), _time.thread_time())
             n = 0
             while True:
                 t = start_time + n * h

@@ -1,11 +1,15 @@
 """What runs in a Dask worker process: the per-process FMU cache and one sweep case.
 
-The FMUs reach a worker as bytes inside :class:`FMUPlugin`, a Dask ``WorkerPlugin``
+The FMUs reach a worker as bytes inside
+:class:`orchestrator.sweep.plugin.FMUPlugin`, a Dask ``WorkerPlugin``
 registered on the scheduler: every worker, also one that joins or is restarted later,
 runs its ``setup`` once. It writes each FMU into the worker's local directory, checks
 its sha256, extracts it once and parses its modelDescription once
-(:func:`install_fmu`). A case then builds fresh FMU instances from that folder
-(:class:`CachedSlave`): re-instantiation, never re-extraction.
+(:func:`install_fmu`). The first case builds one FMU instance per role from that folder
+(:class:`CachedSlave`); later cases reuse it with fmi2Reset, which puts every variable
+back to its start value (the results are those of a fresh instance, see
+tests/test_sweep_reuse.py), and instantiate afresh only after a case that did not
+complete (:attr:`orchestrator.cosim.master.Slave.keep_instance`): never re-extraction.
 
 Why one extracted folder per FMU matters beyond speed: the FMU's shared libraries are
 never unloaded, so instantiating from a new folder each run would load another copy
@@ -26,6 +30,7 @@ import math
 import os
 import shutil
 import socket
+import sys
 import tempfile
 import threading
 import time
@@ -38,15 +43,11 @@ from orchestrator.cosim.master import Master, Slave, extract_once
 from orchestrator.cosim.master import sha256 as file_sha256
 from orchestrator.errors import ConfigurationError
 
-try:  # the plugin base class; the module also works without distributed (serial runs)
-    from distributed.diagnostics.plugin import WorkerPlugin
-except ImportError:  # pragma: no cover
-    WorkerPlugin = object
-
 CACHE_FOLDER = "spacerobot-fmu"
 
 _CACHE: dict = {}            # sha256 -> _Entry
 _RAN_MODELS: dict = {}       # modelIdentifier -> sha256 of the build this process has run
+_LIVE: dict = {}             # (sha256, role) -> the CachedSlave whose instance cases reuse
 _LOCK = threading.Lock()     # one case at a time per process (FMUs run Python: GIL)
 _CACHE_LOCK = threading.Lock()
 
@@ -66,6 +67,20 @@ class CachedSlave(Slave):
         s.name, s.parameters, s.step_multiple = name, dict(parameters or {}), step_multiple
         s.messages = deque(maxlen=200)
         return s
+
+
+def _case_slave(entry: _Entry, role: str, step_multiple: int) -> CachedSlave:
+    """The slave of ``role`` for the next case: the one kept from the last case that
+    completed (its instance is reset at instantiate), else a new clone."""
+    key = (entry.sha256, role)
+    s = _LIVE.pop(key, None)
+    if s is None or s.fmu is None:          # none yet, or the last case freed it
+        s = entry.proto.clone(role, step_multiple=step_multiple)
+        s.keep_instance = True
+    else:                                   # the multiple comes from Scenario.multiple
+        s.parameters, s.step_multiple = {}, step_multiple
+    _LIVE[key] = s
+    return s
 
 
 @dataclass
@@ -118,38 +133,33 @@ def cached_shas() -> list[str]:
     return sorted(_CACHE)
 
 
+def _dask_worker():
+    """The Dask worker this code runs in, or None. A process that has not imported
+    ``distributed`` runs in none (a serial sweep), and does not import it here."""
+    dist = sys.modules.get("distributed")
+    if dist is None:
+        return None
+    try:
+        return dist.get_worker()
+    except (ValueError, AttributeError):
+        return None
+
+
 def _local_root() -> Path:
     """The cache folder: the Dask worker's local directory, else a process temp folder."""
-    try:
-        from distributed import get_worker
+    global _TMP_ROOT
+    w = _dask_worker()
+    if w is not None:
+        return Path(w.local_directory) / CACHE_FOLDER
+    if _TMP_ROOT is None:
+        _TMP_ROOT = tempfile.mkdtemp(prefix="spacerobot_sweep_fmu_")
+        import atexit
 
-        return Path(get_worker().local_directory) / CACHE_FOLDER
-    except (ImportError, ValueError):
-        global _TMP_ROOT
-        if _TMP_ROOT is None:
-            _TMP_ROOT = tempfile.mkdtemp(prefix="spacerobot_sweep_fmu_")
-            import atexit
-
-            atexit.register(shutil.rmtree, _TMP_ROOT, True)
-        return Path(_TMP_ROOT)
+        atexit.register(shutil.rmtree, _TMP_ROOT, True)
+    return Path(_TMP_ROOT)
 
 
 _TMP_ROOT = None
-
-
-class FMUPlugin(WorkerPlugin):
-    """Carries the FMU bytes to every worker (also restarted ones) and installs them once."""
-
-    idempotent = True
-
-    def __init__(self, fmus: dict):
-        # fmus: role -> (sha256, file name, bytes)
-        self.fmus = dict(fmus)
-
-    def setup(self, worker):
-        root = Path(worker.local_directory) / CACHE_FOLDER
-        for sha, name, data in self.fmus.values():
-            install_fmu(sha, name, root, data=data)
 
 
 def worker_info() -> dict:
@@ -197,13 +207,13 @@ START_TOPIC = "spacerobot-case-start"
 def _announce_start():
     """Tell the client (Dask event topic) which task started on which worker and when:
     the client's hard wall-time limit counts from here, not from submission."""
+    w = _dask_worker()
+    if w is None:
+        return                      # not in a Dask worker (serial sweep)
     try:
-        from distributed import get_worker
-
-        w = get_worker()
         w.log_event(START_TOPIC, {"key": w.get_current_task(), "worker": w.address})
-    except (ImportError, ValueError, AttributeError):
-        pass                        # not in a Dask worker (serial sweep)
+    except (ValueError, AttributeError):
+        pass
 
 
 def run_case(parameters: dict, settings: dict, shas: dict,
@@ -216,10 +226,13 @@ def run_case(parameters: dict, settings: dict, shas: dict,
     timeout). Outcome: status (ok / diverged / failed / error / timeout / interrupted:
     a SIGINT stopped it, never recorded), error, metrics (flattened
     orchestrator.analysis.metrics.compute), wall_time [s] of the whole case, sim_wall_time [s]
-    of Master.run, worker ('host:pid').
+    of Master.run, worker ('host:pid'); not a table column: timing, the wall and CPU seconds
+    of the case ('case', 'case_cpu') and of its stepping loop ('stepping', 'stepping_cpu',
+    :attr:`orchestrator.cosim.master.Result.timing`), what benchmarks/bench_sweep.py reads.
     """
     _announce_start()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
+    timing = {}
     out = dict(status="error", error=None, metrics={}, sim_wall_time=math.nan,
                worker=f"{socket.gethostname()}:{os.getpid()}")
     with _LOCK:
@@ -229,11 +242,13 @@ def run_case(parameters: dict, settings: dict, shas: dict,
             out["error"] = result.error
             out["sim_wall_time"] = result.wall_time
             out["metrics"] = _metrics(result, settings.get("t_from"))
+            timing = dict(result.timing)
         except ConfigurationError as exc:
             out["error"] = f"ConfigurationError: {exc}"
         except Exception as exc:  # a bug or an unexpected failure: recorded, not raised
             out["error"] = f"{type(exc).__name__}: {exc}"
     out["wall_time"] = time.perf_counter() - t0
+    out["timing"] = dict(timing, case=out["wall_time"], case_cpu=time.thread_time() - c0)
     out["recycle"] = _count_case()
     return out
 
@@ -285,9 +300,9 @@ def _simulate(parameters: dict, settings: dict, shas: dict, wall_time_limit=None
                 f"(client.restart() or restart 'dask worker') to run build {e.sha256[:16]}")
     run = {f.name: settings[f.name] for f in fields(RunSettings) if f.name in settings}
     sc = Scenario(name="case", parameters=dict(parameters), **run)
-    plant = entries[PLANT].proto.clone(PLANT, step_multiple=sc.multiple(sc.plant_step, "plant"))
-    ctrl = entries[CONTROLLER].proto.clone(
-        CONTROLLER, step_multiple=sc.multiple(sc.controller_step, "controller"))
+    plant = _case_slave(entries[PLANT], PLANT, sc.multiple(sc.plant_step, "plant"))
+    ctrl = _case_slave(entries[CONTROLLER], CONTROLLER,
+                       sc.multiple(sc.controller_step, "controller"))
     slaves = [plant, ctrl]
     routed = route_parameters(sc.parameters, variable_catalogue(slaves))
     for s in slaves:                                # as orchestrator.cosim.system.build_master
