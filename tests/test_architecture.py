@@ -141,3 +141,10 @@ def test_every_command_help_loads_no_heavy_dependency():
                 "    except SystemExit as e:\n"
                 "        assert e.code == 0, e.code")
         assert _loaded_after(code) == [], cmd
+
+
+def test_serial_sweep_code_loads_no_dask():
+    # a serial sweep (--workers 0), --dry-run and the worker's per-case code need no Dask:
+    # only the cluster path (and the FMU plugin, orchestrator.sweep.plugin) imports it
+    loaded = _loaded_after("import orchestrator.sweep.run, orchestrator.sweep.worker")
+    assert not {"dask", "distributed", "matplotlib", "pyarrow"} & set(loaded), loaded

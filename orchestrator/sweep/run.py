@@ -6,7 +6,7 @@ Dask worker processes: a ``LocalCluster`` (one thread per worker process: the FM
 Python in the worker's interpreter, so threads would share one GIL) or an existing
 cluster by scheduler address.
 
-* The FMUs travel as bytes in a worker plugin (:class:`orchestrator.sweep.worker.FMUPlugin`)
+* The FMUs travel as bytes in a worker plugin (:class:`orchestrator.sweep.plugin.FMUPlugin`)
   registered on the scheduler: no shared file system is needed, and a worker that is
   restarted or joins later installs them too. Each worker process extracts them once.
 * Results are appended to ``OUT/sweep.csv`` as they arrive (flushed and fsync'ed per case);
@@ -40,7 +40,6 @@ from orchestrator.sweep.design import cases as design_cases
 from orchestrator.sweep.table import Table, read, rewrite, write_parquet
 from orchestrator.sweep.worker import (
     START_TOPIC,
-    FMUPlugin,
     _local_root,
     file_sha256,
     install_fmu,
@@ -659,6 +658,8 @@ def _check_builds(client, shas, fmus, restart_workers):
 
 
 def _register_fmus(client, shas, fmus):
+    from orchestrator.sweep.plugin import FMUPlugin
+
     blobs = {r: (shas[r], Path(fmus[r]).name, Path(fmus[r]).read_bytes()) for r in ROLES}
     name = f"spacerobot-fmu-{shas['plant'][:12]}-{shas['controller'][:12]}"
     try:
