@@ -18,7 +18,7 @@ Per-case overhead (issue 13: at most 10 % of the stepping time of a 2 s case): a
 timed sweep, ``--probe`` of its cases run once more as single tasks on that cluster, and
 each reports (orchestrator.sweep.worker.run_case's ``timing``) the wall and CPU seconds of
 the whole case in the worker and of its stepping loop alone (the master's communication
-steps after initialisation, :attr:`orchestrator.cosim.master.Result.timing`). Overhead in
+steps after initialisation, :attr:`orchestrator.cosim.result.Result.timing`). Overhead in
 the worker = case - stepping (instantiate or reset, initialisation, metrics, ...), as a
 share of the stepping (medians over the probes; CPU: of the worker thread, so other load
 on the machine does not count). Around the worker (Dask, the table, the client): time per

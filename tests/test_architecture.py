@@ -148,3 +148,10 @@ def test_serial_sweep_code_loads_no_dask():
     # only the cluster path (and the FMU plugin, orchestrator.sweep.plugin) imports it
     loaded = _loaded_after("import orchestrator.sweep.run, orchestrator.sweep.worker")
     assert not {"dask", "distributed", "matplotlib", "pyarrow"} & set(loaded), loaded
+
+
+def test_reading_and_reporting_a_result_loads_no_fmi_machinery():
+    # spacerobot report / plot / animate read a result from disk: numpy, not fmpy
+    loaded = _loaded_after("import orchestrator.output.results, orchestrator.output.report, "
+                           "orchestrator.analysis.metrics")
+    assert not {"fmpy", "lxml", "pythonfmu", "orchestrator.cosim.master"} & set(loaded), loaded

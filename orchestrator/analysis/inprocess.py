@@ -10,7 +10,7 @@ the two FMU slaves do under the Gauss-Seidel master with equal steps:
 The controller's clock is the one the controller FMU keeps: t_0, then
 ``t_n + h`` after each step (one rounding of the master's grid t_0 + n h, never
 accumulated), so the two runs agree bit for bit. It returns a
-:class:`orchestrator.cosim.master.Result` with the master's column names.
+:class:`orchestrator.cosim.result.Result` with the master's column names.
 """
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ from fmu_controller import laws
 from fmu_plant import dynamics as dyn
 from fmu_plant import interface as plant_itf
 from orchestrator import values
-from orchestrator.cosim.master import Result
+from orchestrator.cosim.result import Result
 from orchestrator.cosim.system import CONTROLLER, PLANT, route_parameters
 from orchestrator.errors import ConfigurationError
 

@@ -46,7 +46,7 @@ import tempfile
 import threading
 import time as _time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -66,6 +66,7 @@ from fmpy.fmi2 import (
 )
 
 from orchestrator import values
+from orchestrator.cosim.result import Result  # here for the master's callers, too
 from orchestrator.errors import (
     ConfigurationError,
     Divergence,
@@ -530,36 +531,6 @@ def check_connections(slaves: list[Slave], connections: list[Connection]):
             problems.append(f"  {c}: " + "; ".join(errs))
     if problems:
         raise ConfigurationError("invalid connection(s):\n" + "\n".join(problems))
-
-
-@dataclass
-class Result:
-    """Recorded signals (columns 'fmu.var'), status and metadata of one run."""
-
-    time: np.ndarray
-    data: dict
-    units: dict
-    complete: bool
-    error: str | None = None
-    diverged: dict | None = None
-    wall_time: float = 0.0
-    meta: dict = field(default_factory=dict)
-    stop_reason: str | None = None     # 'interrupted' | 'timeout': stopped from outside
-    # seconds of the stepping loop alone (after initialisation, until the last step):
-    # 'stepping' wall, 'stepping_cpu' CPU of the calling thread (the FMUs run in it)
-    timing: dict = field(default_factory=dict)
-
-    def __getitem__(self, key):
-        return self.data[key]
-
-    @property
-    def status(self) -> str:
-        """ok | diverged | failed | interrupted | timeout (one word for tables and JSON)."""
-        if self.complete:
-            return "ok"
-        if self.stop_reason:
-            return self.stop_reason
-        return "diverged" if self.diverged else "failed"
 
 
 class Master:

@@ -1,6 +1,6 @@
 """The closed loop in other FMI hosts: OSP libcosim, ecos, fmpy's SSP runner, C hosts.
 
-Every runner returns an :class:`orchestrator.cosim.master.Result` with the master's
+Every runner returns an :class:`orchestrator.cosim.result.Result` with the master's
 column names ('plant.q1', 'controller.tau1', ...), so :mod:`orchestrator.analysis.metrics`
 and :mod:`orchestrator.output.results` work on it unchanged.
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.cosim.master import Result
+from orchestrator.cosim.result import Result
 from orchestrator.errors import ConfigurationError
 
 PACKAGES = ("spacerobot", "fmpy", "pythonfmu", "numpy", "matplotlib")

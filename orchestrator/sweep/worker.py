@@ -184,7 +184,7 @@ def metric_columns(t_from=None) -> list[str]:
     import numpy as np
 
     from orchestrator.analysis import metrics
-    from orchestrator.cosim.master import Result
+    from orchestrator.cosim.result import Result
 
     class _Zeros(dict):
         def __missing__(self, key):
@@ -228,7 +228,7 @@ def run_case(parameters: dict, settings: dict, shas: dict,
     orchestrator.analysis.metrics.compute), wall_time [s] of the whole case, sim_wall_time [s]
     of Master.run, worker ('host:pid'); not a table column: timing, the wall and CPU seconds
     of the case ('case', 'case_cpu') and of its stepping loop ('stepping', 'stepping_cpu',
-    :attr:`orchestrator.cosim.master.Result.timing`), what benchmarks/bench_sweep.py reads.
+    :attr:`orchestrator.cosim.result.Result.timing`), what benchmarks/bench_sweep.py reads.
     """
     _announce_start()
     t0, c0 = time.perf_counter(), time.thread_time()
