@@ -21,6 +21,10 @@ That is about 14 Python objects (~1 kB) per instance; the resident set grows by
 runs): 1,000 instantiate/free cycles +2-3 MB, 1,000 sweep cases (two instances each,
 0.05 s runs) +4.0 MB in one process (tests/test_fmu_robustness.py measures the first).
 
+Sweep workers reset their instances between completed cases (fmi2Reset, no new
+instance: orchestrator/sweep/worker.py). A reset cycle grows the resident set less: about
+1.1 kB against 3.5 kB per instantiate/free cycle (controller FMU, 400 cycles, one process).
+
 A process that runs more than :data:`CASES_PER_PROCESS` cases, or whose resident set
 has grown by more than :data:`MAX_RSS_GROWTH` since it started working, should be
 replaced by a fresh one (:func:`should_recycle`).
