@@ -1,16 +1,16 @@
 """Benchmark of the command line's start-up: ``spacerobot --help`` against ``import numpy, fmpy``.
 
-Usage: python benchmarks/bench_startup.py [--runs 15] [--baseline DIR] [COMMAND ...]
+Usage: python benchmarks/bench_startup.py [--runs 15] [--baseline DIR] [-- ARGS ...]
 
 Runs each command line as a whole process, alternately (A B A B ...) after one warm-up
 run of each, and prints per command the median wall and CPU time (user + sys of the
 child, from ``os.wait4``) and, pair by pair, the median ratio to the reference
 ``python -c "import numpy, fmpy"`` (issue 13: ``spacerobot --help`` at most 1.5x). The
-commands default to ``--help``, ``simulate --help`` and ``sweep --help``; each is run as
-``python -m orchestrator.cli ARGS`` with this interpreter; ``--baseline DIR`` also runs them from
-another checkout of the project (e.g. ``git worktree add DIR ed0fbbc``), in the same
-alternation. ``python -X importtime -m
-orchestrator.cli --help`` shows what a start-up imports.
+command lines default to ``--help``, ``simulate --help`` and ``sweep --help`` (one other:
+``-- report results/run.csv``); each runs as ``python -m orchestrator.cli ARGS`` with this
+interpreter. ``--baseline DIR`` also runs them from another checkout of the project
+(e.g. ``git worktree add DIR ed0fbbc``), in the same alternation. ``python -X importtime
+-m orchestrator.cli --help`` shows what a start-up imports.
 """
 import argparse
 import os
