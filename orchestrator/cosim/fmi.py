@@ -86,8 +86,8 @@ class _Fmi2(FmiApi):
         return fmi2.FMU2Slave(guid=md.guid, unzipDirectory=folder,
                               modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
 
-    def instantiate(self, slave, start_time, stop_time, logging_on):
-        """Instantiate (calloc/free and a logger into ``slave.messages``), set up the experiment."""
+    def instantiate(self, slave, logging_on):
+        """Instantiate (calloc/free and a logger into ``slave.messages``)."""
         def _log(env, instance, status, category, message):
             slave.log(status, message)
 
@@ -97,6 +97,9 @@ class _Fmi2(FmiApi):
         cb.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(_free)
         slave.keep_alive = cb
         slave.call("instantiate", slave.fmu.instantiate, callbacks=cb, loggingOn=logging_on)
+
+    def setup_experiment(self, slave, start_time, stop_time):
+        """fmi2SetupExperiment (after instantiate, and again after a reset)."""
         slave.call("setupExperiment", slave.fmu.setupExperiment, startTime=start_time,
                    stopTime=stop_time)
 
@@ -128,13 +131,17 @@ class _Fmi3(FmiApi):
         return fmi3.FMU3Slave(guid=md.guid, unzipDirectory=folder,
                               modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
 
-    def instantiate(self, slave, start_time, stop_time, logging_on):
+    def instantiate(self, slave, logging_on):
         """fmi3InstantiateCoSimulation with a logger into ``slave.messages`` (no event mode,
         no early return, no intermediate update)."""
         def _log(env, status, category, message):
             slave.log(status, message)
 
         slave.call("instantiate", slave.fmu.instantiate, loggingOn=logging_on, logMessage=_log)
+
+    def setup_experiment(self, slave, start_time, stop_time):
+        """FMI 3.0 has no setupExperiment: the start and stop time go to
+        enterInitializationMode (:meth:`enter_initialization`)."""
 
     def enter_initialization(self, slave, t, stop_time):
         slave.call("enterInitializationMode", slave.fmu.enterInitializationMode, startTime=t,

@@ -116,9 +116,9 @@ class ModelExchangeSlave(Slave):
         self.mode = _EVENT
         self._to_continuous_time(t)
 
-    def terminate(self):
+    def terminate(self, keep: bool = False):
         self.solver = None                # CVodeFree before the instance goes
-        super().terminate()
+        super().terminate(keep=False)     # never kept: a new run needs a new solver anyway
 
     # ------------------------------------------------------------ modes
     def _to_continuous_time(self, t):

@@ -6,7 +6,7 @@ co-simulation FMUs; libcosimpy 0.0.6 imports FMI 1.0/2.0 only and crashes on an 
 FMU, so :func:`run_libcosim` refuses one before loading it; the SSP archives stay FMI 2.0
 (:data:`orchestrator.interop.ssp.SSP_FMI_VERSIONS`).
 
-Every runner returns an :class:`orchestrator.cosim.master.Result` with the master's
+Every runner returns an :class:`orchestrator.cosim.result.Result` with the master's
 column names ('plant.q1', 'controller.tau1', ...), so :mod:`orchestrator.analysis.metrics`
 and :mod:`orchestrator.output.results` work on it unchanged.
 
