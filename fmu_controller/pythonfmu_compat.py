@@ -108,6 +108,21 @@ class CoreSlave:
         self._core.set_state(state)
 
 
+class PhaseGuards:
+    """Mixin of the slave cores (docs/design.md, section 5): the guard every life-cycle call
+    passes first. The core provides ``_phase``, ``_refused_after_terminate(call)`` (reports
+    and returns True after terminate) and ``_out_of_order(call, allowed)`` (reports)."""
+
+    def _allowed(self, call, phase) -> bool:
+        """True if ``call`` may run now: not terminated and in ``phase``; else reported."""
+        if self._refused_after_terminate(call):
+            return False
+        if self._phase != phase:
+            self._out_of_order(call, phase)
+            return False
+        return True
+
+
 def refuse_type(call, value=None):
     """A slave method for an FMI type the model has no variables of (``call``: its FMI name,
     e.g. "getInteger"): the core reports the access; a getter returns ``value`` per reference.

@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass
 
 from fmu_controller import interface
+from fmu_controller.pythonfmu_compat import PhaseGuards
 
 try:
     import numpy as np
@@ -53,7 +54,7 @@ class Words:
     set_state: str         # "setFMUstate" | "setFMUState"
 
 
-class ControllerCore:
+class ControllerCore(PhaseGuards):
     """The controller's variables, phases, network and state; ``error(msg)`` reports a failed call."""
 
     def __init__(self, error, words: Words):
@@ -165,10 +166,7 @@ class ControllerCore:
 
     def setup(self, start_time, call="setupExperiment"):
         """The start time of the experiment (FMI 2.0 setupExperiment; FMI 3.0 through the shim)."""
-        if self._refused_after_terminate(call):
-            return
-        if self._phase != _INSTANTIATED:
-            self._out_of_order(call, _INSTANTIATED)
+        if not self._allowed(call, _INSTANTIATED):
             return
         try:
             if not math.isfinite(start_time):
@@ -180,18 +178,12 @@ class ControllerCore:
             self._error(f"{call} failed: {exc!r}")
 
     def enter_initialization_mode(self):
-        if self._refused_after_terminate("enterInitializationMode"):
-            return
-        if self._phase != _INSTANTIATED:
-            self._out_of_order("enterInitializationMode", _INSTANTIATED)
+        if not self._allowed("enterInitializationMode", _INSTANTIATED):
             return
         self._phase = _INIT
 
     def exit_initialization_mode(self):
-        if self._refused_after_terminate("exitInitializationMode"):
-            return
-        if self._phase != _INIT:
-            self._out_of_order("exitInitializationMode", _INIT)
+        if not self._allowed("exitInitializationMode", _INIT):
             return
         try:
             p = self._params_from_attributes()

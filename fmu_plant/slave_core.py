@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from operator import itemgetter
 
 from fmu_plant import interface as itf
+from fmu_plant.pythonfmu_compat import PhaseGuards
 
 try:
     from fmu_plant import dynamics as dyn
@@ -56,7 +57,7 @@ class Words:
     other_types: dict      # adapter's call name -> FMI type name, for the types the plant lacks
 
 
-class PlantCore:
+class PlantCore(PhaseGuards):
     """The plant's variables, phases, state and steps; ``error(msg)`` reports a failed call."""
 
     def __init__(self, error, words: Words):
@@ -212,10 +213,7 @@ class PlantCore:
     # --------------------------------------------------------------- life cycle
     def setup(self, start_time, call="setupExperiment"):
         """The start time of the experiment (FMI 2.0 setupExperiment; FMI 3.0 through the shim)."""
-        if self._refused_after_terminate(call):
-            return
-        if self._phase != _INSTANTIATED:
-            self._out_of_order(call, _INSTANTIATED)
+        if not self._allowed(call, _INSTANTIATED):
             return
         if not math.isfinite(start_time):
             self._error(f"{itf.MODEL_NAME}: {call}: start time must be finite, "
@@ -224,19 +222,13 @@ class PlantCore:
         self._time = float(start_time)
 
     def enter_initialization_mode(self):
-        if self._refused_after_terminate("enterInitializationMode"):
-            return
-        if self._phase != _INSTANTIATED:
-            self._out_of_order("enterInitializationMode", _INSTANTIATED)
+        if not self._allowed("enterInitializationMode", _INSTANTIATED):
             return
         self._phase = _INIT
         self._initialized = False
 
     def exit_initialization_mode(self):
-        if self._refused_after_terminate("exitInitializationMode"):
-            return
-        if self._phase != _INIT:
-            self._out_of_order("exitInitializationMode", _INIT)
+        if not self._allowed("exitInitializationMode", _INIT):
             return
         self._initialized = self._reset_state()
         self._phase = _STEP if self._initialized else _FAILED
