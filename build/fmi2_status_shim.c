@@ -130,7 +130,6 @@ __asm__(".symver pthread_once,pthread_once@GLIBC_2.2.5");
 
 static struct {
     void *handle; /* NULL if loading failed; then `error` says why */
-    void (*finalize)(void); /* pythonfmu's finalizePythonInterpreter, if exported */
     char error[SHIM_PATH_MAX + 1024];
 #define SHIM_DECLARE_POINTER(name) fmi2##name##TYPE *name;
     SHIM_INNER_FUNCTIONS(SHIM_DECLARE_POINTER)
@@ -156,13 +155,6 @@ typedef struct {
                                               "resources" symlink, or NULL */
     int dead;                              /* the inner returned fmi2Fatal */
 } ShimComponent;
-
-/* atexit handler, see the end of load_inner. */
-static void finalize_inner_at_exit(void)
-{
-    if (inner_lib.finalize != NULL)
-        inner_lib.finalize();
-}
 
 /* pthread_once routine: open the inner library and resolve its functions. */
 static void load_inner(void)
@@ -193,22 +185,7 @@ static void load_inner(void)
 
     inner_lib.handle = handle;
 
-    /* pythonfmu 0.7.0 exit-time use-after-free: its interpreter state is a global
-     * std::shared_ptr whose C++ static destructor runs at exit *before* the library's
-     * __attribute__((destructor)) finalizePythonInterpreter(), which then writes into the
-     * freed block (valgrind: invalid read in finalizePythonInterpreter; intermittent
-     * "corrupted double-linked list" aborts after all work was done). Calling
-     * finalizePythonInterpreter() from an atexit handler registered now, after the inner
-     * library's static constructors, runs it before that static destructor (exit handlers
-     * run in reverse order), so both later resets find the state already released. The
-     * shim pins itself (RTLD_NODELETE) so the handler's code stays mapped when a host
-     * unloads the FMU before exit; pythonfmu's library cannot be unloaded anyway (it has
-     * GNU_UNIQUE symbols). */
-    inner_lib.finalize = (void (*)(void))dlsym(handle, "finalizePythonInterpreter");
-    Dl_info info;
-    if (inner_lib.finalize != NULL && dladdr((void *)&load_inner, &info) &&
-        dlopen(info.dli_fname, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE) != NULL)
-        atexit(finalize_inner_at_exit);
+    finalize_inner_before_exit(handle, (void *)&load_inner); /* see shim_common.h */
 }
 
 static int host_wants_category(const ShimComponent *s, fmi2String category)

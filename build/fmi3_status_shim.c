@@ -157,6 +157,7 @@ static void load_inner(void)
     SHIM_INNER_FUNCTIONS(SHIM_RESOLVE)
 #undef SHIM_RESOLVE
     inner_lib.handle = handle;
+    finalize_inner_before_exit(handle, (void *)&load_inner); /* see shim_common.h */
 }
 
 static int host_wants_category(const ShimInstance *s, fmi3String category)

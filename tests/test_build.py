@@ -541,12 +541,15 @@ def test_shim_exports_the_fmi2_co_simulation_api(probe_fmu, tmp_path):
         """.split())
 
 
-def test_no_use_after_free_at_process_exit(plant_fmu, tmp_path):
-    """pythonfmu 0.7.0 frees its interpreter state twice at exit (a static destructor,
-    then finalizePythonInterpreter writing into the freed block), which intermittently
-    aborted hosts with "corrupted double-linked list" after all work was done. The
-    status shim calls finalizePythonInterpreter from an atexit handler first; valgrind
-    must report no invalid access in it."""
+@pytest.mark.parametrize("fmi_version", [2, 3])
+def test_no_use_after_free_at_process_exit(fmi_version, request, tmp_path):
+    """pythonfmu 0.7.0 and pythonfmu3 0.3.4 free their interpreter state twice at exit (a
+    static destructor, then finalizePythonInterpreter writing into the freed block), which
+    intermittently aborted hosts with "corrupted double-linked list" after all work was
+    done. Both status shims call finalizePythonInterpreter from an atexit handler first;
+    valgrind must report no invalid access in it."""
+    plant_fmu = (request.getfixturevalue("plant_fmu") if fmi_version == 2
+                 else request.getfixturevalue("fmi3_fmus")["plant"])
     valgrind = shutil.which("valgrind")
     if valgrind is None:
         pytest.skip("valgrind is not installed")
