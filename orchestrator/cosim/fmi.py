@@ -170,7 +170,16 @@ class _Fmi3(FmiApi):
                 step)
 
 
-FMI2, FMI3 = _Fmi2(), _Fmi3()
+class _Fmi3ModelExchange(_Fmi3):
+    """FMI 3.0 through fmpy's FMU3Model (the Model Exchange interface; the loop that drives it
+    is :mod:`orchestrator.cosim.me_loop`)."""
+
+    def open(self, md, folder, name):
+        return fmi3.FMU3Model(guid=md.guid, unzipDirectory=folder,
+                              modelIdentifier=md.modelExchange.modelIdentifier, instanceName=name)
+
+
+FMI2, FMI3, FMI3_ME = _Fmi2(), _Fmi3(), _Fmi3ModelExchange()
 APIS = {FMI2.version: FMI2, FMI3.version: FMI3}
 
 

@@ -27,11 +27,10 @@ refused: the loop has no root finding (the project's plant has neither).
 """
 from __future__ import annotations
 
-from fmpy import fmi3
 from fmpy.sundials import CVodeSolver
 
-from orchestrator.cosim.fmi import FMI3
-from orchestrator.cosim.master import Slave, extract_once
+from orchestrator.cosim.fmi import FMI3_ME
+from orchestrator.cosim.master import Slave
 from orchestrator.errors import ConfigurationError, SimulationFailure
 
 DEFAULT_RTOL = 1e-8
@@ -44,13 +43,13 @@ _EVENT, _CONTINUOUS = "event", "continuous-time"
 def _model_exchange_api(md, what):
     if md.modelExchange is None:
         raise ConfigurationError(f"{what} has no Model Exchange interface")
-    if md.fmiVersion != FMI3.version:
+    if md.fmiVersion != FMI3_ME.version:
         raise ConfigurationError(f"{what} is an FMI {md.fmiVersion} FMU; the Model Exchange "
                                  f"loop runs FMI 3.0 Model Exchange FMUs")
     if md.numberOfEventIndicators:
         raise ConfigurationError(f"{what} has {md.numberOfEventIndicators} event indicator(s); "
                                  f"the Model Exchange loop has no root finding")
-    return FMI3
+    return FMI3_ME
 
 
 class _NoInput:
@@ -99,17 +98,8 @@ class ModelExchangeSlave(Slave):
 
     # ------------------------------------------------------------ lifecycle
     def instantiate(self, start_time: float, stop_time: float, logging_on: bool = False):
-        folder = self.unzip_dir or extract_once(self.path, self.sha256)
-        self.fmu = fmi3.FMU3Model(guid=self.md.guid, unzipDirectory=folder,
-                                  modelIdentifier=self.md.modelExchange.modelIdentifier,
-                                  instanceName=self.name)
-        self.stop_time = stop_time
         self.solver, self.mode, self.restart, self.rhs_calls = None, None, True, 0
-
-        def _log(env, status, category, message):
-            self.log(status, message)
-
-        self.call("instantiate", self.fmu.instantiate, loggingOn=logging_on, logMessage=_log)
+        super().instantiate(start_time, stop_time, logging_on)   # FMU3Model through FMI3_ME
 
     def initialize(self, t: float):
         super().initialize(t)             # enter (t0, stop), parameters, exit -> Event Mode
