@@ -907,16 +907,30 @@ def _units_categories_experiment(root: ET.Element, source: ET.Element, units: li
                   {key: repr(value) for key, value in DEFAULT_EXPERIMENT.items()})
 
 
-def _rewrite_model_description(xml: bytes, interface: ModuleType, guid: str) -> bytes:
-    """Return modelDescription.xml regenerated from pythonfmu's and the table."""
+def _slave_model_description(xml: bytes, interface: ModuleType, variables: str):
+    """pythonfmu's (or pythonfmu3's) modelDescription and its registered variables (the
+    elements at path ``variables``), after checking that the model is ``MODEL_NAME`` and
+    that the table's variables come first, with the same names in the same order."""
     source = ET.fromstring(xml)
-    table = interface.VARIABLES
     model = interface.MODEL_NAME
     if source.get("modelName") != model:
-        raise BuildError(f"the slave class is named {source.get('modelName')!r}, "
+        raise BuildError(f"the slave's modelName is {source.get('modelName')!r}, "
                          f"but MODEL_NAME is {model!r}")
-    registered = source.findall("ModelVariables/ScalarVariable")
-    if [sv.get("name") for sv in registered] != [var["name"] for var in table]:
+    registered = source.findall(variables)
+    names = [sv.get("name") for sv in registered]
+    expected = [var["name"] for var in interface.VARIABLES]
+    if names[:len(expected)] != expected:
+        raise BuildError(f"{model}: the slave registers the variables {names}, but "
+                         f"interface.VARIABLES lists {expected} first (same names, same order)")
+    return source, registered
+
+
+def _rewrite_model_description(xml: bytes, interface: ModuleType, guid: str) -> bytes:
+    """Return modelDescription.xml regenerated from pythonfmu's and the table."""
+    source, registered = _slave_model_description(xml, interface, "ModelVariables/ScalarVariable")
+    table = interface.VARIABLES
+    model = interface.MODEL_NAME
+    if len(registered) != len(table):
         raise BuildError(f"{model}: the slave registers the variables "
                          f"{[sv.get('name') for sv in registered]}, but interface.VARIABLES "
                          f"lists {[var['name'] for var in table]} (same names, same order)")
@@ -990,18 +1004,9 @@ def _rewrite_model_description3(xml: bytes, interface: ModuleType, guid: str) ->
     continuous states an output also depends on them), the capability flags from
     :data:`PYTHONFMU3_OPTIONS`, instantiationToken = ``guid``.
     """
-    source = ET.fromstring(xml)
+    source, registered = _slave_model_description(xml, interface, "ModelVariables/*")
     table = interface.VARIABLES
     model = interface.MODEL_NAME
-    if source.get("modelName") != model:
-        raise BuildError(f"the slave's modelName is {source.get('modelName')!r}, "
-                         f"but MODEL_NAME is {model!r}")
-    registered = list(source.find("ModelVariables"))
-    names = [sv.get("name") for sv in registered]
-    if names[:len(table)] != [var["name"] for var in table]:
-        raise BuildError(f"{model}: the FMI 3.0 slave registers the variables {names}, but "
-                         f"interface.VARIABLES lists {[var['name'] for var in table]} first "
-                         f"(same names, same order)")
     locals_ = {v["name"]: v for v in getattr(interface, "STATE_LOCALS", ())}
     extra = registered[len(table):]
     if not extra or extra[0].get("name") != "time" or extra[0].get("causality") != "independent":
