@@ -51,6 +51,7 @@ import math
 import os
 import shlex
 import shutil
+import signal
 import stat
 import subprocess
 import sys
@@ -284,7 +285,6 @@ def run_libcosim_isolated(ssp, stop_time: float = 3.0, step: float = 1e-3,
     abort is kept; the result is then incomplete and says how the child ended. A SIGINT
     here is passed on to the child, which stops between steps."""
     import json
-    import signal
 
     p = _check_file(ssp).resolve()
     N = _steps(stop_time, step)
@@ -501,7 +501,8 @@ def run_ecos_cli(ssp, stop_time: float = 3.0, step: float = 1e-3, workdir=None,
     folder with 6 decimals, so values agree with other hosts to ~1e-6 only; rows
     t_0 .. t_N. ecos reports FMU messages only at debug log level, and after a failed
     instantiation it still exits 0, with a CSV that is empty or all zeros: ecos is run
-    with ``-l debug`` and any fmi2Fatal/fmi2Error message is raised as HostError."""
+    with ``-l debug`` and any fmi2Fatal/fmi2Error message is raised as HostError.
+    The CSV holds the ``record`` variables only (:func:`_ecos_csv_config`)."""
     p = _check_file(ssp).resolve()
     N = _steps(stop_time, step)
     own = workdir is None
@@ -513,13 +514,17 @@ def run_ecos_cli(ssp, stop_time: float = 3.0, step: float = 1e-3, workdir=None,
         # ecos accumulates t += h and writes a row before each step while t < stop: with
         # the stop half a step past t_N it writes exactly t_0 .. t_N whatever the rounding
         cmd = [str(exe), "simulate", "--path", str(p), "--stopTime", repr((N + 0.5) * step),
-               "--stepSize", repr(float(step)), "--noParallel", "-l", "debug"]
+               "--stepSize", repr(float(step)), "--noParallel", "-l", "debug",
+               "--csvConfig", str(_ecos_csv_config(run_dir / "csv_config.xml", record))]
         if parameter_set:
             cmd += ["--parameterSet", parameter_set]
         full_env = dict(os.environ)
         full_env.update(c_host_env() if env is None else env)
         t_wall = _time.perf_counter()
-        proc, interrupted = _run_interruptibly(cmd, run_dir, full_env, timeout)
+        # ecos runs on to the stop time after a SIGINT (measured with these FMUs);
+        # SIGTERM ends it at once, and the rows it wrote stay in its CSV
+        proc, interrupted = _run_interruptibly(cmd, run_dir, full_env, timeout,
+                                               stop_signal=signal.SIGTERM)
         wall = _time.perf_counter() - t_wall
         csv = run_dir / f"{p.stem}.csv"
         log = (proc.stdout + proc.stderr).strip()
@@ -561,34 +566,56 @@ def run_ecos_cli(ssp, stop_time: float = 3.0, step: float = 1e-3, workdir=None,
             shutil.rmtree(work, ignore_errors=True)
 
 
-def _run_interruptibly(cmd, cwd, env, timeout, raise_on_timeout=True):
-    """subprocess.run that a SIGINT (inside :data:`INTERRUPT`) stops: the child gets the
-    SIGINT too, and is killed if it has not ended 5 s later. Past ``timeout`` [s] the child
-    is killed: HostError, or (``raise_on_timeout=False``) the killed process's result.
-    Returns (CompletedProcess, interrupted)."""
-    import signal
+def _ecos_csv_config(path: Path, record) -> Path:
+    """Write an ecos CSV configuration that logs the ``record`` variables ('fmu.var')
+    only. Without one ecos writes all 103 variables of the loop with 6 decimals each
+    step: about a third of its run time (measured: 3 s of the loop, 3.0 CPU-s with every
+    variable, 2.1 with the 14 of :data:`RECORD`); the values are the same."""
+    from xml.sax.saxutils import quoteattr
 
+    by_fmu = {}
+    for r in record:
+        fmu, var = _split(r)
+        by_fmu.setdefault(fmu, []).append(var)
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>',
+             '<ecos:CsvConfig xmlns:ecos="https://github.com/Ecos-platform/ecos">',
+             "  <ecos:components>"]
+    for fmu, names in by_fmu.items():
+        lines.append(f"    <ecos:component name={quoteattr(fmu)}>")
+        lines += [f"      <ecos:variable name={quoteattr(v)}/>" for v in names]
+        lines.append("    </ecos:component>")
+    lines += ["  </ecos:components>", "</ecos:CsvConfig>", ""]
+    path.write_text("\n".join(lines))
+    return path
+
+
+def _run_interruptibly(cmd, cwd, env, timeout, raise_on_timeout=True, stop_signal=None):
+    """subprocess.run that a SIGINT (inside :data:`INTERRUPT`) stops: the child gets
+    ``stop_signal`` (default SIGINT), and is killed if it has not ended 5 s after that.
+    Past ``timeout`` [s] the child is killed: HostError, or (``raise_on_timeout=False``)
+    the killed process's result. Returns (CompletedProcess, interrupted)."""
     with INTERRUPT:
         proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, start_new_session=True)
         t0 = _time.perf_counter()
-        sent = False
+        sent = None                     # when the stop signal was sent
         while True:
             try:
                 out, err = proc.communicate(timeout=0.2)
                 break
             except subprocess.TimeoutExpired:
                 pass
-            if INTERRUPT.requested and not sent:
-                proc.send_signal(signal.SIGINT)
-                sent = True
-            elif (sent and _time.perf_counter() - t0 > 5) or (
-                    timeout is not None and _time.perf_counter() - t0 > timeout):
+            now = _time.perf_counter()
+            if INTERRUPT.requested and sent is None:
+                proc.send_signal(signal.SIGINT if stop_signal is None else stop_signal)
+                sent = now
+            elif (sent is not None and now - sent > 5) or (
+                    timeout is not None and now - t0 > timeout):
                 proc.kill()
-                if not sent and raise_on_timeout:
+                if sent is None and raise_on_timeout:
                     out, err = proc.communicate()
                     raise HostError(f"{Path(cmd[0]).name} did not finish within {timeout:g} s")
-    return subprocess.CompletedProcess(cmd, proc.returncode, out, err), sent
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err), sent is not None
 
 
 def _read_ecos_csv(path, record):
