@@ -36,11 +36,14 @@ TARGETS = [
 ]
 
 
-def run_cases(build_dir, out: Path, stop_time=20.0, step=1e-3, cases=CASES, fmus=None):
+def run_cases(build_dir, out: Path, stop_time=20.0, step=1e-3, cases=CASES, fmus=None,
+              progress=None):
     """Run the cases in order; stop after the one a Ctrl-C interrupted (its partial
     result is written and marked 'interrupted'; the cases after it are not run).
     ``fmus``: {'plant': path, 'controller': path} (default: the FMI 2.0 build in
-    ``build_dir``; FMI 3.0 FMUs run the same way, docs/design.md, section 12)."""
+    ``build_dir``; FMI 3.0 FMUs run the same way, docs/design.md, section 12).
+    ``progress(key, stop_time)``, if given, makes the ``progress`` callback of a case's
+    run (see :meth:`orchestrator.cosim.master.Master.run`)."""
     results, table = {}, {}
     with INTERRUPT:
         for key, title, params in cases:
@@ -48,7 +51,8 @@ def run_cases(build_dir, out: Path, stop_time=20.0, step=1e-3, cases=CASES, fmus
                 break
             sc = Scenario(name=key, stop_time=stop_time, base_step=step,
                           parameters=dict(params))
-            res = run_scenario(sc, build_dir, fmus=fmus)
+            res = run_scenario(sc, build_dir, fmus=fmus,
+                               progress=None if progress is None else progress(key, stop_time))
             m = metrics.compute(res)
             write_result(res, out / key, key, extra={"title": title, "scenario": sc.__dict__,
                                                      "metrics": m})
@@ -178,16 +182,18 @@ def write_report(out: Path, results, table, verdicts, stab_text, build_dir, stop
     return path
 
 
-def run_paper(build_dir, out: Path, stop_time=20.0, step=1e-3, fmus=None) -> tuple[Path, str]:
+def run_paper(build_dir, out: Path, stop_time=20.0, step=1e-3, fmus=None,
+              progress=None) -> tuple[Path, str]:
     """Run every case, write the figures, summary.json and report.md.
 
     Returns (report path, status): 'ok' (every case ran; tau_f off is expected to
     diverge), 'interrupted' (Ctrl-C: the cases run so far, the interrupted one marked so,
-    and a short report listing them; no figures), or a line naming the failed case(s)."""
+    and a short report listing them; no figures), or a line naming the failed case(s).
+    ``progress``: see :func:`run_cases`."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     print(f"running {len(CASES)} cases through the FMUs ...")
-    results, table = run_cases(build_dir, out, stop_time, step, fmus=fmus)
+    results, table = run_cases(build_dir, out, stop_time, step, fmus=fmus, progress=progress)
     if len(results) < len(CASES) or any(r.status == "interrupted" for r in results.values()):
         return _write_interrupted(out, results, table), "interrupted"
     failed = [k for k, r in results.items() if r.status not in ("ok", "diverged")]

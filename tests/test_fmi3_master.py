@@ -280,7 +280,7 @@ def test_paper_command_runs_the_fmi3_build(build_dir_both, tmp_path, monkeypatch
 
     seen = {}
 
-    def run_paper(build_dir, out, stop_time, step, fmus):
+    def run_paper(build_dir, out, stop_time, step, fmus, progress=None):
         seen.update(fmus)
         (out / "report.md").write_text("")
         return out / "report.md", "ok"

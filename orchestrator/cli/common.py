@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 
 from orchestrator import values
 from orchestrator.errors import ConfigurationError
@@ -70,3 +71,29 @@ def finish_run(res, name: str) -> int:
         return EXIT_INTERRUPTED
     print(f"INCOMPLETE: {res.error}", file=sys.stderr)
     return EXIT_INCOMPLETE
+
+
+class RunProgress:
+    """``--progress``: one line on stderr each time a run passes another 5 % of its
+    simulated time, e.g. ``simulate: t = 15 s of 300 s (5 %), 1.8 s wall`` (t: the
+    recorded sample that passed it; wall: since the command set the run up). Called
+    with the time of each recorded sample (the runners' ``progress`` argument), so a
+    line means the FMUs are stepping and the samples up to t are kept."""
+
+    PERCENT = 5
+
+    def __init__(self, label: str, stop_time: float, stream=None):
+        self.label, self.stop_time = label, float(stop_time)
+        self.stream = sys.stderr if stream is None else stream
+        self.t0 = time.perf_counter()
+        self.next = 1                       # the next multiple of PERCENT to report
+
+    def __call__(self, t: float):
+        share = 100.0 * t / self.stop_time if self.stop_time > 0 else 100.0
+        if share + 1e-9 < self.next * self.PERCENT:
+            return
+        self.next = int((share + 1e-9) // self.PERCENT) + 1
+        self.stream.write(f"{self.label}: t = {t:g} s of {self.stop_time:g} s "
+                          f"({(self.next - 1) * self.PERCENT} %), "
+                          f"{time.perf_counter() - self.t0:.1f} s wall\n")
+        self.stream.flush()

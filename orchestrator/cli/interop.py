@@ -5,7 +5,7 @@ import sys
 from pathlib import Path
 
 from orchestrator.checks import output_dir, result_name
-from orchestrator.cli.common import assignment, finish_run, on_off, seconds
+from orchestrator.cli.common import RunProgress, assignment, finish_run, on_off, seconds
 from orchestrator.errors import ConfigurationError
 from orchestrator.fmus import DEFAULT_BUILD
 from orchestrator.interop import TOOLS  # their names; the tools load when they run
@@ -97,7 +97,9 @@ def _cmd_run_ssp(args):
     out = output_dir(args.out)
     with INTERRUPT:
         try:
-            res = run_tool(args.tool, args.ssp, args.stop_time, args.step)
+            res = run_tool(args.tool, args.ssp, args.stop_time, args.step,
+                           progress=RunProgress(f"run-ssp {args.tool}", args.stop_time)
+                           if args.progress else None)
         except HostError as exc:
             print(f"spacerobot run-ssp: error: {exc}", file=sys.stderr)
             return 2
@@ -131,6 +133,9 @@ def _register_hosts(subparsers):
                    help="fixed step [s]")
     p.add_argument("--out", default="results", help="output folder")
     p.add_argument("--name", default=None, help="result file stem (default ssp_TOOL)")
+    p.add_argument("--progress", action="store_true",
+                   help="print a line on stderr each time the run passes another 5 %% of "
+                        "its stop time")
     p.set_defaults(fn=_cmd_run_ssp)
 
 

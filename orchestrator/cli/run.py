@@ -15,6 +15,7 @@ from orchestrator.cli.common import (
     EXIT_INCOMPLETE,
     EXIT_INTERRUPTED,
     EXIT_OK,
+    RunProgress,
     arg,
     assignment,
     finish_run,
@@ -108,7 +109,8 @@ def cmd_simulate(args):
         record = list(dict.fromkeys(chosen + list(metrics.REQUIRED) + list(sc.bounds)))
     with INTERRUPT:       # a Ctrl-C from here on stops the run and still writes the result
         res = run_scenario(sc, fmus=fmus, record=record, plant_interface=args.plant_interface,
-                           rtol=args.rtol)
+                           rtol=args.rtol, progress=RunProgress("simulate", sc.stop_time)
+                           if args.progress else None)
         m = metrics.compute(res)
         paths = write_result(res, out, name, extra={"scenario": sc.__dict__, "metrics": m})
     print(f"wrote {paths['csv']} and {paths['json']} ({len(res.time)} samples, "
@@ -214,7 +216,8 @@ def cmd_paper(args):
     fmus = built_fmus(args, force=args.rebuild)
     with INTERRUPT:
         report, status = run_paper(build_dir, out, stop_time=args.stop_time, step=args.step,
-                                   fmus=fmus)
+                                   fmus=fmus, progress=(lambda key, stop: RunProgress(
+                                       f"paper {key}", stop)) if args.progress else None)
     print(f"wrote {report}")
     if status == "interrupted":
         print(f"INTERRUPTED: the finished cases and the interrupted one are in {out}; the "
@@ -267,6 +270,9 @@ def register(sub) -> None:
     p.add_argument("--name", default="run", help="result file stem")
     p.add_argument("--out", default="results", help="output folder")
     p.add_argument("--build-dir", default=str(DEFAULT_BUILD))
+    p.add_argument("--progress", action="store_true",
+                   help="print a line on stderr each time the run passes another 5 %% of "
+                        "its stop time")
     _fmu_arguments(p)
     p.add_argument("--plant-interface", choices=PLANT_INTERFACES, default="cs",
                    help="cs: the plant as co-simulation FMU (default); me: the FMI 3.0 Model "
@@ -312,6 +318,9 @@ def register(sub) -> None:
     p.add_argument("--step", type=seconds("--step"), default=1e-3,
                    help="communication step of plant and controller, s (default: %(default)s)")
     p.add_argument("--rebuild", action="store_true", help="rebuild the FMUs even if they are current")
+    p.add_argument("--progress", action="store_true",
+                   help="print a line on stderr each time a case passes another 5 %% of "
+                        "its stop time")
     _fmu_arguments(p, mixed=False)
     p.set_defaults(fn=cmd_paper)
 

@@ -545,14 +545,15 @@ class Master:
     def run(self, stop_time: float, start_time: float = 0.0, output_interval: float | None = None,
             record: list[str] | None = None, bounds: dict | None = None,
             logging_on: bool = False, wall_time_limit: float | None = None,
-            max_record_bytes: int = MAX_RECORD_BYTES) -> Result:
+            max_record_bytes: int = MAX_RECORD_BYTES, progress=None) -> Result:
         """Run from start_time to stop_time; never raises for failures inside FMUs.
 
         ``record``: 'fmu.var' names of Real outputs/inputs to record (default: every output of
         every FMU). ``bounds``: {'fmu.var': limit}; |value| > limit at a recorded point stops
         the run as diverged. ``wall_time_limit`` [s]: stop (status 'timeout') at the first
         step boundary after that much wall time. SIGINT stops the run between steps
-        (status 'interrupted', see :data:`INTERRUPT`). ConfigurationError (nothing run) for
+        (status 'interrupted', see :data:`INTERRUPT`). ``progress(t)``, if given, is called
+        with the time of each recorded sample. ConfigurationError (nothing run) for
         bad times or a recording buffer above ``max_record_bytes``.
         """
         values.finite_time(stop_time, "stop time")
@@ -609,7 +610,7 @@ class Master:
         with INTERRUPT:
             try:
                 k_rec, _ = self._loop(N, h, start_time, stop_time, every, rec, record, bounds,
-                                      buf, logging_on, flag, deadline)
+                                      buf, logging_on, flag, deadline, progress)
                 completed = True
             except _Done as done:
                 k_rec, exc = done.k_rec, done.exc
@@ -633,7 +634,7 @@ class Master:
                                          output_interval=h * every))
 
     def _loop(self, N, h, start_time, stop_time, every, rec, record, bounds, buf, logging_on,
-              flag, deadline):
+              flag, deadline, progress=None):
         """The stepping loop; returns (rows recorded, last time) or raises _Done."""
         k_rec = 0
         t = start_time
@@ -672,6 +673,8 @@ class Master:
                     exc = row_failure(row, t, record, bound_cols)
                     if exc is not None:
                         raise exc
+                    if progress is not None:
+                        progress(t)
                 if n == N:
                     break
                 # stop requests are honoured here, between steps, never inside an FMU call

@@ -169,8 +169,10 @@ def build_master(scenario: Scenario, build_dir=None, fmus: dict | None = None,
 
 def run_scenario(scenario: Scenario, build_dir=None, record=None, wall_time_limit=None,
                  fmus: dict | None = None, plant_interface: str = "cs",
-                 rtol: float | None = None):
-    """Run one scenario (:func:`build_master`'s arguments) and return its Result."""
+                 rtol: float | None = None, progress=None):
+    """Run one scenario (:func:`build_master`'s arguments) and return its Result
+    (``progress``: see :meth:`orchestrator.cosim.master.Master.run`)."""
     master = build_master(scenario, build_dir, fmus, plant_interface, rtol)
     return master.run(scenario.stop_time, output_interval=scenario.output_interval,
-                      record=record, bounds=scenario.bounds, wall_time_limit=wall_time_limit)
+                      record=record, bounds=scenario.bounds, wall_time_limit=wall_time_limit,
+                      progress=progress)

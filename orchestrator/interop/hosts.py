@@ -276,14 +276,16 @@ def run_libcosim(ssp=None, fmus: dict | None = None, stop_time: float = 3.0,
 
 
 def run_libcosim_isolated(ssp, stop_time: float = 3.0, step: float = 1e-3,
-                          record=RECORD, timeout: float | None = None) -> Result:
+                          record=RECORD, timeout: float | None = None,
+                          progress=None) -> Result:
     """:func:`run_libcosim` from an SSP archive in a child Python process.
 
     libcosim aborts its process (SIGABRT, exit 134) on some FMU failures, e.g. an FMU
     that fails in initialisation; in a child that cannot take this process with it. The
     child streams each row to a file as it is read, so whatever was computed before an
     abort is kept; the result is then incomplete and says how the child ended. A SIGINT
-    here is passed on to the child, which stops between steps."""
+    here is passed on to the child, which stops between steps. ``progress(t)`` is called
+    with the time of the last row in that file while the child runs."""
     import json
 
     p = _check_file(ssp).resolve()
@@ -293,11 +295,18 @@ def run_libcosim_isolated(ssp, stop_time: float = 3.0, step: float = 1e-3,
     spec = dict(ssp=str(p), stop_time=stop_time, step=step, record=list(record),
                 rows=str(rows_path), meta=str(meta_path))
     cmd = [sys.executable, "-m", "orchestrator.interop.hosts", "--libcosim-child", json.dumps(spec)]
+    width = len(record) + 1
+
+    def poll():
+        rows = rows_path.stat().st_size // (8 * width) if rows_path.is_file() else 0
+        if rows:
+            progress(rows * step)       # rows t_1 .. t_rows
+
     t_wall = _time.perf_counter()
     try:
-        done, _ = _run_interruptibly(cmd, None, None, timeout, raise_on_timeout=False)
+        done, _ = _run_interruptibly(cmd, None, None, timeout, raise_on_timeout=False,
+                                     poll=None if progress is None else poll)
         rc, err = done.returncode, done.stderr
-        width = len(record) + 1
         flat = np.fromfile(rows_path, dtype=np.float64) if rows_path.is_file() else np.zeros(0)
         flat = flat[: flat.size // width * width].reshape(-1, width)
         res = _result(flat[:, 0], flat[:, 1:], list(record), "libcosim",
@@ -399,10 +408,11 @@ def _ecospy():
 
 def run_ecos(ssp=None, fmus: dict | None = None, stop_time: float = 3.0, step: float = 1e-3,
              parameters: dict | None = None, parameter_set: str | None = "paper",
-             record=RECORD) -> Result:
+             record=RECORD, progress=None) -> Result:
     """Run in ecos (ecospy): from an SSP archive (parameter set ``parameter_set``: ecos
     applies a set only when named) or built through the API from FMU files
-    (connections by equal name, ``parameters`` as a parameter set). Rows t_0 .. t_N."""
+    (connections by equal name, ``parameters`` as a parameter set). Rows t_0 .. t_N;
+    ``progress(t)`` is called after each."""
     _, EcosSimulation, EcosSimulationStructure = _ecospy()
     N = _steps(stop_time, step)
     structure = None
@@ -450,6 +460,8 @@ def run_ecos(ssp=None, fmus: dict | None = None, stop_time: float = 3.0, step: f
             except Exception as exc:  # noqa: BLE001
                 raise ConfigurationError(f"ecos: cannot read {exc}") from None
             times.append(n * step)
+            if progress is not None:
+                progress(n * step)
         sim.terminate()
     finally:
         sim.free()
@@ -495,14 +507,16 @@ def ecos_binaries(dest) -> Path:
 
 def run_ecos_cli(ssp, stop_time: float = 3.0, step: float = 1e-3, workdir=None,
                  parameter_set: str | None = "paper", env: dict | None = None,
-                 record=RECORD, timeout: float = 600.0) -> Result:
+                 record=RECORD, timeout: float = 600.0, progress=None) -> Result:
     """Run the SSP with the ``ecos`` command-line tool (a C++ host: needs the
     environment of :func:`c_host_env`). ecos writes '<ssp stem>.csv' into its working
     folder with 6 decimals, so values agree with other hosts to ~1e-6 only; rows
     t_0 .. t_N. ecos reports FMU messages only at debug log level, and after a failed
     instantiation it still exits 0, with a CSV that is empty or all zeros: ecos is run
     with ``-l debug`` and any fmi2Fatal/fmi2Error message is raised as HostError.
-    The CSV holds the ``record`` variables only (:func:`_ecos_csv_config`)."""
+    The CSV holds the ``record`` variables only (:func:`_ecos_csv_config`).
+    ``progress(t)`` is called with the time of the last whole row of that CSV while ecos
+    runs."""
     p = _check_file(ssp).resolve()
     N = _steps(stop_time, step)
     own = workdir is None
@@ -520,13 +534,23 @@ def run_ecos_cli(ssp, stop_time: float = 3.0, step: float = 1e-3, workdir=None,
             cmd += ["--parameterSet", parameter_set]
         full_env = dict(os.environ)
         full_env.update(c_host_env() if env is None else env)
-        t_wall = _time.perf_counter()
-        # ecos runs on to the stop time after a SIGINT (measured with these FMUs);
-        # SIGTERM ends it at once, and the rows it wrote stay in its CSV
-        proc, interrupted = _run_interruptibly(cmd, run_dir, full_env, timeout,
-                                               stop_signal=signal.SIGTERM)
-        wall = _time.perf_counter() - t_wall
         csv = run_dir / f"{p.stem}.csv"
+        lines = _LineCount(csv)
+
+        def poll():
+            if lines.update() >= 2:         # the header, then rows t_0 .. t_n
+                progress((lines.n - 2) * step)
+
+        t_wall = _time.perf_counter()
+        try:
+            # ecos runs on to the stop time after a SIGINT (measured with these FMUs);
+            # SIGTERM ends it at once, and the rows it wrote stay in its CSV
+            proc, interrupted = _run_interruptibly(cmd, run_dir, full_env, timeout,
+                                                   poll=None if progress is None else poll,
+                                                   stop_signal=signal.SIGTERM)
+        finally:
+            lines.close()
+        wall = _time.perf_counter() - t_wall
         log = (proc.stdout + proc.stderr).strip()
         if interrupted:
             times, cols = (_read_ecos_csv(csv, record) if csv.is_file()
@@ -589,11 +613,13 @@ def _ecos_csv_config(path: Path, record) -> Path:
     return path
 
 
-def _run_interruptibly(cmd, cwd, env, timeout, raise_on_timeout=True, stop_signal=None):
+def _run_interruptibly(cmd, cwd, env, timeout, raise_on_timeout=True, poll=None,
+                       stop_signal=None):
     """subprocess.run that a SIGINT (inside :data:`INTERRUPT`) stops: the child gets
     ``stop_signal`` (default SIGINT), and is killed if it has not ended 5 s after that.
     Past ``timeout`` [s] the child is killed: HostError, or (``raise_on_timeout=False``)
-    the killed process's result. Returns (CompletedProcess, interrupted)."""
+    the killed process's result. ``poll()`` is called every 0.2 s while the child runs.
+    Returns (CompletedProcess, interrupted)."""
     with INTERRUPT:
         proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, start_new_session=True)
@@ -605,6 +631,8 @@ def _run_interruptibly(cmd, cwd, env, timeout, raise_on_timeout=True, stop_signa
                 break
             except subprocess.TimeoutExpired:
                 pass
+            if poll is not None:
+                poll()
             now = _time.perf_counter()
             if INTERRUPT.requested and sent is None:
                 proc.send_signal(signal.SIGINT if stop_signal is None else stop_signal)
@@ -616,6 +644,27 @@ def _run_interruptibly(cmd, cwd, env, timeout, raise_on_timeout=True, stop_signa
                     out, err = proc.communicate()
                     raise HostError(f"{Path(cmd[0]).name} did not finish within {timeout:g} s")
     return subprocess.CompletedProcess(cmd, proc.returncode, out, err), sent is not None
+
+
+class _LineCount:
+    """The number of whole lines (``n``) of a file another process is writing, read
+    incrementally by :meth:`update` (0 while the file does not exist)."""
+
+    def __init__(self, path):
+        self.path, self.n, self._f = Path(path), 0, None
+
+    def update(self) -> int:
+        if self._f is None:
+            if not self.path.is_file():
+                return 0
+            self._f = open(self.path, "rb")
+        while chunk := self._f.read(1 << 20):
+            self.n += chunk.count(b"\n")
+        return self.n
+
+    def close(self):
+        if self._f is not None:
+            self._f.close()
 
 
 def _read_ecos_csv(path, record):
@@ -675,18 +724,19 @@ def fmpy_parameter_set(ssp):
 
 
 def run_fmpy_ssp(ssp, stop_time: float = 3.0, step: float = 1e-3, apply_parameters=True,
-                 record=RECORD) -> Result:
+                 record=RECORD, progress=None) -> Result:
     """Run with fmpy's SSP runner (``simulate_ssp``), working around its quirks:
     exactly N steps (stop passed as (N - 1/2) h), rows relabelled with the time the
     values belong to (t_1 .. t_N), the SSP's parameter sets applied
-    (:func:`fmpy_parameter_set`). Not worked around: connectors start at 0.0."""
+    (:func:`fmpy_parameter_set`). Not worked around: connectors start at 0.0.
+    ``progress(t)`` is called after each step with the time its values belong to."""
     import fmpy.ssp.simulation as fsim
 
     p = _check_file(ssp)
     N = _steps(stop_time, step)
     ps = fmpy_parameter_set(p) if apply_parameters else None
     t_wall = _time.perf_counter()
-    watch = _FmpyWatch(fsim.do_step, list(record))
+    watch = _FmpyWatch(fsim.do_step, list(record), progress)
     fsim.do_step = watch          # between two FMU calls: the only place fmpy can stop
     try:
         r = fsim.simulate_ssp(str(p), start_time=0.0, stop_time=(N - 0.5) * step,
@@ -723,8 +773,8 @@ class _FmpyWatch:
     When the first component is stepped at time t, every connector holds the row fmpy
     recorded for the step that ended at t."""
 
-    def __init__(self, real, record):
-        self.real, self.record = real, record
+    def __init__(self, real, record, progress=None):
+        self.real, self.record, self.progress = real, record, progress
         self.first = None
         self.seen = {}
         self.where = None
@@ -744,6 +794,8 @@ class _FmpyWatch:
                     self.where.append(con)
             self.rows.append([math.nan if c is None else float(c.value) for c in self.where])
             self.times.append(time)
+            if self.progress is not None:
+                self.progress(time)
         if component is self.first:
             self.t = time
             if INTERRUPT.requested:
@@ -980,15 +1032,19 @@ def env_lines(env: dict | None = None) -> list[str]:
 
 
 # ====================================================================== CLI
-def _run(tool: str, ssp, stop_time: float, step: float, record) -> Result:
+def _run(tool: str, ssp, stop_time: float, step: float, record, progress) -> Result:
     if tool == "libcosim":          # in a child process: libcosim can abort its process
-        return run_libcosim_isolated(ssp, stop_time=stop_time, step=step, record=record)
+        return run_libcosim_isolated(ssp, stop_time=stop_time, step=step, record=record,
+                                     progress=progress)
     if tool == "ecos":
-        return run_ecos(ssp=ssp, stop_time=stop_time, step=step, record=record)
+        return run_ecos(ssp=ssp, stop_time=stop_time, step=step, record=record,
+                        progress=progress)
     if tool == "ecos-cli":
-        return run_ecos_cli(ssp, stop_time=stop_time, step=step, record=record)
+        return run_ecos_cli(ssp, stop_time=stop_time, step=step, record=record,
+                            progress=progress)
     if tool == "fmpy":
-        return run_fmpy_ssp(ssp, stop_time=stop_time, step=step, record=record)
+        return run_fmpy_ssp(ssp, stop_time=stop_time, step=step, record=record,
+                            progress=progress)
     raise ConfigurationError(f"unknown tool {tool!r}; tools: {', '.join(TOOLS)}")
 
 
@@ -1029,13 +1085,14 @@ def preflight(ssp, step: float) -> Result | None:
 
 
 def run_tool(tool: str, ssp, stop_time: float, step: float, record=JUDGED,
-             bounds=None) -> Result:
+             bounds=None, progress=None) -> Result:
     """Run an SSP archive in ``tool`` and judge the result the way our master judges its
     own (:func:`orchestrator.cosim.master.judge`: non-finite values, the divergence bounds,
     missing samples), whatever the tool's exit status. The archive is checked first
     (:func:`orchestrator.interop.ssp.validate_ssp`: ConfigurationError) and its start run once in
     our master (:func:`preflight`): an FMU that rejects its parameters gives a failed
-    Result with no samples and the FMU's message, and the tool is not run."""
+    Result with no samples and the FMU's message, and the tool is not run. ``progress(t)``
+    follows the tool's recorded samples (see each runner)."""
     from orchestrator.interop.ssp import validate_ssp
 
     bounds = dict(DEFAULT_BOUNDS if bounds is None else bounds)
@@ -1053,7 +1110,7 @@ def run_tool(tool: str, ssp, stop_time: float, step: float, record=JUDGED,
                           error=f"{failed.error} (found by running the archive's start in "
                                 f"spacerobot's master; {tool} was not run)")
             return res
-        res = _run(tool, p, stop_time, step, record)
+        res = _run(tool, p, stop_time, step, record, progress)
     if res.stop_reason:             # interrupted: what was computed, judged; no row count
         return judge(res, bounds)
     return judge(res, bounds, expected_rows=_ROWS[tool](N))
