@@ -101,29 +101,35 @@ def interrupt(proc, when, timeout=60):
     return proc.returncode, out, err, time.monotonic() - t1
 
 
-def tree_cpu(pid: int) -> float:
-    """CPU seconds (user + system) used so far by process ``pid`` and its descendants."""
-    parent, ticks = {}, {}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:                 # the process ended meanwhile
-            continue
-        me = int(stat.parent.name)
-        parent[me], ticks[me] = int(fields[1]), int(fields[11]) + int(fields[12])
-    total, todo = 0, [pid]
-    while todo:
-        p = todo.pop()
-        total += ticks.get(p, 0)
-        todo.extend(c for c, pp in parent.items() if pp == p)
-    return total / os.sysconf("SC_CLK_TCK")
+def start_with_progress(stderr_file: Path, *args):
+    """``spacerobot ARGS --progress`` as a child process whose stderr goes to
+    ``stderr_file`` (read while it runs, see :func:`interrupt_when_stepping`)."""
+    with open(stderr_file, "w") as err:
+        return subprocess.Popen([SPACEROBOT, *map(str, args), "--progress"],
+                                stdout=subprocess.PIPE, stderr=err, text=True)
 
 
-def after_cpu(proc, seconds):
-    """True once the child's process tree has used ``seconds`` of CPU: the same progress on a
-    quiet and on a loaded machine (a wall-clock wait is not: under load the child may still be
-    importing when it runs out)."""
-    return lambda: tree_cpu(proc.pid) > seconds
+def interrupt_when_stepping(proc, stderr_file: Path, label: str, timeout=300):
+    """Wait for the child's first ``--progress`` line of run ``label`` (``LABEL: t = T s of
+    ...``: T, 5 % of the stop time, is simulated and recorded, so its FMUs are stepping --
+    on a loaded machine as on an idle one, where a wall-clock wait is not), send one SIGINT,
+    and return (returncode, stdout, stderr, seconds from the SIGINT to the exit, T)."""
+    prefix = f"{label}: t = "
+    t0 = time.monotonic()
+    while True:
+        seen = [ln for ln in stderr_file.read_text().splitlines() if ln.startswith(prefix)]
+        if seen:
+            break
+        assert proc.poll() is None, (proc.communicate(), stderr_file.read_text())
+        assert time.monotonic() - t0 < timeout, "the child never got going"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    t1 = time.monotonic()
+    out, _ = proc.communicate(timeout=120)
+    took = time.monotonic() - t1
+    err = stderr_file.read_text()
+    assert "Traceback" not in err, err[-3000:]
+    return proc.returncode, out, err, took, float(seen[0][len(prefix):].split()[0])
 
 
 # ================================================================ arguments and paths
@@ -372,10 +378,11 @@ def test_run_ssp_rejected_parameter_is_a_failure_in_every_tool(archives, tmp_pat
 
 
 @pytest.mark.parametrize("tool", TOOLS)
-def test_run_ssp_divergence_is_judged_from_the_values_in_every_tool(archives, tmp_path, tool):
+def test_run_ssp_divergence_is_judged_from_the_values_in_every_tool(cli, archives, tmp_path,
+                                                                   tool):
     """tau_f off blows up in every tool (ecos said complete: true with q1 = -1.5e109): the
     result is judged like our master's, the first sample past the bound ends it."""
-    r = run("run-ssp", archives / "off.ssp", "--tool", tool, "--stop-time", "4", "--out",
+    r = cli("run-ssp", archives / "off.ssp", "--tool", tool, "--stop-time", "4", "--out",
             tmp_path, "--name", "off")
     assert r.returncode == 3, r.stderr
     assert "diverged at t = " in last_line(r) and "controller.e" in last_line(r)
@@ -388,8 +395,8 @@ def test_run_ssp_divergence_is_judged_from_the_values_in_every_tool(archives, tm
 
 
 @pytest.mark.parametrize("tool", TOOLS)
-def test_run_ssp_good_archive_still_ok(archives, tmp_path, tool):
-    r = run("run-ssp", archives / "ok.ssp", "--tool", tool, "--stop-time", "0.5", "--out",
+def test_run_ssp_good_archive_still_ok(cli, archives, tmp_path, tool):
+    r = cli("run-ssp", archives / "ok.ssp", "--tool", tool, "--stop-time", "0.5", "--out",
             tmp_path, "--name", "ok")
     assert r.returncode == 0, r.stderr
     assert json.loads((tmp_path / "ok.json").read_text())["status"] == "ok"
@@ -412,9 +419,11 @@ def test_judge_matches_the_master_on_the_same_values(built_fmus):
 
 # ================================================================ Ctrl-C
 def test_simulate_ctrl_c_keeps_the_samples_and_exits_130(build_dir, tmp_path):
-    p = start("simulate", "--stop-time", "300", "--output-interval", "0.1", "--build-dir",
-              build_dir, "--out", tmp_path, "--name", "int")
-    rc, out, err, took = interrupt(p, after_cpu(p, 5), timeout=300)
+    p = start_with_progress(tmp_path / "stderr.txt", "simulate", "--stop-time", "60",
+                            "--output-interval", "0.1", "--build-dir", build_dir, "--out",
+                            tmp_path, "--name", "int")
+    rc, out, err, took, t_seen = interrupt_when_stepping(p, tmp_path / "stderr.txt",
+                                                         "simulate")
     assert rc == 130, err
     assert took < 10
     assert "INTERRUPTED" in err and "fmi2Fatal" not in err and "failed" not in err
@@ -423,20 +432,16 @@ def test_simulate_ctrl_c_keeps_the_samples_and_exits_130(build_dir, tmp_path):
     rows = (tmp_path / "int.csv").read_text().splitlines()
     assert len(rows) > 2
     t_last = float(rows[-1].split(",")[0])
-    assert 0 < t_last < 300 and meta["samples"] == len(rows) - 1
+    assert 0 < t_seen <= t_last < 60 and meta["samples"] == len(rows) - 1
     assert all(np.isfinite([float(x) for x in rows[-1].split(",")]))
 
 
 def test_paper_ctrl_c_stops_and_exits_130(build_dir, tmp_path):
-    p = start("paper", "--build-dir", build_dir, "--out", tmp_path)
-    seen = []
-
-    def in_third_case():            # tauf_off_B5 (several seconds) is running
-        if not seen and (tmp_path / "tauf_off" / "tauf_off.json").exists():
-            seen.append(time.monotonic())
-        return bool(seen) and time.monotonic() - seen[0] > 1.0
-
-    rc, out, err, took = interrupt(p, in_third_case, timeout=180)
+    p = start_with_progress(tmp_path / "stderr.txt", "paper", "--stop-time", "10",
+                            "--build-dir", build_dir, "--out", tmp_path)
+    # the third case, tauf_off_B5, is stepping (tauf_off diverges at about 3 s)
+    rc, out, err, took, t_seen = interrupt_when_stepping(p, tmp_path / "stderr.txt",
+                                                         "paper tauf_off_B5")
     assert rc == 130, err
     assert took < 15
     s = json.loads((tmp_path / "summary.json").read_text())
@@ -446,8 +451,32 @@ def test_paper_ctrl_c_stops_and_exits_130(build_dir, tmp_path):
     assert s["cases"]["design_K1_6"] == "not run"       # it did not go on with the others
     meta = json.loads((tmp_path / "tauf_off_B5" / "tauf_off_B5.json").read_text())
     assert meta["status"] == "interrupted" and meta["samples"] > 1
+    rows = (tmp_path / "tauf_off_B5" / "tauf_off_B5.csv").read_text().splitlines()
+    assert 0 < t_seen <= float(rows[-1].split(",")[0]) < 10
     assert "INTERRUPTED" in (tmp_path / "report.md").read_text()
     assert not (tmp_path / "paper_summary.png").exists()
+
+
+def test_progress_says_each_5_percent_once():
+    """``--progress`` (README "Command line"): a line per 5 % of the stop time, with the
+    time of the sample that passed it, whatever the recording interval."""
+    import io
+
+    from orchestrator.cli.common import RunProgress
+
+    for dt in (1e-3, 0.03, 7.0):
+        out = io.StringIO()
+        progress = RunProgress("simulate", 300.0, stream=out)
+        for t in dt * np.arange(int(round(300 / dt)) + 1):
+            progress(t)
+        lines = out.getvalue().splitlines()
+        shares = [int(ln.split("(")[1].split(" %")[0]) for ln in lines]
+        times = [float(ln.split("t = ")[1].split(" s")[0]) for ln in lines]
+        assert shares == sorted(set(shares)) and shares[-1] == 100, lines
+        assert all(s % 5 == 0 and t >= 3 * s - 1e-9 for s, t in zip(shares, times)), lines
+        if dt < 15:         # a sample in every 5 % window: no share is skipped
+            assert shares == list(range(5, 105, 5)), lines
+        assert all(ln.startswith("simulate: t = ") and ln.endswith(" s wall") for ln in lines)
 
 
 def _rows(table: Path):
@@ -481,15 +510,17 @@ def test_sweep_ctrl_c_records_no_interrupted_case_and_resumes(build_dir, tmp_pat
 
 @pytest.mark.parametrize("tool", TOOLS)
 def test_run_ssp_ctrl_c_in_every_tool(archives, tmp_path, tool):
-    p = start("run-ssp", archives / "ok.ssp", "--tool", tool, "--stop-time", "60", "--out",
-              tmp_path, "--name", "int")
-    rc, out, err, took = interrupt(p, after_cpu(p, 8), timeout=300)
+    p = start_with_progress(tmp_path / "stderr.txt", "run-ssp", archives / "ok.ssp", "--tool",
+                            tool, "--stop-time", "20", "--out", tmp_path, "--name", "int")
+    rc, out, err, took, t_seen = interrupt_when_stepping(p, tmp_path / "stderr.txt",
+                                                         f"run-ssp {tool}")
     assert rc == 130, err
     assert took < 10
     meta = json.loads((tmp_path / "int.json").read_text())
     assert meta["status"] == "interrupted"
     rows = (tmp_path / "int.csv").read_text().splitlines()
-    assert len(rows) > 2 and float(rows[-1].split(",")[0]) < 60
+    # what the tool had computed when the SIGINT came is kept, and the run did stop early
+    assert len(rows) > 2 and t_seen <= float(rows[-1].split(",")[0]) < 20
 
 
 # ================================================================ bounded work
