@@ -128,11 +128,13 @@ def test_fmpy_ssp_runner(archive, built_fmus, jacobi):
 # ---------------------------------------------------------------- parameter sets
 def test_parameter_sets_reach_every_tool(built_fmus, tmp_path):
     """A non-default parameter set (payload, tau_f off, another seed) is applied by each
-    tool: every one matches our master run with the same parameters."""
+    tool: every one matches our master run with the same parameters. 0.5 s is enough:
+    each of the three parameters alone moves the loop by more than 0.3 (rad, rad/s) from
+    the default run by then (2.0, 17 and 0.32; 8.1 together), 3e8 times the tolerance."""
     _need("libcosimpy")
     _need("ecospy")
     params = {"plant.m_payload": 5.0, "controller.enable_fast": "off", "controller.seed": 3}
-    t_end = 1.0
+    t_end = 0.5
     archive = ssp.export_ssp(tmp_path / "p.ssp", None, stop_time=t_end, fmus=built_fmus,
                              parameters=params)
     ref = Master(hosts.loop_slaves(built_fmus, params), algorithm="jacobi").run(
