@@ -11,7 +11,6 @@ from orchestrator.analysis import metrics, stability
 from orchestrator.analysis.inprocess import parameters_of
 from orchestrator.cosim.master import INTERRUPT
 from orchestrator.cosim.system import E_BOUND, TAU_BOUND, Scenario, run_scenario
-from orchestrator.output import plots
 from orchestrator.output.report import metrics_table
 from orchestrator.output.results import package_versions, write_result
 
@@ -196,6 +195,8 @@ def run_paper(build_dir, out: Path, stop_time=20.0, step=1e-3, fmus=None,
     results, table = run_cases(build_dir, out, stop_time, step, fmus=fmus, progress=progress)
     if len(results) < len(CASES) or any(r.status == "interrupted" for r in results.values()):
         return _write_interrupted(out, results, table), "interrupted"
+    from orchestrator.output import plots  # matplotlib: only once every case has run
+
     failed = [k for k, r in results.items() if r.status not in ("ok", "diverged")]
     titles = {k: t for k, t, _ in CASES}
     for key, fig, label in (("tauf_on", "3", "tau_f on"),
