@@ -511,7 +511,7 @@ def test_sweep_ctrl_c_records_no_interrupted_case_and_resumes(build_dir, tmp_pat
 @pytest.mark.parametrize("tool", TOOLS)
 def test_run_ssp_ctrl_c_in_every_tool(archives, tmp_path, tool):
     p = start_with_progress(tmp_path / "stderr.txt", "run-ssp", archives / "ok.ssp", "--tool",
-                            tool, "--stop-time", "20", "--out", tmp_path, "--name", "int")
+                            tool, "--stop-time", "10", "--out", tmp_path, "--name", "int")
     rc, out, err, took, t_seen = interrupt_when_stepping(p, tmp_path / "stderr.txt",
                                                          f"run-ssp {tool}")
     assert rc == 130, err
@@ -520,7 +520,7 @@ def test_run_ssp_ctrl_c_in_every_tool(archives, tmp_path, tool):
     assert meta["status"] == "interrupted"
     rows = (tmp_path / "int.csv").read_text().splitlines()
     # what the tool had computed when the SIGINT came is kept, and the run did stop early
-    assert len(rows) > 2 and t_seen <= float(rows[-1].split(",")[0]) < 20
+    assert len(rows) > 2 and t_seen <= float(rows[-1].split(",")[0]) < 10
 
 
 # ================================================================ bounded work
