@@ -1,4 +1,5 @@
-"""Compile and run ``tests/fmi2_c_host.c``, the project's minimal C FMI host."""
+"""Compile and run ``tests/fmi2_c_host.c`` and ``tests/fmi3_c_host.c``, the project's
+minimal C FMI hosts (same arguments and output; FMI 3.0 takes resource paths, not URIs)."""
 from __future__ import annotations
 
 import subprocess
@@ -6,15 +7,17 @@ from pathlib import Path
 
 import fmpy
 
-SOURCE = Path(__file__).resolve().parent / "fmi2_c_host.c"
+HERE = Path(__file__).resolve().parent
 
 
-def compile_c_host(out_dir: Path) -> Path:
-    """Compile the C host into ``out_dir`` and return the executable."""
-    exe = Path(out_dir) / "fmi2_c_host"
+def compile_c_host(out_dir: Path, fmi_version: int = 2) -> Path:
+    """Compile the FMI ``fmi_version`` (2 or 3) C host into ``out_dir``; return the
+    executable."""
+    exe = Path(out_dir) / f"fmi{fmi_version}_c_host"
     headers = Path(fmpy.__file__).parent / "c-code"
     subprocess.run(["cc", "-O1", "-Wall", "-Werror", f"-I{headers}", "-o", str(exe),
-                    str(SOURCE), "-ldl"], check=True, capture_output=True, text=True)
+                    str(HERE / f"fmi{fmi_version}_c_host.c"), "-ldl"], check=True,
+                   capture_output=True, text=True)
     exe.chmod(0o755)
     return exe
 

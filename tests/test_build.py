@@ -11,6 +11,7 @@ from __future__ import annotations
 import compileall
 import contextlib
 import math
+import os
 import shutil
 import subprocess
 import sys
@@ -547,17 +548,36 @@ def test_no_use_after_free_at_process_exit(fmi_version, request, tmp_path):
     static destructor, then finalizePythonInterpreter writing into the freed block), which
     intermittently aborted hosts with "corrupted double-linked list" after all work was
     done. Both status shims call finalizePythonInterpreter from an atexit handler first;
-    valgrind must report no invalid access in it."""
+    valgrind must report no invalid access in it.
+
+    The host is the project's C host (dlopen, no fmpy): the exit path is the library's
+    own, whoever loaded it, and valgrind runs a third faster without a host interpreter.
+    With an FMU built ``--no-shim`` this host does report the invalid read (docs/design.md,
+    section 9)."""
     plant_fmu = (request.getfixturevalue("plant_fmu") if fmi_version == 2
                  else request.getfixturevalue("fmi3_fmus")["plant"])
     valgrind = shutil.which("valgrind")
     if valgrind is None:
         pytest.skip("valgrind is not installed")
-    script = tmp_path / "run.py"
-    script.write_text("import sys\nfrom fmpy import simulate_fmu\n"
-                      "simulate_fmu(sys.argv[1], stop_time=0.01)\nprint('done')\n")
-    got = subprocess.run([valgrind, "--error-limit=no", sys.executable, str(script),
-                          str(plant_fmu)], capture_output=True, text=True, timeout=500)
-    assert got.returncode == 0 and "done" in got.stdout, got.stderr[-2000:]
-    assert "ERROR SUMMARY" in got.stderr                  # valgrind really ran
-    assert "finalizePythonInterpreter" not in got.stderr, got.stderr[-4000:]
+    from c_host import compile_c_host, run_c_host
+
+    from orchestrator.interop.hosts import c_host_env
+
+    folder = tmp_path / "fmu"
+    zipfile.ZipFile(plant_fmu).extractall(folder)
+    md = read_model_description(str(plant_fmu))
+    model = md.coSimulation.modelIdentifier
+    vr = next(v.valueReference for v in md.modelVariables if v.causality == "output")
+    platform, resources = (("linux64", (folder / "resources").as_uri()) if fmi_version == 2
+                           else ("x86_64-linux", f"{folder}/resources/"))
+    report = tmp_path / "valgrind.txt"
+    # addressability errors only (--undef-value-errors=no): an invalid read is one of them
+    run, = run_c_host(compile_c_host(tmp_path, fmi_version),
+                      folder / "binaries" / platform / f"{model}.so", md.guid, "plant", 10, vr,
+                      [resources], dict(os.environ, **c_host_env()),
+                      user=[valgrind, "--error-limit=no", "--undef-value-errors=no",
+                            f"--log-file={report}"], timeout=500)
+    assert run["instantiated"] and set(run["status"].values()) == {0}, run
+    text = report.read_text()
+    assert "ERROR SUMMARY" in text                        # valgrind really ran
+    assert "finalizePythonInterpreter" not in text, text[-4000:]
