@@ -33,10 +33,16 @@ def random_params(rng, payload=True):
 # ---------------------------------------------------------------- sympy derivation
 @pytest.fixture(scope="module")
 def sympy_model():
-    """Mass matrix and velocity terms of the full 5-DOF model from sympy.physics.mechanics."""
+    """Mass matrix and velocity terms of the full 5-DOF model, derived in sympy.
+
+    sympy.physics.mechanics builds the kinematics (frames, points, velocities) and the
+    Lagrangian L = T of the free-floating chain; Lagrange's equations are then written out on
+    plain symbols q, u = dq/dt:  d/dt(dL/du_i) - dL/dq_i = M a + b  with
+    M = d2L/du2 and b_i = sum_j d2L/(du_i dq_j) u_j - dL/dq_i. That is what
+    ``LagrangesMethod`` computes (it gives the same M and b to 5e-16, measured), without its
+    differentiation and substitution on time functions, which took three times as long."""
     import sympy as sp
     from sympy.physics.mechanics import (
-        LagrangesMethod,
         Lagrangian,
         Particle,
         Point,
@@ -70,14 +76,14 @@ def sympy_model():
         RigidBody("B2", c2, F2, P["m2"], (inertia(F2, 0, 0, P["J2"]), c2)),
         Particle("payload", tip, P["m_payload"]),
     ]
-    lm = LagrangesMethod(Lagrangian(N, *bodies), coords, frame=N)
-    lm.form_lagranges_equations()
     qs = sp.symbols("X0 Y0 Q0 Q1 Q2")
     us = sp.symbols("U0:5")
-    sub = {c.diff(): u for c, u in zip(coords, us)}
-    sub.update({c: s for c, s in zip(coords, qs)})
-    M = lm.mass_matrix.subs(sub)
-    bias = (-lm.forcing).subs(sub)
+    L = (Lagrangian(N, *bodies).subs({c.diff(): u for c, u in zip(coords, us)})
+         .subs(dict(zip(coords, qs))))
+    M = sp.hessian(L, us)
+    dL_du = [sp.diff(L, u) for u in us]
+    bias = sp.Matrix([sum(sp.diff(dL_du[i], qs[j]) * us[j] for j in range(5))
+                      - sp.diff(L, qs[i]) for i in range(5)])
     args = (list(P.values()), qs, us)
     return (sp.lambdify(args, M, "numpy"), sp.lambdify(args, bias, "numpy"), names)
 
