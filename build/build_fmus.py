@@ -443,11 +443,16 @@ def _run_pythonfmu(script: Path, pkg_dir: Path, tmp: Path, fmi_version: int = 2)
     return fmus[0]
 
 
+#: Optimisation of the status shims: forwarding glue with a few checks per call, where
+#: -O1 compiles in about half the time of -O2 and runs as fast (README, Performance).
+SHIM_OPT = ("-O1",)
+
+
 def shim_compile_command(library: Path, guid: str, extra_flags=()) -> list[str]:
     """The command that compiles the FMI status shim for an FMU of GUID ``guid``."""
     compiler = shlex.split(os.environ.get("CC", "cc"))
     headers = Path(fmpy.__file__).parent / "c-code"  # the official FMI 2.0 headers
-    return [*compiler, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", *extra_flags,
+    return [*compiler, "-shared", "-fPIC", *SHIM_OPT, "-fvisibility=hidden", *extra_flags,
             f"-I{headers}", f"-DSHIM_MODEL_GUID={json.dumps(guid)}",
             "-o", str(library), str(SHIM_SOURCE), "-ldl", "-pthread"]
 
@@ -568,7 +573,7 @@ def shim3_compile_command(library: Path, token: str, forwarders_dir: Path,
     ``forwarders_dir`` holds ``fmi3_forwarders.h`` (:func:`fmi3_forwarders`).
     """
     compiler = shlex.split(os.environ.get("CC", "cc"))
-    return [*compiler, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", *extra_flags,
+    return [*compiler, "-shared", "-fPIC", *SHIM_OPT, "-fvisibility=hidden", *extra_flags,
             f"-I{_fmi3_headers()}", f"-I{forwarders_dir}",
             f"-DSHIM_MODEL_TOKEN={json.dumps(token)}", f"-DSHIM_START_TIME_VR={start_time_vr}u",
             "-o", str(library), str(SHIM3_SOURCE), "-ldl", "-pthread"]
@@ -680,9 +685,11 @@ def _stage(pkg_dir: Path, script: Path, tag: str, stage: Path) -> tuple[Path, Pa
 def _build_kernel(pkg_dir: Path, staged_pkg: Path) -> Path | None:
     """Compile the package's optional kernel ``_kernel.c`` into the staged package.
 
-    With the package's own ``native.build`` (the one compile command of the kernels),
-    as ``_kernel<EXT_SUFFIX>`` of this Python. A failure only warns: the FMU then runs
-    its pure-Python code, with the same results. Returns the library, or None.
+    With the package's own ``native`` module (the one compile command of the kernels),
+    as ``_kernel<EXT_SUFFIX>`` of this Python, copied from the kernel cache (compiled
+    there on first use; the same entry a source checkout uses), or compiled straight into
+    the staged package when the cache cannot be written. A failure only warns: the FMU
+    then runs its pure-Python code, with the same results. Returns the library, or None.
     """
     source = pkg_dir / "_kernel.c"
     if not source.is_file():
@@ -692,7 +699,12 @@ def _build_kernel(pkg_dir: Path, staged_pkg: Path) -> Path | None:
     native = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(native)
     target = staged_pkg / f"{native.KERNEL}{native.EXT_SUFFIX}"
-    why = native.build(source, target)
+    try:
+        cached, why = native.build_cached(source, pkg_dir.name)
+    except OSError:                              # the cache folder cannot be written
+        cached, why = None, native.build(source, target)
+    if cached is not None:
+        shutil.copyfile(cached, target)
     if why is not None:
         warnings.warn(f"{pkg_dir.name}: its compiled kernel was not built, the FMU will run "
                       f"the pure-Python code (same results, slower): {why}", stacklevel=3)

@@ -167,7 +167,7 @@ static int is_slave_resources(const char *argument, const char *value, const cha
         return 0;
     }
     closedir(dir);
-    char file[SHIM_PATH_MAX + 64], module[256] = "";
+    char module[256] = "", file[SHIM_PATH_MAX + sizeof module + 8];   /* path/module.py */
     snprintf(file, sizeof file, "%s/slavemodule.txt", path);
     FILE *f = fopen(file, "r");
     if (f != NULL) {

@@ -8,12 +8,14 @@ A package's kernel is the CPython extension module ``_kernel`` compiled from
 ``<package>/_kernel.c`` against this Python's (and numpy's) headers (docs/design.md,
 section 7):
 
-* in an FMU it is compiled at build time (``build/build_fmus.py`` calls :func:`build`)
-  and shipped in the package as ``_kernel<EXT_SUFFIX>``; the C source is not shipped, so
-  the host that loads the FMU never compiles anything;
+* in an FMU it is compiled at build time (``build/build_fmus.py`` calls
+  :func:`build_cached`, or :func:`build` when the cache cannot be written) and shipped
+  in the package as ``_kernel<EXT_SUFFIX>``; the C source is not shipped, so the host
+  that loads the FMU never compiles anything;
 * in a source checkout (the in-process runner, the tests) it is compiled on first use
-  into a cache folder (:func:`cache_dir`), named by the SHA-256 of the source and the
-  Python it is built for, and reused after that.
+  into a cache folder (:func:`cache_dir`), named by the SHA-256 of the source, the
+  compile command, the compiler and the Python it is built for, and reused after that;
+  the FMU build takes its copy from the same cache (:func:`build_cached`).
 
 Whenever the kernel is absent or unusable -- another Python version or platform than
 the build's (the file name carries the ABI tag), no C compiler in a source checkout, a
@@ -24,6 +26,7 @@ import hashlib
 import importlib.util
 import os
 import shlex
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -74,9 +77,42 @@ def build(source, target) -> str | None:
 
 
 def cache_dir() -> Path:
-    """Where a source checkout keeps its compiled kernels ($XDG_CACHE_HOME/spacerobot)."""
+    """Where compiled kernels are kept ($XDG_CACHE_HOME/spacerobot/kernels)."""
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(base) / "spacerobot" / "kernels"
+
+
+def _compiler_identity(program: str) -> tuple:
+    """The compiler that runs (resolved path, size, mtime): another compiler, or the same
+    one upgraded, is another cache entry; no compiler at all is never a cache hit."""
+    path = shutil.which(program)
+    if path is None:
+        return (program, None)
+    st = os.stat(path)
+    return (os.path.realpath(path), st.st_size, st.st_mtime_ns)
+
+
+def cache_path(source, package: str) -> Path:
+    """The cache file of ``source`` compiled for ``package``: named by the SHA-256 of the
+    source, the compile command, the compiler, this Python and numpy."""
+    source = Path(source)
+    command = compile_command(source, "")         # imports numpy when it is installed
+    numpy = sys.modules.get("numpy")
+    digest = hashlib.sha256(source.read_bytes() + repr(
+        (command, _compiler_identity(command[0]), sys.version, sys.executable,
+         getattr(numpy, "__version__", None))).encode()).hexdigest()[:16]
+    return cache_dir() / f"{package.replace('.', '_')}-{digest}{EXT_SUFFIX}"
+
+
+def build_cached(source, package: str):
+    """``(library, None)``: ``source`` compiled in the cache (:func:`cache_path`), on first
+    use only; ``(None, why)`` if it does not compile (no compiler, a compile error).
+    Raises OSError when the cache folder cannot be created or written."""
+    built = cache_path(source, package)
+    if built.is_file():
+        return built, None
+    why = build(source, built)
+    return (None, why) if why is not None else (built, None)
 
 
 def disabled() -> bool:
@@ -98,12 +134,8 @@ def load(package: str, package_file: str):
             source = here / f"{KERNEL}.c"
             if not source.is_file():
                 return None
-            numpy = sys.modules.get("numpy")
-            digest = hashlib.sha256(source.read_bytes() + repr(
-                (compile_command(source, ""), sys.version, sys.executable,
-                 getattr(numpy, "__version__", None))).encode()).hexdigest()[:16]
-            built = cache_dir() / f"{package.replace('.', '_')}-{digest}{EXT_SUFFIX}"
-            if not built.is_file() and build(source, built) is not None:
+            built, _ = build_cached(source, package)
+            if built is None:
                 return None
         spec = importlib.util.spec_from_file_location(f"{package}.{KERNEL}", built)
         module = importlib.util.module_from_spec(spec)

@@ -241,6 +241,42 @@ def test_a_failed_compile_is_reported_not_raised(tmp_path):
     assert not list((tmp_path / "out").iterdir())           # no partial file left
 
 
+def test_the_build_takes_the_kernel_from_the_cache_and_builds_without_one(tmp_path,
+                                                                         monkeypatch):
+    """The FMU build copies the kernel from the cache (compiled there once: the entry a
+    source checkout uses too); when the cache folder cannot be written it compiles into
+    the FMU's package directly, with the same bytes."""
+    from spacerobot_build.build_fmus import _build_kernel
+
+    pkg = REPO / "fmu_plant"
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    entry = native.cache_path(pkg / "_kernel.c", "fmu_plant")
+    assert not entry.exists()
+    for staged in "abc":
+        (tmp_path / staged).mkdir()
+    first = _build_kernel(pkg, tmp_path / "a")
+    assert entry.is_file() and first.read_bytes() == entry.read_bytes()
+    stamp = entry.stat().st_mtime_ns
+    second = _build_kernel(pkg, tmp_path / "b")                 # a cache hit: no compile
+    assert entry.stat().st_mtime_ns == stamp and second.read_bytes() == entry.read_bytes()
+    (tmp_path / "not_a_folder").write_text("")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "not_a_folder"))
+    third = _build_kernel(pkg, tmp_path / "c")
+    assert third.read_bytes() == entry.read_bytes()
+
+
+def test_another_compiler_is_another_cache_entry(tmp_path, monkeypatch):
+    source = REPO / "fmu_plant" / "_kernel.c"
+    here = native.cache_path(source, "fmu_plant")
+    fake = tmp_path / "cc"
+    fake.write_text("#!/bin/sh\nexec cc \"$@\"\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("CC", str(fake))
+    assert native.cache_path(source, "fmu_plant") != here
+    monkeypatch.setenv("CC", str(tmp_path / "missing-cc"))
+    assert native.cache_path(source, "fmu_plant") != here
+
+
 def test_the_fmus_carry_the_compiled_kernel_and_not_its_source(built_fmus):
     for key, pkg in (("plant", "fmu_plant"), ("controller", "fmu_controller")):
         names = zipfile.ZipFile(built_fmus[key]).namelist()
