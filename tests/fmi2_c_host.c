@@ -20,44 +20,25 @@
  * Exit code 0 unless the binary cannot be loaded (2) or the usage is wrong (1);
  * a crash of the FMU shows as a signal exit of this process.
  */
-#include <dlfcn.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
-
 #include "fmi2Functions.h"
+#include "c_host_common.h"
 
 static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
                    fmi2String category, fmi2String message, ...)
 {
     (void)env;
     (void)name;
-    /* print the message verbatim (the FMUs pass finished text) */
-    printf("LOG %d %s %s\n", (int)status, category ? category : "(null)",
-           message ? message : "(null)");
-    fflush(stdout);
+    print_log((int)status, category, message);
 }
 
-static const char *arg(const char *text) { return strcmp(text, "(null)") == 0 ? NULL : text; }
-
-#define RESOLVE(name)                                                          \
-    fmi2##name##TYPE *name = (fmi2##name##TYPE *)dlsym(lib, "fmi2" #name);     \
-    if (name == NULL) {                                                        \
-        fprintf(stderr, "missing fmi2" #name "\n");                            \
-        return 2;                                                              \
-    }
+#define RESOLVE(name) RESOLVE_FROM(lib, fmi2, name)
 
 int main(int argc, char **argv)
 {
-    if (argc < 7) {
-        fprintf(stderr, "usage: %s BINARY GUID NAME N_STEPS VR URI [URI ...]\n", argv[0]);
-        return 1;
-    }
-    void *lib = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
-    if (lib == NULL) {
-        fprintf(stderr, "dlopen failed: %s\n", dlerror());
-        return 2;
-    }
+    int exit_code = 0;
+    void *lib = open_binary(argc, argv, "BINARY GUID NAME N_STEPS VR URI [URI ...]", &exit_code);
+    if (lib == NULL)
+        return exit_code;
     RESOLVE(Instantiate) RESOLVE(FreeInstance) RESOLVE(SetupExperiment)
     RESOLVE(EnterInitializationMode) RESOLVE(ExitInitializationMode)
     RESOLVE(DoStep) RESOLVE(GetReal) RESOLVE(Terminate)

@@ -22,42 +22,24 @@
  * Exit code 0 unless the binary cannot be loaded (2) or the usage is wrong (1);
  * a crash of the FMU shows as a signal exit of this process.
  */
-#include <dlfcn.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
-
 #include "fmi3Functions.h"
+#include "c_host_common.h"
 
 static void logger(fmi3InstanceEnvironment env, fmi3Status status, fmi3String category,
                    fmi3String message)
 {
     (void)env;
-    printf("LOG %d %s %s\n", (int)status, category ? category : "(null)",
-           message ? message : "(null)");
-    fflush(stdout);
+    print_log((int)status, category, message);
 }
 
-static const char *arg(const char *text) { return strcmp(text, "(null)") == 0 ? NULL : text; }
-
-#define RESOLVE(name)                                                          \
-    fmi3##name##TYPE *name = (fmi3##name##TYPE *)dlsym(lib, "fmi3" #name);     \
-    if (name == NULL) {                                                        \
-        fprintf(stderr, "missing fmi3" #name "\n");                            \
-        return 2;                                                              \
-    }
+#define RESOLVE(name) RESOLVE_FROM(lib, fmi3, name)
 
 int main(int argc, char **argv)
 {
-    if (argc < 7) {
-        fprintf(stderr, "usage: %s BINARY TOKEN NAME N_STEPS VR PATH [PATH ...]\n", argv[0]);
-        return 1;
-    }
-    void *lib = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
-    if (lib == NULL) {
-        fprintf(stderr, "dlopen failed: %s\n", dlerror());
-        return 2;
-    }
+    int exit_code = 0;
+    void *lib = open_binary(argc, argv, "BINARY TOKEN NAME N_STEPS VR PATH [PATH ...]", &exit_code);
+    if (lib == NULL)
+        return exit_code;
     RESOLVE(InstantiateCoSimulation) RESOLVE(FreeInstance)
     RESOLVE(EnterInitializationMode) RESOLVE(ExitInitializationMode)
     RESOLVE(DoStep) RESOLVE(GetFloat64) RESOLVE(Terminate)
