@@ -88,18 +88,14 @@ def one_config(fmus, n, args, tmp):
     from distributed import Client
 
     t0 = time.perf_counter()
-    cluster = local_cluster(n)             # what `spacerobot sweep --workers N` starts
-    client = Client(cluster)
-    try:
+    # what `spacerobot sweep --workers N` starts
+    with local_cluster(n) as cluster, Client(cluster) as client:
         start = time.perf_counter() - t0
         # warm-up: a different seed, so the timed cases are all new
         run_sweep(design(2 * n, args.stop_time, seed=999), fmus, tmp / f"warm{n}",
                   client=client, progress=False, plots=[], log=None)
         dt, res = timed(fmus, args.cases, args.stop_time, tmp / f"w{n}", client=client)
         pr = probe(client, fmus, args) if args.probe else None
-    finally:
-        client.close()
-        cluster.close()
     return dt, start, res, pr
 
 

@@ -7,11 +7,15 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import os
 import signal
+import subprocess
+import sys
 from pathlib import Path
 from types import SimpleNamespace
 
+import distributed
 import pyarrow.parquet as pq
 import pytest
 from distributed import Client
@@ -47,11 +51,8 @@ pytestmark = pytest.mark.xdist_group("sweep")
 
 @pytest.fixture(scope="module")
 def client():
-    cluster = local_cluster(2)
-    c = Client(cluster)
-    yield c
-    c.close()
-    cluster.close()
+    with local_cluster(2) as cluster, Client(cluster) as c:
+        yield c
 
 
 @pytest.fixture(scope="module")
@@ -316,9 +317,7 @@ def test_killed_worker_loses_no_finished_case(built_fmus, tmp_path, monkeypatch)
 
     monkeypatch.setattr(sweep, "MIN_IN_FLIGHT", 3)      # a small window: cases are submitted
     monkeypatch.setattr(sweep, "IN_FLIGHT_PER_THREAD", 1)   # while the worker is down, too
-    cluster = local_cluster(2)
-    c = Client(cluster)
-    try:
+    with local_cluster(2) as cluster, Client(cluster) as c:
         pids = set(c.run(os.getpid).values())
         killed = []
         d = Design(grid=[Axis("m_payload", [float(i) for i in range(16)])],
@@ -340,9 +339,6 @@ def test_killed_worker_loses_no_finished_case(built_fmus, tmp_path, monkeypatch)
         assert res.counts["ok"] == 16 and res.ran == 16
         assert [float(r["plant.m_payload"]) for r in rows] == [float(i) for i in range(16)]
         assert killed[0] not in set(c.run(os.getpid).values())     # a new worker process
-    finally:
-        c.close()
-        cluster.close()
 
 
 def test_lost_case_is_an_error_row():
@@ -427,3 +423,22 @@ def test_parquet_table(built_fmus, tmp_path):
     res = run_sweep(d, built_fmus, tmp_path, workers=0, progress=False, plots=[], parquet=True)
     t = pq.read_table(res.parquet)
     assert t.num_rows == 2 and "joints.1.rms_e" in t.column_names
+
+
+def test_serial_sweep_run_loads_no_dask(built_fmus, tmp_path):
+    # a serial sweep (--workers 0) that runs a case and writes its table and sweep.json needs
+    # no Dask (importing it costs seconds): the worker code and the metadata do without it
+    code = f"""
+import json, sys
+from orchestrator.sweep.design import Axis, Design, Settings
+from orchestrator.sweep.run import run_sweep
+res = run_sweep(Design(grid=[Axis("m_payload", [0.0])], settings=Settings(stop_time=0.05)),
+                {{"plant": r"{built_fmus['plant']}", "controller": r"{built_fmus['controller']}"}},
+                r"{tmp_path}", workers=0, progress=False, plots=[], log=None)
+print(json.dumps([res.counts["ok"], [m for m in ("dask", "distributed") if m in sys.modules]]))
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert json.loads(r.stdout.splitlines()[-1]) == [1, []]
+    meta = json.loads((tmp_path / "sweep.json").read_text())
+    assert meta["versions"]["distributed"] == distributed.__version__

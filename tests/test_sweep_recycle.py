@@ -21,12 +21,8 @@ def test_workers_are_recycled_after_their_case_limit(built_fmus, tmp_path, monke
 
     d = Design(grid=[Axis("m_payload", [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0])],
                settings=Settings(stop_time=0.05, output_interval=1e-2))
-    cluster = local_cluster(2)
-    try:
-        with Client(cluster) as client:
-            res = run_sweep(d, built_fmus, tmp_path, client=client, progress=False, plots=[])
-    finally:
-        cluster.close()
+    with local_cluster(2) as cluster, Client(cluster) as client:
+        res = run_sweep(d, built_fmus, tmp_path, client=client, progress=False, plots=[])
     assert res.counts["ok"] == 8 and res.ran == 8
     with open(tmp_path / TABLE, newline="") as f:
         rows = list(csv.DictReader(f))

@@ -34,8 +34,12 @@ from __future__ import annotations
 import os
 
 #: Cases one worker process may run before it is replaced (~20 MB of pythonfmu leak);
-#: the environment variable SPACEROBOT_CASES_PER_PROCESS overrides it (tests use it).
-CASES_PER_PROCESS = int(os.environ.get("SPACEROBOT_CASES_PER_PROCESS", "5000"))
+#: the environment variable named by :data:`CASES_ENV` overrides it (tests use it). It is
+#: read at each check, not at import: a sweep worker is forked from a server process that
+#: imported this module before the worker's environment was set (orchestrator/sweep/run.py,
+#: ``local_cluster``).
+CASES_PER_PROCESS = 5000
+CASES_ENV = "SPACEROBOT_CASES_PER_PROCESS"
 
 #: Growth of the resident set [bytes] after which a worker should be replaced anyway.
 MAX_RSS_GROWTH = 64 * 2**20
@@ -47,12 +51,17 @@ def rss_bytes() -> int:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
+def cases_per_process() -> int:
+    """:data:`CASES_PER_PROCESS`, or the value of the environment variable :data:`CASES_ENV`."""
+    return int(os.environ.get(CASES_ENV, CASES_PER_PROCESS))
+
+
 def should_recycle(cases_done: int, rss_at_start: int | None = None) -> bool:
     """True when a worker that has run ``cases_done`` cases should be replaced.
 
     ``rss_at_start``: :func:`rss_bytes` after the worker's first case (its warm-up);
     None checks the case count only.
     """
-    if cases_done >= CASES_PER_PROCESS:
+    if cases_done >= cases_per_process():
         return True
     return rss_at_start is not None and rss_bytes() - rss_at_start > MAX_RSS_GROWTH

@@ -30,7 +30,9 @@ import os
 import sys
 import time
 import uuid
+from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass, field
+from importlib import metadata
 from pathlib import Path
 
 from orchestrator.cosim.master import INTERRUPT
@@ -389,11 +391,9 @@ def _write_meta(path, rd: Design, fmus, shas, cols, n, dup, res: SweepResult | N
                 metrics_t_from=metrics_window(rd.settings)[0],
                 fmus={r: dict(path=str(fmus[r]), sha256=shas[r]) for r in ROLES},
                 nondeterministic_columns=list(NONDETERMINISTIC), versions=package_versions())
-    try:
-        import distributed
-
-        meta["versions"]["distributed"] = distributed.__version__
-    except ImportError:
+    try:        # from the package metadata: importing Dask costs seconds a serial sweep saves
+        meta["versions"]["distributed"] = metadata.version("distributed")
+    except metadata.PackageNotFoundError:
         pass
     if res is not None:
         meta["summary"] = dict(counts=res.counts, skipped=res.skipped, ran=res.ran,
@@ -474,14 +474,43 @@ def _execute(rd, todo, shas, fmus, table_path, cols, *, client, scheduler, worke
     return ran, interrupted
 
 
+# imported once by the server process the sweep's own workers are forked from
+WORKER_PRELOAD = ("distributed", "orchestrator.sweep.worker")
+
+
+@contextmanager
 def local_cluster(n_workers: int):
-    """The sweep's LocalCluster: n worker processes with one thread each (the FMUs run
-    Python in the worker's interpreter: threads would share its GIL), nannies that restart
-    a worker that dies, the HTTP endpoint on a free port, warnings and errors logged only."""
+    """The sweep's LocalCluster, closed on exit: n worker processes with one thread each (the
+    FMUs run Python in the worker's interpreter: threads would share its GIL), nannies that
+    restart a worker that dies, the HTTP endpoint on a free port, warnings and errors logged
+    only.
+
+    While it is open its workers are forked from one server process that has imported Dask
+    and this package's worker code (multiprocessing's "forkserver", where the platform has
+    it and the Dask configuration keeps its default "spawn"): a new worker, also one
+    restarted after a crash, a hard timeout or recycling, costs about 0.3 s of CPU instead
+    of the ~2.5 s a fresh interpreter needs to import them. The SPACEROBOT_* variables of
+    this process's environment are passed to the workers at their start (a forked worker
+    inherits the server's environment, not this process's current one)."""
+    import multiprocessing
+
+    import dask
     from distributed import LocalCluster
 
-    return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                        dashboard_address=":0", silence_logs=logging.WARNING)
+    env = {k: v for k, v in os.environ.items() if k.startswith("SPACEROBOT_")}
+    with ExitStack() as stack:
+        if dask.config.get("distributed.worker.multiprocessing-method") == "spawn" and \
+                "forkserver" in multiprocessing.get_all_start_methods():
+            stack.enter_context(dask.config.set(
+                {"distributed.worker.multiprocessing-method": "forkserver"}))
+            from distributed.utils import get_mp_context
+
+            # after Dask's own list (set once); no effect once the server runs
+            get_mp_context().set_forkserver_preload(list(WORKER_PRELOAD))
+        cluster = stack.enter_context(LocalCluster(
+            n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+            silence_logs=logging.WARNING, env=env))
+        yield cluster
 
 
 def _timeout_outcome(limit, elapsed, worker) -> dict:
@@ -499,7 +528,7 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
         raise ConfigurationError("the sweep needs dask.distributed: pip install "
                                  "'spacerobot[sweep]' (or --workers 0 to run in this "
                                  "process)") from None
-    own = []
+    own = ExitStack()               # what this call starts, closed in reverse order
     pending = {}
     try:
         if client is None:
@@ -510,10 +539,10 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
                     raise ConfigurationError(f"cannot connect to the Dask scheduler at "
                                              f"{scheduler}: {exc}") from None
             else:
-                cluster = local_cluster(workers if workers else (os.cpu_count() or 1))
-                own.append(cluster)
+                cluster = own.enter_context(
+                    local_cluster(workers if workers else (os.cpu_count() or 1)))
                 client = Client(cluster)
-            own.insert(0, client)
+            own.callback(_quiet_close, client)
         _register_fmus(client, shas, fmus)
         _check_builds(client, shas, fmus, restart_workers)
         info = client.scheduler_info()
@@ -595,11 +624,17 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
                 client.cancel(list(pending.values()))
             except Exception:
                 pass
-        for o in own:
-            try:
-                o.close()
-            except Exception:
-                pass
+        try:
+            own.close()
+        except Exception:
+            pass
+
+
+def _quiet_close(obj):
+    try:
+        obj.close()
+    except Exception:
+        pass
 
 
 def _hard_timeouts(client, pending, by_key, starts, limit, record, submit_next, ac):
