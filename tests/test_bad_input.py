@@ -460,8 +460,11 @@ def _rows(table: Path):
 
 
 @pytest.mark.parametrize("workers", [0, 2])
-def test_sweep_ctrl_c_records_no_interrupted_case_and_resumes(build_dir, tmp_path, workers):
-    args = ["sweep", "--grid", "m_payload=0:20:6", "--stop-time", "4", "--workers", workers,
+def test_sweep_ctrl_c_records_no_interrupted_case_and_resumes(cli, build_dir, tmp_path,
+                                                              workers):
+    """SIGINT to a real ``spacerobot sweep`` child (its own Dask workers for 2) once its first
+    row is on disk; the resume is the same command through ``main`` in this process."""
+    args = ["sweep", "--grid", "m_payload=0:20:6", "--stop-time", "2", "--workers", workers,
             "--out", tmp_path, "--build-dir", build_dir, "--no-plots", "--no-progress"]
     p = start(*args)
     rc, out, err, took = interrupt(p, lambda: len(_rows(tmp_path / "sweep.csv")) >= 1,
@@ -472,7 +475,7 @@ def test_sweep_ctrl_c_records_no_interrupted_case_and_resumes(build_dir, tmp_pat
     rows = _rows(tmp_path / "sweep.csv")
     assert 1 <= len(rows) < 6
     assert all(r["status"] == "ok" for r in rows), rows      # no 'failed' or 'interrupted'
-    again = run(*args, timeout=600)
+    again = cli(*args)
     assert again.returncode == 0, again.stderr
     assert f"{len(rows)} already in" in again.stderr
     final = _rows(tmp_path / "sweep.csv")
@@ -493,12 +496,12 @@ def test_run_ssp_ctrl_c_in_every_tool(archives, tmp_path, tool):
 
 
 # ================================================================ bounded work
-def test_sweep_case_timeout_records_timeout_rows(build_dir, tmp_path):
+def test_sweep_case_timeout_records_timeout_rows(cli, build_dir, tmp_path):
     """Cases slower than --case-timeout are 'timeout' rows (stopped at a step boundary);
     the sweep goes on, exits 0, and --retry-failed would run them again."""
-    r = run("sweep", "--grid", "m_payload=0,5", "--stop-time", "20", "--workers", "0",
+    r = cli("sweep", "--grid", "m_payload=0,5", "--stop-time", "20", "--workers", "0",
             "--case-timeout", "0.5", "--out", tmp_path, "--build-dir", build_dir,
-            "--no-plots", "--no-progress", timeout=300)
+            "--no-plots", "--no-progress")
     assert r.returncode == 0, r.stderr
     assert "2 timeout" in r.stdout
     rows = _rows(tmp_path / "sweep.csv")
@@ -550,10 +553,11 @@ class HangingPlant(Fmi2Slave):
 '''
 
 
-def test_sweep_frees_a_worker_stuck_inside_one_fmu_call(built_fmus, tmp_path):
+def test_sweep_frees_a_worker_stuck_inside_one_fmu_call(built_fmus, tmp_path, monkeypatch):
     """A case stuck inside a single doStep (the between-steps check cannot stop it) is a
     timeout row after the limit + grace; its worker is restarted and the sweep finishes."""
-    from orchestrator.sweep.run import HARD_TIMEOUT_GRACE
+    import orchestrator.sweep.run as sweep
+    from orchestrator.sweep.design import Axis, Design, Settings
     from spacerobot_build.build_fmus import build_fmu
 
     root = tmp_path / "src" / "fmu_hanging"
@@ -561,31 +565,27 @@ def test_sweep_frees_a_worker_stuck_inside_one_fmu_call(built_fmus, tmp_path):
     (root / "interface.py").write_text(HANGING_INTERFACE)
     (root / "HangingPlant.py").write_text(HANGING_SLAVE)
     plant = build_fmu(root, tmp_path / "fmu")
-    code = f"""
-import sys
-from orchestrator.sweep.run import run_sweep
-from orchestrator.sweep.design import Axis, Design, Settings
-d = Design(grid=[Axis("plant.hang", [0.0, 1000.0, 1e-6])],
-           settings=Settings(stop_time=0.5, t_from=0.0))
-res = run_sweep(d, {{"plant": r"{plant}", "controller": r"{built_fmus['controller']}"}},
-                r"{tmp_path / 'out'}", workers=1, progress=False, plots=[], case_timeout=2.0)
-print("COUNTS", res.counts, res.ran)
-"""
+    # the sweep's own LocalCluster of one real worker process; the grace is shortened (the
+    # client's check runs every 0.5 s, so any grace shows the same)
+    monkeypatch.setattr(sweep, "HARD_TIMEOUT_GRACE", 1.0)
+    d = Design(grid=[Axis("plant.hang", [0.0, 1000.0, 1e-6])],
+               settings=Settings(stop_time=0.5, t_from=0.0))
     t0 = time.monotonic()
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       timeout=300)
+    res = sweep.run_sweep(d, {"plant": plant, "controller": built_fmus["controller"]},
+                          tmp_path / "out", workers=1, progress=False, plots=[],
+                          case_timeout=2.0)
     took = time.monotonic() - t0
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert "COUNTS" in r.stdout, r.stdout
+    assert res.ran == 3 and (res.counts["ok"], res.counts["timeout"]) == (2, 1), res.counts
     rows = _rows(tmp_path / "out" / "sweep.csv")
     by_hang = {float(x["plant.hang"]): x for x in rows}
     assert by_hang[1000.0]["status"] == "timeout", rows
     assert "worker was restarted" in by_hang[1000.0]["error"]
+    assert float(by_hang[1000.0]["wall_time"]) >= 2.0 + sweep.HARD_TIMEOUT_GRACE
     assert by_hang[0.0]["status"] == "ok"
     # the case after the stuck one ran on the restarted worker (one worker only)
     assert by_hang[1e-6]["status"] == "ok" and by_hang[1e-6]["worker"] != \
         by_hang[0.0]["worker"]
-    assert took < 2.0 + HARD_TIMEOUT_GRACE + 120          # not 1000 s
+    assert took < 2.0 + sweep.HARD_TIMEOUT_GRACE + 120    # not 1000 s
 
 
 # ================================================================ divergence and windows
