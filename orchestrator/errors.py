@@ -5,6 +5,8 @@
 * :class:`SimulationFailure`: an FMU failed during a run; :class:`Divergence`:
   the run's own results left their bounds. The CLI reports both as an
   incomplete run, exit 3, with the results computed so far kept.
+* :class:`WorkersLost`: a sweep's own Dask cluster has had no worker for too long; the
+  CLI reports an incomplete sweep, exit 3, with the finished rows kept (a rerun resumes).
 """
 from __future__ import annotations
 
@@ -49,3 +51,8 @@ class Interrupted(Stopped):
 
 class TimedOut(Stopped):
     reason = "timeout"
+
+
+class WorkersLost(RuntimeError):
+    """The sweep's own LocalCluster has had no worker process for too long (they died and
+    were not replaced): its cases would wait forever."""

@@ -12,6 +12,8 @@ import os
 import signal
 import subprocess
 import sys
+import time
+from contextlib import contextmanager
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -22,7 +24,7 @@ from distributed import Client
 
 from orchestrator.cli.main import main
 from orchestrator.cosim.master import Slave
-from orchestrator.errors import ConfigurationError
+from orchestrator.errors import ConfigurationError, WorkersLost
 from orchestrator.sweep.design import (
     Axis,
     Design,
@@ -339,6 +341,47 @@ def test_killed_worker_loses_no_finished_case(built_fmus, tmp_path, monkeypatch)
         assert res.counts["ok"] == 16 and res.ran == 16
         assert [float(r["plant.m_payload"]) for r in rows] == [float(i) for i in range(16)]
         assert killed[0] not in set(c.run(os.getpid).values())     # a new worker process
+
+
+def test_sweep_gives_up_when_its_own_cluster_has_no_worker(built_fmus, client, tmp_path,
+                                                           monkeypatch):
+    # the sweep's own LocalCluster of one worker process: once the first row is on disk
+    # the worker is retired for good (the cluster scaled to 0: no nanny replaces it), so the
+    # next case has nowhere to run. The sweep raises WorkersLost after NO_WORKER_TIMEOUT
+    # instead of waiting forever; the row is kept and the same sweep resumes elsewhere.
+    import orchestrator.sweep.run as sweep
+
+    monkeypatch.setattr(sweep, "NO_WORKER_TIMEOUT", 1.0)
+    monkeypatch.setattr(sweep, "MIN_IN_FLIGHT", 1)      # the next case is submitted after
+    monkeypatch.setattr(sweep, "IN_FLIGHT_PER_THREAD", 1)   # the row is recorded
+    clusters = []
+    real = sweep.local_cluster
+
+    @contextmanager
+    def spy(n):
+        with real(n) as cluster:
+            clusters.append(cluster)
+            yield cluster
+
+    monkeypatch.setattr(sweep, "local_cluster", spy)
+
+    def retire_the_worker(row):
+        clusters[0].scale(0)
+        t0 = time.monotonic()
+        while clusters[0].scheduler_info["workers"]:
+            assert time.monotonic() - t0 < 60, "the worker was not retired"
+            time.sleep(0.05)
+
+    d = Design(grid=[Axis("m_payload", [0.0, 1.0, 2.0])], settings=FAST)
+    t0 = time.monotonic()
+    with pytest.raises(WorkersLost, match="no worker process for .* run the same command"):
+        run_sweep(d, built_fmus, tmp_path, workers=1, progress=False, plots=[],
+                  on_result=retire_the_worker)
+    assert time.monotonic() - t0 < 120 and len(clusters) == 1
+    first = table(tmp_path)
+    assert len(first) == 1 and first[0]["status"] == "ok"
+    res = run_sweep(d, built_fmus, tmp_path, client=client, progress=False, plots=[])
+    assert res.skipped == 1 and res.ran == 2 and res.counts["ok"] == 3
 
 
 def test_lost_case_is_an_error_row():

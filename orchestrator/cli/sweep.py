@@ -9,8 +9,14 @@ import sys
 import textwrap
 from pathlib import Path
 
-from orchestrator.cli.common import EXIT_INTERRUPTED, assignment, integer, seconds
-from orchestrator.errors import ConfigurationError
+from orchestrator.cli.common import (
+    EXIT_INCOMPLETE,
+    EXIT_INTERRUPTED,
+    assignment,
+    integer,
+    seconds,
+)
+from orchestrator.errors import ConfigurationError, WorkersLost
 from orchestrator.sweep.design import (
     DEFAULT_PLOTS,
     METHODS,
@@ -226,6 +232,9 @@ def cmd_sweep(args):
         print(f"\nspacerobot sweep: interrupted; the finished cases are in {out / TABLE}: "
               f"run the same command again to resume", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except WorkersLost as exc:
+        print(f"spacerobot sweep: error: {exc}", file=sys.stderr)
+        return EXIT_INCOMPLETE
     c = res.counts
     if res.interrupted:
         print(f"spacerobot sweep: interrupted after {res.ran} case(s) of this run; "

@@ -36,7 +36,7 @@ from importlib import metadata
 from pathlib import Path
 
 from orchestrator.cosim.master import INTERRUPT
-from orchestrator.errors import ConfigurationError
+from orchestrator.errors import ConfigurationError, WorkersLost
 from orchestrator.sweep.design import DEFAULT_PLOTS, Design, Settings, resolve
 from orchestrator.sweep.design import cases as design_cases
 from orchestrator.sweep.table import Table, read, rewrite, write_parquet
@@ -59,6 +59,10 @@ CASE_TIMEOUT_PER_SIM_SECOND = 30.0  # s of wall time per s of simulated time
 # a worker whose case is still running this long after the limit (stuck inside one FMU
 # call, which the run's own between-steps check cannot stop) is restarted
 HARD_TIMEOUT_GRACE = 10.0          # s
+# the sweep's own LocalCluster with no worker this long (they died and its nannies did not
+# replace them) is given up: WorkersLost instead of waiting forever. An external
+# scheduler's cluster may legitimately have none for a while (workers join later).
+NO_WORKER_TIMEOUT = 60.0           # s
 
 
 def default_case_timeout(stop_time: float) -> float:
@@ -529,6 +533,7 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
                                  "'spacerobot[sweep]' (or --workers 0 to run in this "
                                  "process)") from None
     own = ExitStack()               # what this call starts, closed in reverse order
+    cluster = None                  # our own LocalCluster, if we started one
     pending = {}
     try:
         if client is None:
@@ -588,12 +593,15 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
         ac = as_completed(list(pending.values()))
         # poll (not block): a SIGINT only sets a flag, and hung cases must be seen
         last_check = time.monotonic()
+        alone_since = None          # since when our own cluster has had no worker
         while not ac.is_empty():
             if INTERRUPT.requested:
                 break
             if limit and time.monotonic() - last_check > 0.5:
                 last_check = time.monotonic()
                 _hard_timeouts(client, pending, by_key, starts, limit, record, submit_next, ac)
+            if cluster is not None:
+                alone_since = _check_workers(cluster, alone_since)
             if not ac.has_ready():
                 time.sleep(0.05)
                 continue
@@ -628,6 +636,22 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
             own.close()
         except Exception:
             pass
+
+
+def _check_workers(cluster, alone_since):
+    """When the sweep's own cluster has had no worker for NO_WORKER_TIMEOUT, raise
+    WorkersLost; else return since when it has had none (None: it has workers)."""
+    if cluster.scheduler_info.get("workers"):
+        return None
+    now = time.monotonic()
+    if alone_since is None:
+        return now
+    if now - alone_since > NO_WORKER_TIMEOUT:
+        raise WorkersLost(f"the sweep's local Dask cluster has had no worker process for "
+                          f"{now - alone_since:.0f} s (they died and were not restarted, e.g. "
+                          f"out of memory); the cases recorded so far are kept in the table: run "
+                          f"the same command again to resume")
+    return alone_since
 
 
 def _quiet_close(obj):
