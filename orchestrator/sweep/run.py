@@ -492,8 +492,9 @@ def local_cluster(n_workers: int):
     While it is open its workers are forked from one server process that has imported Dask
     and this package's worker code (multiprocessing's "forkserver", where the platform has
     it and the Dask configuration keeps its default "spawn"): a new worker, also one
-    restarted after a crash, a hard timeout or recycling, costs about 0.3 s of CPU instead
-    of the ~2.5 s a fresh interpreter needs to import them. The SPACEROBOT_* variables of
+    restarted after a crash, a hard timeout or recycling, costs about 0.1-0.3 s of CPU
+    instead of the 1.2-2.5 s a fresh interpreter needs to import them (with and without
+    compiled bytecode; docs/design.md, section 6). The SPACEROBOT_* variables of
     this process's environment are passed to the workers at their start (a forked worker
     inherits the server's environment, not this process's current one)."""
     import multiprocessing
