@@ -565,6 +565,9 @@ def test_no_use_after_free_at_process_exit(fmi_version, request, tmp_path):
 
     folder = tmp_path / "fmu"
     zipfile.ZipFile(plant_fmu).extractall(folder)
+    # byte-compiled here, natively: compiling the package under valgrind takes 2 s of the
+    # run and has nothing to do with the exit path
+    assert compileall.compile_dir(str(folder / "resources"), quiet=1)
     md = read_model_description(str(plant_fmu))
     model = md.coSimulation.modelIdentifier
     vr = next(v.valueReference for v in md.modelVariables if v.causality == "output")
