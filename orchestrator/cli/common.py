@@ -97,3 +97,10 @@ class RunProgress:
                           f"({(self.next - 1) * self.PERCENT} %), "
                           f"{time.perf_counter() - self.t0:.1f} s wall\n")
         self.stream.flush()
+
+
+def add_progress_argument(parser, what: str = "the run") -> None:
+    """The ``--progress`` option (:class:`RunProgress`) of a command that runs simulations."""
+    parser.add_argument("--progress", action="store_true",
+                        help=f"print a line on stderr each time {what} passes another "
+                             f"{RunProgress.PERCENT} %% of its stop time")

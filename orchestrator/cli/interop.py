@@ -5,7 +5,14 @@ import sys
 from pathlib import Path
 
 from orchestrator.checks import output_dir, result_name
-from orchestrator.cli.common import RunProgress, assignment, finish_run, on_off, seconds
+from orchestrator.cli.common import (
+    RunProgress,
+    add_progress_argument,
+    assignment,
+    finish_run,
+    on_off,
+    seconds,
+)
 from orchestrator.errors import ConfigurationError
 from orchestrator.fmus import DEFAULT_BUILD
 from orchestrator.interop import TOOLS  # their names; the tools load when they run
@@ -133,9 +140,7 @@ def _register_hosts(subparsers):
                    help="fixed step [s]")
     p.add_argument("--out", default="results", help="output folder")
     p.add_argument("--name", default=None, help="result file stem (default ssp_TOOL)")
-    p.add_argument("--progress", action="store_true",
-                   help="print a line on stderr each time the run passes another 5 %% of "
-                        "its stop time")
+    add_progress_argument(p)
     p.set_defaults(fn=_cmd_run_ssp)
 
 

@@ -16,6 +16,7 @@ from orchestrator.cli.common import (
     EXIT_INTERRUPTED,
     EXIT_OK,
     RunProgress,
+    add_progress_argument,
     arg,
     assignment,
     finish_run,
@@ -270,9 +271,7 @@ def register(sub) -> None:
     p.add_argument("--name", default="run", help="result file stem")
     p.add_argument("--out", default="results", help="output folder")
     p.add_argument("--build-dir", default=str(DEFAULT_BUILD))
-    p.add_argument("--progress", action="store_true",
-                   help="print a line on stderr each time the run passes another 5 %% of "
-                        "its stop time")
+    add_progress_argument(p)
     _fmu_arguments(p)
     p.add_argument("--plant-interface", choices=PLANT_INTERFACES, default="cs",
                    help="cs: the plant as co-simulation FMU (default); me: the FMI 3.0 Model "
@@ -318,9 +317,7 @@ def register(sub) -> None:
     p.add_argument("--step", type=seconds("--step"), default=1e-3,
                    help="communication step of plant and controller, s (default: %(default)s)")
     p.add_argument("--rebuild", action="store_true", help="rebuild the FMUs even if they are current")
-    p.add_argument("--progress", action="store_true",
-                   help="print a line on stderr each time a case passes another 5 %% of "
-                        "its stop time")
+    add_progress_argument(p, "a case")
     _fmu_arguments(p, mixed=False)
     p.set_defaults(fn=cmd_paper)
 
