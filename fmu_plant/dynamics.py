@@ -237,8 +237,7 @@ def joint_space_inertia(q, p: PlantParams | None = None) -> np.ndarray:
     rotational symmetry it does not depend on q0. Symmetric positive definite.
     """
     p = p or PlantParams()
-    H = reduced_inertia(p, q)
-    return H[1:, 1:] - np.outer(H[1:, 0], H[0, 1:]) / H[0, 0]
+    return _schur_inertia(reduced_inertia(p, q))
 
 
 def joint_space_bias(q, dq, p: PlantParams | None = None) -> np.ndarray:
@@ -248,22 +247,47 @@ def joint_space_bias(q, dq, p: PlantParams | None = None) -> np.ndarray:
     at dq0 = :func:`base_rate_zero_momentum`.
     """
     p = p or PlantParams()
-    H = reduced_inertia(p, q)
+    return _schur_bias(p, reduced_inertia(p, q), q, dq)
+
+
+def _schur_inertia(H: np.ndarray) -> np.ndarray:
+    """D (2, 2) from the reduced inertia H (3, 3): see :func:`joint_space_inertia`."""
+    return H[1:, 1:] - np.outer(H[1:, 0], H[0, 1:]) / H[0, 0]
+
+
+def _schur_bias(p: PlantParams, H: np.ndarray, q, dq) -> np.ndarray:
+    """N (2,) from the reduced inertia H (3, 3) at q: see :func:`joint_space_bias`."""
     dq = np.asarray(dq, float)
     dq0 = -(H[0, 1:] @ dq) / H[0, 0]
     c = reduced_bias(p, q, np.concatenate([[dq0], dq]))
     return c[1:] - H[1:, 0] * c[0] / H[0, 0]
 
 
+@functools.lru_cache(maxsize=32)
+def _rotor_inertia(p: PlantParams) -> np.ndarray:
+    """J_theta = diag(Jm1, Jm2) (2, 2) [kg m^2], read-only, once per parameter set."""
+    J = np.diag([p.Jm1, p.Jm2])
+    J.flags.writeable = False
+    return J
+
+
 def slow_inertia(q, p: PlantParams | None = None) -> np.ndarray:
     """M(q0, q) = D(q0, q) + J_theta (2, 2) [kg m^2] of the slow (rigid) subsystem, eq 8."""
     p = p or PlantParams()
-    return joint_space_inertia(q, p) + np.diag([p.Jm1, p.Jm2])
+    return joint_space_inertia(q, p) + _rotor_inertia(p)
 
 
 def slow_bias(q, dq, p: PlantParams | None = None) -> np.ndarray:
     """C_s(q0, q, dq) (2,) [N m] of eq 8: N of eq 2 with theta_d = q_d; M q_dd + C_s = tau_s."""
     return joint_space_bias(q, dq, p)
+
+
+def slow_dynamics(q, dq, p: PlantParams | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(M, C_s)`` of eq 8 at one (q [rad] (2,), dq [rad/s] (2,)): :func:`slow_inertia` and
+    :func:`slow_bias` with the reduced inertia computed once; the same values, bit for bit."""
+    p = p or PlantParams()
+    H = reduced_inertia(p, q)
+    return _schur_inertia(H) + _rotor_inertia(p), _schur_bias(p, H, q, dq)
 
 
 # --------------------------------------------------------------------------------------

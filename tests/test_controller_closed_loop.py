@@ -32,7 +32,8 @@ def run_rigid(p: laws.ControllerParams, t_end=T_END, h=H):
     pp = dyn.PlantParams()
 
     def acc(q, dq, tau):
-        return np.linalg.solve(dyn.slow_inertia(q, pp), tau - dyn.slow_bias(q, dq, pp))
+        M, c_s = dyn.slow_dynamics(q, dq, pp)
+        return np.linalg.solve(M, tau - c_s)
 
     net = laws.initial_network(p)
     q, dq = np.array([0.2, 1.4]), np.zeros(2)

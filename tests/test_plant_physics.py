@@ -191,6 +191,17 @@ def test_slow_model_is_rigid_limit_of_reduced_chain():
     np.testing.assert_allclose(acc_slow, acc[1:], rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("trial", range(5))
+def test_slow_dynamics_equals_slow_inertia_and_bias_bit_for_bit(trial):
+    """slow_dynamics shares one reduced inertia between M and C_s and changes no bit."""
+    rng = np.random.default_rng(300 + trial)
+    p = random_params(rng)
+    q, dq = rng.uniform(-3, 3, 2), rng.uniform(-2, 2, 2)
+    M, c_s = dyn.slow_dynamics(q, dq, p)
+    assert np.array_equal(M, dyn.slow_inertia(q, p)) and M.flags.writeable
+    assert np.array_equal(c_s, dyn.slow_bias(q, dq, p))
+
+
 # ---------------------------------------------------------------- invariants
 def _simulate(p, y, T, h, torques=None, rc=(0.0, 0.0)):
     mdl = dyn.make_model(p)
