@@ -23,6 +23,16 @@ from pathlib import Path
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
+
+# The suite starts a few hundred Python processes (CLI runs, FMU hosts, Dask workers) that
+# import the same packages. They write and share bytecode caches even where
+# PYTHONDONTWRITEBYTECODE is set (this machine sets it), so each module is compiled once, on
+# its first import, not by every process; this also spares the test command compiling every
+# module of every dependency at install time (26 s here). The variable is removed before the
+# xdist workers start, so they and every child inherit that. FMU builds still write none
+# (build/build_fmus.py sets it for pythonfmu's builder).
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+sys.dont_write_bytecode = False
 if str(REPO_ROOT) not in sys.path:
     sys.path.insert(0, str(REPO_ROOT))
 
