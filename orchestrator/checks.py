@@ -7,6 +7,7 @@ checked by :mod:`orchestrator.values`.
 """
 from __future__ import annotations
 
+import functools
 import os
 import struct
 import tempfile
@@ -51,14 +52,44 @@ def result_name(name, what: str = "--name") -> str:
     return text
 
 
+def file_identity(path) -> tuple:
+    """What identifies one version of a file: its resolved path, device, inode, size and
+    modification and change times in ns. Any write, replacement or rename onto the path
+    changes it."""
+    p = Path(path)
+    st = p.stat()
+    return (str(p.resolve()), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+
+
+def model_description(path):
+    """fmpy's ModelDescription of the FMU archive ``path`` (not validated against the schema),
+    read once per version of the file (:func:`file_identity`) and process; callers must not
+    modify it. fmpy's exceptions pass through (nothing is cached for a file that fails)."""
+    return _model_description(str(path), file_identity(path))
+
+
+@functools.lru_cache(maxsize=64)
+def _model_description(path: str, identity: tuple):
+    from fmpy import read_model_description
+
+    return read_model_description(path, validate=False)
+
+
+# identities (file_identity + interface) of archives fmu_archive found nothing wrong with
+_SOUND: set = set()
+
+
 def fmu_archive(path, what: str = "FMU", shown=None, interface: str = "co-simulation") -> list[str]:
     """Problems that keep an FMU archive from loading, found without loading it: not a
     readable zip, no modelDescription.xml, no ``interface`` ("co-simulation" or "model
     exchange"), no binary for this platform (FMI 2.0 or 3.0 folder), a binary that is not a
     whole shared library (e.g. truncated), a pythonfmu FMU without its resources/.
-    Empty list: loadable as far as can be seen from outside."""
+    Empty list: loadable as far as can be seen from outside.
+
+    An archive found sound is not read again in this process while its
+    :func:`file_identity` stays the same (the whole-archive CRC test takes 14 ms for one of
+    ours); one with problems is checked again at every call."""
     from fmpy import platform as fmpy_platform
-    from fmpy import read_model_description
 
     from orchestrator.cosim.fmi import binary_folder
 
@@ -69,6 +100,12 @@ def fmu_archive(path, what: str = "FMU", shown=None, interface: str = "co-simula
         return [f"{what} {p}: file not found"]
     if p.stat().st_size == 0:
         return [f"{what} {p} is not an FMU (the file is empty, 0 bytes)"]
+    try:
+        key = (*file_identity(p), interface)
+    except OSError as exc:
+        return [f"{what} {p}: cannot read the archive: {exc}"]
+    if key in _SOUND:
+        return []
     if not zipfile.is_zipfile(p):
         return [f"{what} {p} is not an FMU (not a zip archive)"]
     try:
@@ -80,7 +117,7 @@ def fmu_archive(path, what: str = "FMU", shown=None, interface: str = "co-simula
             if "modelDescription.xml" not in names:
                 return [f"{what} cannot read modelDescription.xml of {p}: the archive has none"]
             try:
-                md = read_model_description(str(p), validate=False)
+                md = model_description(p)
             except Exception as exc:  # noqa: BLE001 - fmpy raises many types
                 return [f"{what} cannot read modelDescription.xml of {p}: {exc}"]
             kind = md.modelExchange if interface == "model exchange" else md.coSimulation
@@ -105,6 +142,8 @@ def fmu_archive(path, what: str = "FMU", shown=None, interface: str = "co-simula
             if "pythonfmu" in tool and not any(n.startswith("resources/") for n in names):
                 problems.append(f"{what} {p}: resources/ is missing (a pythonfmu FMU keeps its "
                                 f"Python code there)")
+            if not problems:
+                _SOUND.add(key)
             return problems
     except (OSError, zipfile.BadZipFile, EOFError) as exc:
         return [f"{what} {p}: cannot read the archive: {exc}"]

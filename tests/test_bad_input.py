@@ -322,6 +322,26 @@ def test_broken_fmu_is_rejected_before_loading(built_fmus, tmp_path, kind):
     assert "controller: FlexJointController.fmu: 0 problem(s)" in v.stdout
 
 
+def test_a_sound_archive_changed_in_place_is_checked_again(built_fmus, tmp_path):
+    """fmu_archive and model_description remember a sound archive only while the file stays
+    the same: the same path, rewritten with a broken or another FMU, is read afresh."""
+    from orchestrator import checks
+
+    fmu = tmp_path / "x.fmu"
+    shutil.copy(built_fmus["plant"], fmu)
+    assert checks.fmu_archive(fmu) == []
+    md = checks.model_description(fmu)
+    assert checks.model_description(fmu) is md and md.modelName == "SpaceRobotPlant"
+    broken = _broken_build(tmp_path, built_fmus, "truncated_library")
+    shutil.copy(broken / built_fmus["plant"].name, fmu)                  # same path and name
+    assert KINDS["truncated_library"] in " ".join(checks.fmu_archive(fmu))
+    shutil.copy(built_fmus["controller"], fmu)
+    assert checks.fmu_archive(fmu) == []
+    assert checks.model_description(fmu).modelName == "FlexJointController"
+    fmu.write_bytes(b"")
+    assert KINDS["zero_bytes"] in " ".join(checks.fmu_archive(fmu))
+
+
 # ================================================================ SSP archives, every tool
 @pytest.fixture(scope="module")
 def archives(built_fmus, tmp_path_factory):

@@ -50,7 +50,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from fmpy import extract, read_model_description
+from fmpy import extract
 
 from orchestrator import values
 from orchestrator.cosim.fmi import api_for, canonical_type
@@ -191,13 +191,13 @@ class Slave:
             raise ConfigurationError(f"FMU '{name}': step multiple must be an integer >= 1, "
                                      f"got {step_multiple!r}")
         self.step_multiple = step_multiple
-        from orchestrator.checks import require_fmu
+        from orchestrator.checks import model_description, require_fmu
 
         # refuse an archive with missing or cut parts before anything loads it (a missing
         # binary, resources/ or a truncated library would crash the process when loaded)
         require_fmu(self.path, f"FMU '{name}':", interface=self.INTERFACE)
         try:
-            self.md = read_model_description(str(self.path), validate=False)
+            self.md = model_description(self.path)
         except Exception as exc:  # fmpy raises various types for broken archives
             raise ConfigurationError(f"FMU '{name}': cannot read modelDescription.xml of "
                                      f"{self.path}: {exc}") from None

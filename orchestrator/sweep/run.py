@@ -690,12 +690,10 @@ def _hard_timeouts(client, pending, by_key, starts, limit, record, submit_next, 
 
 def _check_builds(client, shas, fmus, restart_workers):
     """Refuse (or restart) workers whose process already ran another build of our models."""
-    from fmpy import read_model_description
-
+    from orchestrator.checks import model_description
     from orchestrator.sweep.worker import worker_info
 
-    models = {read_model_description(str(fmus[r]), validate=False).coSimulation
-              .modelIdentifier: shas[r] for r in ROLES}
+    models = {model_description(fmus[r]).coSimulation.modelIdentifier: shas[r] for r in ROLES}
 
     def conflicts():
         out = {}
