@@ -574,11 +574,15 @@ def test_no_use_after_free_at_process_exit(fmi_version, request, tmp_path):
     platform, resources = (("linux64", (folder / "resources").as_uri()) if fmi_version == 2
                            else ("x86_64-linux", f"{folder}/resources/"))
     report = tmp_path / "valgrind.txt"
-    # addressability errors only (--undef-value-errors=no): an invalid read is one of them
+    # addressability errors only (--undef-value-errors=no): an invalid read is one of them.
+    # --vex-guest-chase=no translates the code in smaller blocks (a third less CPU for this
+    # run, where translating the interpreter and numpy is most of the work), --leak-check=no
+    # skips the leak scan at exit; the --no-shim builds are still reported with both
     run, = run_c_host(compile_c_host(tmp_path, fmi_version),
                       folder / "binaries" / platform / f"{model}.so", md.guid, "plant", 10, vr,
                       [resources], dict(os.environ, **c_host_env()),
                       user=[valgrind, "--error-limit=no", "--undef-value-errors=no",
+                            "--vex-guest-chase=no", "--leak-check=no",
                             f"--log-file={report}"], timeout=500)
     assert run["instantiated"] and set(run["status"].values()) == {0}, run
     text = report.read_text()
