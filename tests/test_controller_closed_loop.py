@@ -32,8 +32,13 @@ def run_rigid(p: laws.ControllerParams, t_end=T_END, h=H):
     pp = dyn.PlantParams()
 
     def acc(q, dq, tau):
+        # q_dd = M^-1 (tau - C_s), the 2 x 2 inverse written out (np.linalg.solve costs
+        # as much as eq 8's terms themselves for a matrix this small)
         M, c_s = dyn.slow_dynamics(q, dq, pp)
-        return np.linalg.solve(M, tau - c_s)
+        (m00, m01), (m10, m11) = M.tolist()
+        r0, r1 = (tau - c_s).tolist()
+        det = m00 * m11 - m01 * m10
+        return np.array([(m11 * r0 - m01 * r1) / det, (m00 * r1 - m10 * r0) / det])
 
     net = laws.initial_network(p)
     q, dq = np.array([0.2, 1.4]), np.zeros(2)
