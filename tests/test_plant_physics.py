@@ -204,12 +204,15 @@ def test_slow_dynamics_equals_slow_inertia_and_bias_bit_for_bit(trial):
 
 # ---------------------------------------------------------------- invariants
 def _simulate(p, y, T, h, torques=None, rc=(0.0, 0.0)):
+    """RK4 steps of h with the outputs after each: dyn.integrate, i.e. the compiled kernel the
+    FMU runs when it is loaded (bit-identical to dyn.rk4_step, tests/test_native_kernels.py),
+    else rk4_step itself."""
     mdl = dyn.make_model(p)
     outs = [dyn.outputs(y, rc, mdl)]
     n = round(T / h)
     for k in range(n):
         u = torques[k] if torques is not None else (0.0, 0.0, 0.0, 0.0)
-        y = dyn.rk4_step(y, h, *u, mdl)
+        y = dyn.integrate(y, 1, h, *u, mdl)
         outs.append(dyn.outputs(y, rc, mdl))
     return y, outs
 
