@@ -313,11 +313,13 @@ KINDS = {"no_binaries": "is missing (no binary for this platform)",
 
 
 @pytest.mark.parametrize("kind", list(KINDS))
-def test_broken_fmu_is_rejected_before_loading(built_fmus, tmp_path, kind):
+def test_broken_fmu_is_rejected_before_loading(built_fmus, tmp_path, kind, cli):
+    """Through main() in this process, as the console script runs it: each archive is refused
+    before fmpy or the FMU's library loads it."""
     d = _broken_build(tmp_path, built_fmus, kind)
-    r = run("simulate", "--stop-time", "0.1", "--build-dir", d, "--out", tmp_path / "o")
+    r = cli("simulate", "--stop-time", "0.1", "--build-dir", d, "--out", tmp_path / "o")
     bad_input(r, "FMU 'plant'", KINDS[kind])
-    v = run("validate", "--build-dir", d)
+    v = cli("validate", "--build-dir", d)
     assert v.returncode == 1 and KINDS[kind] in v.stdout, v.stdout + v.stderr
     assert "controller: FlexJointController.fmu: 0 problem(s)" in v.stdout
 
@@ -380,8 +382,8 @@ TOOLS = ["libcosim", "ecos", "ecos-cli", "fmpy"]     # libcosimpy and ecospy com
                                          ("bad_ssd", "not well-formed"),
                                          ("bad_fmu", "cannot read resources/SpaceRobotPlant.fmu"),
                                          ("truncated_library", "not a whole shared library")])
-def test_run_ssp_on_a_corrupt_archive(archives, tmp_path, kind, needle):
-    bad_input(run("run-ssp", archives / f"{kind}.ssp", "--tool", "fmpy", "--stop-time", "0.1",
+def test_run_ssp_on_a_corrupt_archive(archives, tmp_path, kind, needle, cli):
+    bad_input(cli("run-ssp", archives / f"{kind}.ssp", "--tool", "fmpy", "--stop-time", "0.1",
                   "--out", tmp_path), needle)
 
 
