@@ -24,7 +24,7 @@ import pytest
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
-# The suite starts a few hundred Python processes (CLI runs, FMU hosts, Dask workers) that
+# The suite starts about 120 Python processes (CLI runs, FMU hosts, Dask workers) that
 # import the same packages. They write and share bytecode caches even where
 # PYTHONDONTWRITEBYTECODE is set (this machine sets it), so each module is compiled once, on
 # its first import, not by every process; this also spares the test command compiling every
