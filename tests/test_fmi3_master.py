@@ -18,7 +18,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import threading
 import zipfile
 
 import numpy as np
@@ -169,25 +168,32 @@ def test_failure_mid_run_keeps_results(built_fmus, faulty3, mode, needle):
     assert np.all(np.isfinite(r["plant.q1"][:-1]))
 
 
-def _sigint_after(seconds: float):
-    t = threading.Timer(seconds, os.kill, (os.getpid(), signal.SIGINT))
-    t.start()
-    return t
+SIGINT_AT = 1.0     # s of simulated time at which the test sends itself SIGINT
 
 
 @pytest.mark.parametrize("interface", ["cs", "me"])
 def test_sigint_stops_between_steps_and_keeps_the_samples(fmi3_fmus, interface):
     """Ctrl-C during an FMI 3.0 run (co-simulation or the Model Exchange plant): the run
-    stops at the next step boundary as 'interrupted', never inside an FMU call."""
+    stops at the next step boundary as 'interrupted', never inside an FMU call.
+
+    The real SIGINT is sent by the process to itself when the sample at SIGINT_AT has been
+    recorded (the ``progress`` callback), not after some wall-clock time: on a fast, idle
+    machine the whole 20 s run takes less than a second."""
     m = build_master(Scenario(stop_time=20.0), fmus=fmi3_fmus, plant_interface=interface)
+    sent = []
+
+    def progress(t):
+        if t >= SIGINT_AT and not sent:
+            sent.append(t)
+            os.kill(os.getpid(), signal.SIGINT)
+
     with INTERRUPT:
-        timer = _sigint_after(1.0)
-        try:
-            r = m.run(20.0, output_interval=1e-2)
-        finally:
-            timer.cancel()
+        r = m.run(20.0, output_interval=1e-2, progress=progress)
+    assert sent == [pytest.approx(SIGINT_AT)], sent
     assert r.status == "interrupted" and "SIGINT" in r.error, r.error
-    assert 0 < len(r.time) < 2001 and all(np.all(np.isfinite(v)) for v in r.data.values())
+    # stopped at the step boundary right after the signal: no sample after the next one
+    assert SIGINT_AT <= r.time[-1] <= SIGINT_AT + 1e-2 + 1e-12, r.time[-1]
+    assert all(np.all(np.isfinite(v)) for v in r.data.values())
     assert not any(s.fatal for s in m.slaves)
 
 
