@@ -551,8 +551,11 @@ def test_run_ssp_ctrl_c_in_every_tool(archives, tmp_path, tool):
 # ================================================================ bounded work
 def test_sweep_case_timeout_records_timeout_rows(cli, build_dir, tmp_path):
     """Cases slower than --case-timeout are 'timeout' rows (stopped at a step boundary);
-    the sweep goes on, exits 0, and --retry-failed would run them again."""
-    r = cli("sweep", "--grid", "m_payload=0,5", "--stop-time", "20", "--workers", "0",
+    the sweep goes on, exits 0, and --retry-failed would run them again.
+
+    A case of 1000 s is a million steps of 1 ms: 20 s on a fast host (about 20 us a step),
+    40 times the limit; a case of 20 s took less than the 0.5 s on one."""
+    r = cli("sweep", "--grid", "m_payload=0,5", "--stop-time", "1000", "--workers", "0",
             "--case-timeout", "0.5", "--out", tmp_path, "--build-dir", build_dir,
             "--no-plots", "--no-progress")
     assert r.returncode == 0, r.stderr
