@@ -68,6 +68,16 @@ class FmiApi:
         """The fmpy method that sets a parameter of this type (None: not supported)."""
         return self.SETTERS.get(fmpy_type)
 
+    RAW = ("", "", "")                # the hot path's set, get and doStep function names
+    RAW_VERSION = 0                   # the version code of orchestrator/cosim/_stepper.c
+
+    def raw_functions(self, fmu) -> tuple[int, int, int, int]:
+        """(version code, addresses of the set, get and doStep functions) of an instance,
+        for the compiled stepping loop (:mod:`orchestrator.cosim.stepper`)."""
+        f = fmu._functions
+        return (self.RAW_VERSION,
+                *(ctypes.cast(f[name], ctypes.c_void_p).value for name in self.RAW))
+
 
 class _Fmi2(FmiApi):
     version = "2.0"
@@ -76,6 +86,7 @@ class _Fmi2(FmiApi):
                                           fmi2.fmi2Error, fmi2.fmi2Fatal)
     PENDING = fmi2.fmi2Pending
     SET_REAL, GET_REAL = "setReal", "getReal"
+    RAW, RAW_VERSION = ("fmi2SetReal", "fmi2GetReal", "fmi2DoStep"), 2
     SETTERS = {"Real": "setReal", "Integer": "setInteger", "Enumeration": "setInteger",
                "Boolean": "setBoolean"}
 
@@ -122,6 +133,7 @@ class _Fmi3(FmiApi):
     OK, WARNING, DISCARD, ERROR, FATAL = (fmi3.fmi3OK, fmi3.fmi3Warning, fmi3.fmi3Discard,
                                           fmi3.fmi3Error, fmi3.fmi3Fatal)
     SET_REAL, GET_REAL = "setFloat64", "getFloat64"
+    RAW, RAW_VERSION = ("fmi3SetFloat64", "fmi3GetFloat64", "fmi3DoStep"), 3
     SETTERS = {"Float64": "setFloat64", "Float32": "setFloat32", "Int8": "setInt8",
                "UInt8": "setUInt8", "Int16": "setInt16", "UInt16": "setUInt16",
                "Int32": "setInt32", "UInt32": "setUInt32", "Int64": "setInt64",
@@ -160,14 +172,19 @@ class _Fmi3(FmiApi):
         def step(t, h):
             status = do_step(c, t, h, True, event, term, early, last_ref)
             if terminate.value and status <= warning:
-                raise RuntimeError(f"fmi3DoStep returned {self.status_name(status)} with "
-                                   f"terminateSimulation = true (the FMU asks to stop)")
+                raise RuntimeError(self.terminate_message(status))
             return status
 
         return (lambda: set_f(c, in_vr, n_in, in_buf, n_in),
                 lambda: get_f(c, out_vr, n_conn, out_buf, n_conn),
                 lambda: get_f(c, ex_vr, n_ex, ex_buf, n_ex),
                 step)
+
+
+    def terminate_message(self, status: int) -> str:
+        """Why a step that returned ``status`` with terminateSimulation set stops the run."""
+        return (f"fmi3DoStep returned {self.status_name(status)} with terminateSimulation = "
+                f"true (the FMU asks to stop)")
 
 
 class _Fmi3ModelExchange(_Fmi3):

@@ -53,6 +53,7 @@ import numpy as np
 from fmpy import extract
 
 from orchestrator import values
+from orchestrator.cosim import stepper
 from orchestrator.cosim.fmi import api_for, canonical_type
 from orchestrator.cosim.result import Result  # here for the master's callers, too
 from orchestrator.errors import (
@@ -80,6 +81,8 @@ class _InterruptFlag:
         self.count = 0
         self._depth = 0
         self._prev = None
+        # the count as a C int, read between steps by the compiled loop (cosim/stepper.py)
+        self.c_count = ctypes.c_int(0)
 
     @property
     def requested(self) -> bool:
@@ -87,6 +90,7 @@ class _InterruptFlag:
 
     def _handler(self, signum, frame):
         self.count += 1
+        self.c_count.value = self.count
         if self.count == 1:
             os.write(2, b"\ninterrupted: stopping after the current step (Ctrl-C twice more "
                         b"to force)\n")
@@ -97,6 +101,7 @@ class _InterruptFlag:
         if threading.current_thread() is threading.main_thread():
             if self._depth == 0:
                 self.count = 0
+                self.c_count.value = 0
                 self._prev = signal.signal(signal.SIGINT, self._handler)
             self._depth += 1
         return self
@@ -111,6 +116,9 @@ class _InterruptFlag:
 
 
 INTERRUPT = _InterruptFlag()
+
+# why a run stopped at a SIGINT
+SIGINT_STOP = "SIGINT (Ctrl-C); the samples up to here are kept"
 
 # the recording buffer of one run is refused above this size (Master.run max_record_bytes)
 MAX_RECORD_BYTES = 2 ** 30
@@ -338,6 +346,11 @@ class Slave:
                 f"returned {self.api.status_name(status)}"))
 
     # ------------------------------------------------------------ hot path
+    def raw_ok(self) -> bool:
+        """True when the compiled stepping loop may drive this slave with the raw FMI
+        calls of :meth:`_hot_calls` (a plain co-simulation FMU; see cosim/stepper.py)."""
+        return type(self)._hot_calls is Slave._hot_calls and type(self).step is Slave.step
+
     def bind(self, inputs: list[str], outputs: list[str], n_connected: int | None = None):
         """Prepare ctypes buffers for the given inputs and outputs (Real / Float64 only).
 
@@ -514,9 +527,17 @@ def check_connections(slaves: list[Slave], connections: list[Connection]):
 
 
 class Master:
-    """Fixed-step co-simulation of several FMUs."""
+    """Fixed-step co-simulation of several FMUs.
+
+    ``compiled_loop`` (default True): make the steps between two recording points in the
+    compiled loop of :mod:`orchestrator.cosim.stepper` when it is available (same calls,
+    same results); False always runs the Python loop. After a run, ``ran_compiled`` says
+    which one ran.
+    """
 
     ALGORITHMS = ("gauss-seidel", "jacobi")
+    compiled_loop = True
+    ran_compiled = False
 
     def __init__(self, slaves: list[Slave], connections: list[Connection] | None = None,
                  algorithm: str = "gauss-seidel", base_step: float = 1e-3,
@@ -653,14 +674,20 @@ class Master:
             for s in self.slaves:
                 s.pull(t)
                 s.pull_extra(t)
+            # the compiled loop makes the steps between two checks below (cosim/stepper.py)
+            fast = None if not self.compiled_loop else stepper.plan(
+                self.order, start_time, h, gs, self._feeds, pull_after_step, flag.c_count)
+            self.ran_compiled = fast is not None
             self._stepping_from = (_time.perf_counter(), _time.thread_time())
             n = 0
             while True:
                 t = start_time + n * h
                 due = [s for s in self.order if n % s.step_multiple == 0]
-                for s in due:
-                    # initial exchange: always consistent; later: GS refreshes, Jacobi delays
-                    self._feed(s, t, refresh=gs or n == 0)
+                if fast is None or n == 0:      # else the compiled loop has fed them
+                    for s in due:
+                        # initial exchange: always consistent; later: GS refreshes, Jacobi
+                        # delays
+                        self._feed(s, t, refresh=gs or n == 0)
                 if n % every == 0:
                     # also at t0: after the initial exchange, like the connected outputs
                     # (before it, a feedthrough FMU's recorded-only outputs are stale)
@@ -679,10 +706,20 @@ class Master:
                     break
                 # stop requests are honoured here, between steps, never inside an FMU call
                 if flag.count:
-                    raise Interrupted(t, "SIGINT (Ctrl-C); the samples up to here are kept")
+                    raise Interrupted(t, SIGINT_STOP)
                 if deadline is not None and not n & 63 and _time.perf_counter() > deadline:
                     raise TimedOut(t, "the wall-time limit was reached; the samples up to "
                                       "here are kept")
+                if fast is not None:
+                    # up to the next recording point, the next deadline check or the end;
+                    # the same calls as below, step by step, and the feeds of n_stop
+                    n_stop = min(n - n % every + every, (n | 63) + 1, N)
+                    failed = fast.advance(n, n_stop)
+                    if failed is not None:
+                        t = failed.t
+                        self._compiled_failure(failed)
+                    n = n_stop
+                    continue
                 for s in due:
                     s.step(t, s.step_multiple * h)
                 for s in due:
@@ -692,6 +729,27 @@ class Master:
         except SimulationFailure as exc:
             raise _Done(k_rec, t, exc) from None
         return k_rec, t
+
+    def _compiled_failure(self, f):
+        """Raise what the Python loop raises for the failure the compiled loop reports."""
+        if f.code == stepper.STOP:
+            raise Interrupted(f.t, SIGINT_STOP)
+        s = self.order[f.slave]
+        if f.code == stepper.SET:
+            try:
+                s.check(f.status, s.api.SET_REAL, f.t)
+            except SimulationFailure:
+                self._blame_source(s, f.t)
+                raise
+        elif f.code == stepper.GET:
+            s.check(f.status, s.api.GET_REAL, f.t)
+        elif f.code == stepper.STEP:
+            s.check(f.status, "doStep", f.t)
+        elif f.code == stepper.TERMINATE:
+            raise SimulationFailure(s.name, f.t, "doStep",
+                                    s._detail(s.api.terminate_message(f.status)))
+        raise AssertionError(f"compiled loop: code {f.code}, status {f.status} of {s.name} "
+                             f"at t = {f.t} is not a failure")
 
     # ------------------------------------------------------------ internals
     def _bind(self, rec, record, bounds):
@@ -737,15 +795,20 @@ class Master:
         try:
             s.push(t)
         except SimulationFailure:
-            # name the FMU that produced a non-finite value rather than its victim
-            for i, c in enumerate(self._sources[s.name]):
-                if not math.isfinite(buf[i]):
-                    raise SimulationFailure(c.src, t, "getReal", f"non-finite value of "
-                                            f"{c.src}.{c.src_var} ({buf[i]}), passed to "
-                                            f"{c.dst}.{c.dst_var}") from None
+            self._blame_source(s, t)
             raise
         if refresh and s.feedthrough:
             s.pull(t)
+
+    def _blame_source(self, s: Slave, t: float):
+        """After setting s's inputs failed: name the FMU that produced a non-finite value
+        rather than its victim (raises), if one did."""
+        buf = s.in_buf
+        for i, c in enumerate(self._sources[s.name]):
+            if not math.isfinite(buf[i]):
+                raise SimulationFailure(c.src, t, "getReal", f"non-finite value of "
+                                        f"{c.src}.{c.src_var} ({buf[i]}), passed to "
+                                        f"{c.dst}.{c.dst_var}") from None
 
     def describe(self, **extra) -> dict:
         return dict(

@@ -1,0 +1,126 @@
+"""The master's stepping loop in C, optional, with the Python loop as its fallback
+(docs/design.md, section 13).
+
+Between two recording points the master (:meth:`orchestrator.cosim.master.Master._loop`)
+makes six FMI calls per step of the paper's loop; through ctypes from Python they cost more
+than the controller's network. :func:`plan` hands the same calls, over the same ctypes
+buffers, to ``sr_advance`` in ``_stepper.c``, called once per chunk of steps. It is
+compiled on first use into the kernel cache (``fmu_plant.native``: the same folder, the
+same compile flags, named by the SHA-256 of source, command, compiler and Python), and
+loaded with :class:`ctypes.PyDLL`, so the GIL stays held and the FMUs' Python runs without
+handing it over at each call.
+
+The Python loop runs instead whenever the C loop cannot: no C compiler, a failed compile or
+load, ``SPACEROBOT_PURE_PYTHON=1``, or an FMU that is not a plain co-simulation slave (the
+Model Exchange plant's own integrator). Both make the same calls with the same arguments in
+the same order, so they give the same results (``tests/test_master.py`` compares them).
+"""
+from __future__ import annotations
+
+import ctypes
+from pathlib import Path
+
+from fmu_plant import native
+
+SOURCE = Path(__file__).with_name("_stepper.c")
+
+# the codes of sr_advance
+OK, SET, GET, STEP, TERMINATE, STOP = range(6)
+
+
+class SlaveC(ctypes.Structure):
+    """``sr_slave`` of _stepper.c (same fields, same order)."""
+    _fields_ = [("version", ctypes.c_int), ("multiple", ctypes.c_int),
+                ("refresh_pull", ctypes.c_int), ("pull_after_step", ctypes.c_int),
+                ("instance", ctypes.c_void_p), ("set_real", ctypes.c_void_p),
+                ("get_real", ctypes.c_void_p), ("do_step", ctypes.c_void_p),
+                ("in_vr", ctypes.c_void_p), ("n_in", ctypes.c_size_t),
+                ("in_buf", ctypes.c_void_p), ("out_vr", ctypes.c_void_p),
+                ("n_conn", ctypes.c_size_t), ("out_buf", ctypes.c_void_p),
+                ("feed", ctypes.c_void_p), ("warning", ctypes.c_int), ("fatal", ctypes.c_int)]
+
+
+class FailC(ctypes.Structure):
+    """``sr_fail`` of _stepper.c."""
+    _fields_ = [("code", ctypes.c_int), ("slave", ctypes.c_int), ("status", ctypes.c_int),
+                ("step", ctypes.c_long), ("t", ctypes.c_double)]
+
+
+_LIB: list = []          # [the loaded library or None], once per process
+
+
+def library():
+    """The compiled loop (``sr_advance`` with its argtypes), or None for the Python loop.
+
+    Never raises: any problem means None."""
+    if _LIB:
+        return _LIB[0]
+    lib = None
+    if not native.disabled():
+        try:
+            built, _ = native.build_cached(SOURCE, "orchestrator_stepper")
+            if built is not None:
+                lib = ctypes.PyDLL(str(built))
+                lib.sr_advance.restype = ctypes.c_int
+                lib.sr_advance.argtypes = [ctypes.POINTER(SlaveC), ctypes.c_int,
+                                           ctypes.c_double, ctypes.c_double, ctypes.c_long,
+                                           ctypes.c_long, ctypes.POINTER(ctypes.c_int),
+                                           ctypes.POINTER(FailC)]
+        except Exception:  # noqa: BLE001 - an unusable loop is the fallback, never an error
+            lib = None
+    _LIB.append(lib)
+    return lib
+
+
+class Plan:
+    """The C loop bound to one run's slaves (in stepping order) and buffers.
+
+    ``advance(n, n_stop)`` makes steps n .. n_stop-1 and the feeds after each, as the
+    Python loop does; it returns None, or a :class:`FailC` naming the first failure.
+    """
+
+    def __init__(self, lib, order, start_time: float, h: float, gs: bool, feeds: dict,
+                 pull_after_step: dict, stop_flag):
+        self._lib = lib
+        self._keep = []                 # the arrays the C structs point into
+        self.slaves = (SlaveC * len(order))()
+        for c, s in zip(self.slaves, order):
+            raw = s.api.raw_functions(s.fmu)
+            sources = feeds[s.name]
+            feed = (ctypes.c_void_p * max(1, len(sources)))(
+                *[ctypes.addressof(buf) + j * ctypes.sizeof(ctypes.c_double)
+                  for buf, j in sources])
+            self._keep.append(feed)
+            c.version, c.set_real, c.get_real, c.do_step = raw
+            c.multiple = s.step_multiple
+            c.refresh_pull = int(gs and s.feedthrough)
+            c.pull_after_step = int(pull_after_step[s.name])
+            c.instance = s.fmu.component
+            c.in_vr, c.n_in, c.in_buf = (ctypes.addressof(s.in_vr), len(sources),
+                                         ctypes.addressof(s.in_buf))
+            c.out_vr, c.n_conn, c.out_buf = (ctypes.addressof(s.out_vr), s.n_conn,
+                                             ctypes.addressof(s.out_buf))
+            c.feed = ctypes.addressof(feed)
+            c.warning, c.fatal = s.api.WARNING, s.api.FATAL
+        self.n_slaves = len(order)
+        self.start_time, self.h = start_time, h
+        self.stop = ctypes.byref(stop_flag)
+        self.fail = FailC()
+        self._fail_ref = ctypes.byref(self.fail)
+
+    def advance(self, n: int, n_stop: int):
+        code = self._lib.sr_advance(self.slaves, self.n_slaves, self.start_time, self.h, n,
+                                    n_stop, self.stop, self._fail_ref)
+        return None if code == OK else self.fail
+
+
+def plan(order, start_time, h, gs, feeds, pull_after_step, stop_flag) -> Plan | None:
+    """A :class:`Plan` for these slaves, or None when the Python loop must run (no compiled
+    loop, or a slave that is not a plain co-simulation FMU, see
+    :meth:`orchestrator.cosim.master.Slave.raw_ok`)."""
+    if not all(s.raw_ok() for s in order):
+        return None
+    lib = library()
+    if lib is None:
+        return None
+    return Plan(lib, order, start_time, h, gs, feeds, pull_after_step, stop_flag)
