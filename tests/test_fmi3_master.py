@@ -30,6 +30,7 @@ from orchestrator.cosim.me_loop import ModelExchangeSlave
 from orchestrator.cosim.system import Scenario, build_master, run_scenario
 from orchestrator.errors import ConfigurationError
 from orchestrator.interop import hosts, ssp
+from same_result import assert_same_result
 
 pytestmark = pytest.mark.xdist_group("fmi3_master")
 
@@ -195,6 +196,23 @@ def test_sigint_stops_between_steps_and_keeps_the_samples(fmi3_fmus, interface):
     assert SIGINT_AT <= r.time[-1] <= SIGINT_AT + 1e-2 + 1e-12, r.time[-1]
     assert all(np.all(np.isfinite(v)) for v in r.data.values())
     assert not any(s.fatal for s in m.slaves)
+
+
+def test_compiled_loop_runs_fmi3_and_mixed_loops_as_the_python_loop(fmi3_fmus, built_fmus):
+    """The compiled stepping loop drives FMI 3.0 co-simulation FMUs (fmi3SetFloat64,
+    fmi3GetFloat64, fmi3DoStep) and mixed FMI 2.0 / 3.0 loops with bit-identical results;
+    the Model Exchange plant (its own integrator in Python) always runs the Python loop."""
+    for fmus in (fmi3_fmus, {"plant": fmi3_fmus["plant"], "controller": built_fmus["controller"]}):
+        results = {}
+        for compiled in (True, False):
+            m = build_master(Scenario(stop_time=1.0), fmus=fmus)
+            m.compiled_loop = compiled
+            results[compiled] = m.run(1.0, output_interval=1e-2)
+            assert m.ran_compiled is compiled
+        assert results[True].complete, results[True].error
+        assert_same_result(results[True], results[False])
+    m = build_master(Scenario(stop_time=0.01), fmus=fmi3_fmus, plant_interface="me")
+    assert m.run(0.01).complete and not m.ran_compiled
 
 
 # ------------------------------------------------------------------ Model Exchange

@@ -1,6 +1,7 @@
 """The fmpy master through the real FMUs: semantics, checks, failures, results."""
 import json
 import math
+import os
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ from orchestrator.cosim.master import Connection, Master, Slave
 from orchestrator.cosim.system import E_BOUND, Scenario, build_master, run_scenario
 from orchestrator.errors import ConfigurationError
 from orchestrator.output.results import read_result, write_result
+from same_result import assert_same_result
 from spacerobot_build.build_fmus import build_fmu
 
 # pytest-xdist (--dist loadgroup): the faulty FMU (module fixture) is built once.
@@ -198,14 +200,18 @@ def faulty_fmu(tmp_path_factory):
     return build_fmu(root, tmp_path_factory.mktemp("faulty_fmu"))
 
 
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled-loop", "python-loop"])
 @pytest.mark.parametrize("mode,call,needle", [(1, "doStep", "injected failure"),
                                               (2, "doStep", "injected exception"),
                                               (3, "getReal", "non-finite value of src.tau1")])
-def test_failure_mid_run_keeps_results(build_dir, faulty_fmu, mode, call, needle, tmp_path):
+def test_failure_mid_run_keeps_results(build_dir, faulty_fmu, mode, call, needle, tmp_path,
+                                       compiled):
     plant = Slave("plant", build_dir / "SpaceRobotPlant.fmu")
     src = Slave("src", faulty_fmu, parameters={"fail_mode": float(mode), "fail_time": 0.5})
     m = Master([plant, src])
+    m.compiled_loop = compiled
     r = m.run(2.0, output_interval=0.01)
+    assert m.ran_compiled is compiled
     assert not r.complete
     who = "src"
     assert f"FMU '{who}' failed at t = " in r.error and call in r.error and needle in r.error, \
@@ -257,3 +263,104 @@ def test_drift_free_time_grid(build_dir):
     r = run_scenario(Scenario(stop_time=1.0, base_step=1e-3, output_interval=1e-3), build_dir)
     assert np.array_equal(r.time, 1e-3 * np.arange(1001))
     assert r.time[-1] == 1.0 and math.isclose(r.time[1], 1e-3)
+
+
+# ------------------------------------------------------------------ the compiled loop
+def _both_loops(make_master, stop_time, **run):
+    """{True: (master, result) of the compiled loop, False: ... of the Python loop}."""
+    out = {}
+    for compiled in (True, False):
+        m = make_master()
+        m.compiled_loop = compiled
+        out[compiled] = (m, m.run(stop_time, **run))
+        assert m.ran_compiled is compiled
+    return out
+
+
+@pytest.mark.parametrize("settings", [
+    dict(),                                                    # the paper's loop
+    dict(algorithm="jacobi"),
+    dict(controller_step=5e-3, output_interval=3e-3),          # multi-rate, odd recording
+    dict(output_interval=0.2),                                 # chunks cut at 64 steps
+], ids=["gauss-seidel", "jacobi", "multi-rate", "long-interval"])
+def test_compiled_loop_equals_the_python_loop(build_dir, settings):
+    """The compiled stepping loop (orchestrator/cosim/stepper.py) makes the Python loop's
+    calls: every recorded sample is bit-identical, whatever the algorithm, the step
+    multiples and the recording interval."""
+    sc = Scenario(stop_time=2.0, **settings)
+    runs = _both_loops(lambda: build_master(sc, build_dir), sc.stop_time,
+                       output_interval=sc.output_interval)
+    (_, a), (_, b) = runs[True], runs[False]
+    assert a.complete, a.error
+    assert_same_result(a, b)
+
+
+def test_compiled_loop_stops_where_the_python_loop_does(build_dir, faulty_fmu):
+    """A divergence bound, a failing FMU: the same ending, at the same sample, with the
+    same message in both loops."""
+    sc = Scenario(stop_time=20.0, parameters={"controller.enable_fast": False})
+    runs = _both_loops(lambda: build_master(sc, build_dir), 20.0,
+                       output_interval=sc.output_interval, bounds=sc.bounds)
+    assert runs[True][1].diverged is not None
+    assert_same_result(runs[True][1], runs[False][1])
+
+    def faulty():
+        return Master([Slave("plant", build_dir / "SpaceRobotPlant.fmu"),
+                       Slave("src", faulty_fmu, parameters={"fail_mode": 1.0,
+                                                            "fail_time": 0.3})])
+    runs = _both_loops(faulty, 1.0, output_interval=0.01)
+    assert "injected failure" in runs[True][1].error
+    assert_same_result(runs[True][1], runs[False][1])
+    assert [s.fatal for s in runs[True][0].slaves] == [s.fatal for s in runs[False][0].slaves]
+
+
+def test_sigint_stops_both_loops_at_the_same_step(build_dir):
+    """A real SIGINT, sent by the process to itself after the sample at 0.5 s: both loops
+    stop at that step boundary as 'interrupted' and keep the same samples."""
+    import os
+    import signal
+
+    from orchestrator.cosim.master import INTERRUPT
+
+    results = {}
+    for compiled in (True, False):
+        m = build_master(Scenario(stop_time=2.0), build_dir)
+        m.compiled_loop = compiled
+        sent = []
+
+        def progress(t, sent=sent):
+            if t >= 0.5 and not sent:
+                sent.append(t)
+                os.kill(os.getpid(), signal.SIGINT)
+
+        with INTERRUPT:
+            results[compiled] = m.run(2.0, output_interval=1e-2, progress=progress)
+        assert m.ran_compiled is compiled
+    a, b = results[True], results[False]
+    assert a.stop_reason == "interrupted" and "SIGINT" in a.error, a.error
+    assert a.time[-1] == pytest.approx(0.5)
+    assert_same_result(a, b)
+
+
+def test_without_the_compiled_loop_the_python_loop_runs(build_dir, monkeypatch):
+    """No compiled loop (no compiler, or SPACEROBOT_PURE_PYTHON=1): the Python loop runs,
+    with the same results."""
+    import subprocess
+    import sys
+
+    from orchestrator.cosim import stepper
+
+    env = dict(os.environ, SPACEROBOT_PURE_PYTHON="1")
+    out = subprocess.run([sys.executable, "-c", "from orchestrator.cosim import stepper; "
+                          "print(stepper.library())"], env=env, capture_output=True,
+                         text=True, check=True).stdout
+    assert out.strip() == "None"
+    assert stepper.library() is not None            # this process has it
+    sc = Scenario(stop_time=0.5)
+    with_it = build_master(sc, build_dir)
+    a = with_it.run(0.5)
+    monkeypatch.setattr(stepper, "_LIB", [None])    # as if it had not compiled
+    without = build_master(sc, build_dir)
+    b = without.run(0.5)
+    assert with_it.ran_compiled and not without.ran_compiled
+    assert_same_result(a, b)

@@ -15,6 +15,7 @@ import pytest
 
 from orchestrator.cosim.system import CONTROLLER, PLANT, Scenario, run_scenario
 from orchestrator.sweep import worker
+from same_result import assert_same_result
 
 STOP = 0.3
 SETTINGS = dict(stop_time=STOP, base_step=1e-3, output_interval=1e-2)
@@ -38,13 +39,6 @@ def reused(parameters, settings, shas):
     return worker._simulate(parameters, settings, shas)
 
 
-def assert_same(a, b):
-    assert (a.complete, a.status, a.error) == (b.complete, b.status, b.error)
-    assert list(a.data) == list(b.data) and np.array_equal(a.time, b.time)
-    for k in a.data:
-        assert np.array_equal(a.data[k], b.data[k]), k
-
-
 def live_component(role, shas):
     s = worker._LIVE.get((shas[role], role))
     return None if s is None or s.fmu is None else s.fmu.component
@@ -60,30 +54,30 @@ def test_reset_instances_give_the_results_of_fresh_ones(built_fmus, shas):
     assert all(comps.values())                       # kept after a completed case
     for params, want in ((b, want_b), (a, want_a), (b, want_b)):
         got = reused(params, SETTINGS, shas)
-        assert_same(got, want)
+        assert_same_result(got, want)
         # the same instances, reset (no fmi2Instantiate)
         assert {r: live_component(r, shas) for r in comps} == comps
-    assert_same(first, want_a)
+    assert_same_result(first, want_a)
 
 
 def test_reuse_after_other_steps_and_after_cases_that_did_not_complete(built_fmus, shas):
     case = {"plant.m_payload": 4.0}
     want = fresh(built_fmus, case, SETTINGS)
     slow_ctrl = dict(SETTINGS, controller_step=2e-3)
-    assert_same(reused(case, slow_ctrl, shas), fresh(built_fmus, case, slow_ctrl))
-    assert_same(reused(case, SETTINGS, shas), want)
+    assert_same_result(reused(case, slow_ctrl, shas), fresh(built_fmus, case, slow_ctrl))
+    assert_same_result(reused(case, SETTINGS, shas), want)
     # an FMU error at initialisation: the instances are freed, the next case gets new ones
     bad = reused({"controller.Lambda1": -1.0}, SETTINGS, shas)
     assert bad.status == "failed" and "Lambda1" in bad.error
     assert live_component(CONTROLLER, shas) is None
-    assert_same(reused(case, SETTINGS, shas), want)
+    assert_same_result(reused(case, SETTINGS, shas), want)
     # a diverged case (tau past its bound) and a case stopped by its wall-time limit
     div = reused({"controller.Kv1": 1e7}, SETTINGS, shas)
     assert div.status == "diverged"
-    assert_same(reused(case, SETTINGS, shas), want)
+    assert_same_result(reused(case, SETTINGS, shas), want)
     late = worker._simulate(case, SETTINGS, shas, wall_time_limit=1e-9)
     assert late.status == "timeout"
-    assert_same(reused(case, SETTINGS, shas), want)
+    assert_same_result(reused(case, SETTINGS, shas), want)
 
 
 def test_run_case_metrics_equal_with_reuse(built_fmus, shas):
