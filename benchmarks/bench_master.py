@@ -3,9 +3,10 @@
 Usage: python benchmarks/bench_master.py [--build-dir build] [--repeats 5] [--stop-time 20]
 
 Runs alternately the fmpy master (Gauss-Seidel, both FMUs at 1 ms, recording every
-output at 10 ms) and the in-process runner of the same pure functions, and prints
-medians and their ratio, all from one invocation. Wall time covers instantiation,
-initialisation and the stepping loop (not the FMU build).
+output at 10 ms) with its compiled stepping loop and with its Python loop
+(orchestrator/cosim/stepper.py), and the in-process runner of the same pure functions,
+and prints medians and their ratios, all from one invocation. Wall time covers
+instantiation, initialisation and the stepping loop (not the FMU build).
 """
 import argparse
 import statistics
@@ -16,7 +17,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from orchestrator.analysis.inprocess import run_inprocess  # noqa: E402
-from orchestrator.cosim.system import Scenario, run_scenario  # noqa: E402
+from orchestrator.cosim.system import Scenario, build_master  # noqa: E402
 
 
 def main(argv=None):
@@ -29,24 +30,34 @@ def main(argv=None):
 
     ensure_built(Path(a.build_dir))
     sc = Scenario(stop_time=a.stop_time)
-    fmu, inp = [], []
+
+    def through_fmus(compiled):
+        m = build_master(sc, a.build_dir)
+        m.compiled_loop = compiled
+        r = m.run(sc.stop_time, output_interval=sc.output_interval, bounds=sc.bounds)
+        assert r.complete and m.ran_compiled is compiled, (r.error, m.ran_compiled)
+        return r.wall_time
+
+    fmu, fmu_py, inp = [], [], []
     for _ in range(a.repeats):
-        r = run_scenario(sc, a.build_dir)
-        assert r.complete, r.error
-        fmu.append(r.wall_time)
+        fmu.append(through_fmus(True))
+        fmu_py.append(through_fmus(False))
         inp.append(run_inprocess(sc).wall_time)
-    mf, mi = statistics.median(fmu), statistics.median(inp)
+    mf, mp, mi = (statistics.median(x) for x in (fmu, fmu_py, inp))
     from fmu_controller import rbf
     from fmu_plant import dynamics
 
     kernels = "on" if dynamics._KERNEL is not None and rbf._KERNEL is not None else "off"
     print(f"paper scenario, {a.stop_time:g} s at 1 ms, median of {a.repeats} "
           f"(compiled kernels {kernels}, in the FMUs and in-process alike):")
-    print(f"  through the FMUs (fmpy master) : {mf:6.3f} s   ({', '.join(f'{x:.3f}' for x in fmu)})")
-    print(f"  in-process pure functions      : {mi:6.3f} s   ({', '.join(f'{x:.3f}' for x in inp)})")
-    print(f"  ratio FMU / in-process         : {mf / mi:6.2f}")
-    print(f"  per 1 ms step: FMU {mf / a.stop_time * 1e3:.1f} us, in-process "
-          f"{mi / a.stop_time * 1e3:.1f} us")
+    for label, med, xs in (("through the FMUs, compiled loop", mf, fmu),
+                           ("through the FMUs, Python loop  ", mp, fmu_py),
+                           ("in-process pure functions      ", mi, inp)):
+        print(f"  {label} : {med:6.3f} s   ({', '.join(f'{x:.3f}' for x in xs)})")
+    print(f"  ratio FMU / in-process         : {mf / mi:6.2f} (Python loop: {mp / mi:.2f})")
+    print(f"  ratio compiled / Python loop   : {mf / mp:6.3f}")
+    print(f"  per 1 ms step: FMU {mf / a.stop_time * 1e3:.1f} us (Python loop "
+          f"{mp / a.stop_time * 1e3:.1f} us), in-process {mi / a.stop_time * 1e3:.1f} us")
 
 
 if __name__ == "__main__":
