@@ -38,24 +38,32 @@ def main(argv=None):
         assert r.complete and m.ran_compiled is compiled, (r.error, m.ran_compiled)
         return r.wall_time
 
+    from orchestrator.cosim import stepper
+
+    has_loop = stepper.library() is not None      # off with SPACEROBOT_PURE_PYTHON=1
     fmu, fmu_py, inp = [], [], []
     for _ in range(a.repeats):
-        fmu.append(through_fmus(True))
+        if has_loop:
+            fmu.append(through_fmus(True))
         fmu_py.append(through_fmus(False))
         inp.append(run_inprocess(sc).wall_time)
-    mf, mp, mi = (statistics.median(x) for x in (fmu, fmu_py, inp))
+    mp, mi = statistics.median(fmu_py), statistics.median(inp)
+    mf = statistics.median(fmu) if has_loop else mp
     from fmu_controller import rbf
     from fmu_plant import dynamics
 
     kernels = "on" if dynamics._KERNEL is not None and rbf._KERNEL is not None else "off"
     print(f"paper scenario, {a.stop_time:g} s at 1 ms, median of {a.repeats} "
-          f"(compiled kernels {kernels}, in the FMUs and in-process alike):")
-    for label, med, xs in (("through the FMUs, compiled loop", mf, fmu),
-                           ("through the FMUs, Python loop  ", mp, fmu_py),
-                           ("in-process pure functions      ", mi, inp)):
+          f"(compiled kernels {kernels}, in the FMUs and in-process alike; compiled "
+          f"stepping loop {'on' if has_loop else 'off'}):")
+    rows = [("through the FMUs, compiled loop", mf, fmu)] if has_loop else []
+    rows += [("through the FMUs, Python loop  ", mp, fmu_py),
+             ("in-process pure functions      ", mi, inp)]
+    for label, med, xs in rows:
         print(f"  {label} : {med:6.3f} s   ({', '.join(f'{x:.3f}' for x in xs)})")
     print(f"  ratio FMU / in-process         : {mf / mi:6.2f} (Python loop: {mp / mi:.2f})")
-    print(f"  ratio compiled / Python loop   : {mf / mp:6.3f}")
+    if has_loop:
+        print(f"  ratio compiled / Python loop   : {mf / mp:6.3f}")
     print(f"  per 1 ms step: FMU {mf / a.stop_time * 1e3:.1f} us (Python loop "
           f"{mp / a.stop_time * 1e3:.1f} us), in-process {mi / a.stop_time * 1e3:.1f} us")
 
