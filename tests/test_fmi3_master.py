@@ -22,6 +22,7 @@ import zipfile
 
 import numpy as np
 import pytest
+from same_result import assert_same_result
 
 from orchestrator.cli.main import main
 from orchestrator.cosim.fmi import FMI2, FMI3
@@ -30,7 +31,6 @@ from orchestrator.cosim.me_loop import ModelExchangeSlave
 from orchestrator.cosim.system import Scenario, build_master, run_scenario
 from orchestrator.errors import ConfigurationError
 from orchestrator.interop import hosts, ssp
-from same_result import assert_same_result
 
 pytestmark = pytest.mark.xdist_group("fmi3_master")
 

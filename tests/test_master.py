@@ -5,6 +5,7 @@ import os
 
 import numpy as np
 import pytest
+from same_result import assert_same_result
 
 from orchestrator.analysis import metrics
 from orchestrator.analysis.inprocess import run_inprocess
@@ -12,7 +13,6 @@ from orchestrator.cosim.master import Connection, Master, Slave
 from orchestrator.cosim.system import E_BOUND, Scenario, build_master, run_scenario
 from orchestrator.errors import ConfigurationError
 from orchestrator.output.results import read_result, write_result
-from same_result import assert_same_result
 from spacerobot_build.build_fmus import build_fmu
 
 # pytest-xdist (--dist loadgroup): the faulty FMU (module fixture) is built once.

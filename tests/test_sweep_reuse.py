@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from same_result import assert_same_result
 
 from orchestrator.cosim.system import CONTROLLER, PLANT, Scenario, run_scenario
 from orchestrator.sweep import worker
-from same_result import assert_same_result
 
 STOP = 0.3
 SETTINGS = dict(stop_time=STOP, base_step=1e-3, output_interval=1e-2)
