@@ -364,3 +364,25 @@ def test_without_the_compiled_loop_the_python_loop_runs(build_dir, monkeypatch):
     b = without.run(0.5)
     assert with_it.ran_compiled and not without.ran_compiled
     assert_same_result(a, b)
+
+
+def test_compiled_loop_keeps_the_gil_only_for_python_fmus(build_dir, monkeypatch):
+    """PythonFMU FMUs: the chunk runs holding the GIL (their Python hands it over at the
+    switch interval). Any other FMU: the chunk releases it, as fmpy's calls do; the same
+    results either way (here the project's FMUs driven as if they were not PythonFMU ones)."""
+    from orchestrator.cosim import stepper
+
+    plans = []
+    real_plan = stepper.plan
+
+    def spy(*args):
+        plans.append(real_plan(*args))
+        return plans[-1]
+
+    monkeypatch.setattr(stepper, "plan", spy)
+    sc = Scenario(stop_time=0.5)
+    a = build_master(sc, build_dir).run(0.5)
+    monkeypatch.setattr(stepper, "runs_python", lambda slave: False)
+    b = build_master(sc, build_dir).run(0.5)
+    assert [p.holds_gil for p in plans] == [True, False]
+    assert_same_result(a, b)

@@ -6,9 +6,15 @@ makes six FMI calls per step of the paper's loop; through ctypes from Python the
 than the controller's network. :func:`plan` hands the same calls, over the same ctypes
 buffers, to ``sr_advance`` in ``_stepper.c``, called once per chunk of steps. It is
 compiled on first use into the kernel cache (``fmu_plant.native``: the same folder, the
-same compile flags, named by the SHA-256 of source, command, compiler and Python), and
-loaded with :class:`ctypes.PyDLL`, so the GIL stays held and the FMUs' Python runs without
-handing it over at each call.
+same compile flags, named by the SHA-256 of source, command, compiler and Python).
+
+The GIL: when every FMU of the run is a PythonFMU one (its modelDescription's
+``generationTool``), the loop is called through :class:`ctypes.PyDLL` and keeps the GIL, so
+the FMUs' Python runs without taking it over at each call; their Python hands it to other
+threads at the interpreter's switch interval, as it does inside any FMU call. With any other
+FMU (compiled code that may run long without Python) it is called through
+:class:`ctypes.CDLL`, which releases the GIL for the chunk, as fmpy's calls do in the Python
+loop: other threads of the process (a Dask worker's event loop) keep running.
 
 The Python loop runs instead whenever the C loop cannot: no C compiler, a failed compile or
 load, ``SPACEROBOT_PURE_PYTHON=1``, or an FMU that is not a plain co-simulation slave (the
@@ -48,11 +54,23 @@ class FailC(ctypes.Structure):
 
 _LIB: list = []          # [the loaded library or None], once per process
 
+_ARGTYPES = [ctypes.POINTER(SlaveC), ctypes.c_int, ctypes.c_double, ctypes.c_double,
+             ctypes.c_long, ctypes.c_long, ctypes.POINTER(ctypes.c_int), ctypes.POINTER(FailC)]
 
-def library():
-    """The compiled loop (``sr_advance`` with its argtypes), or None for the Python loop.
 
-    Never raises: any problem means None."""
+class Library:
+    """``sr_advance`` twice: ``holding_gil`` (through PyDLL) and ``releasing_gil`` (CDLL)."""
+
+    def __init__(self, path: str):
+        self.holding_gil = ctypes.PyDLL(path).sr_advance
+        self.releasing_gil = ctypes.CDLL(path).sr_advance
+        for f in (self.holding_gil, self.releasing_gil):
+            f.restype, f.argtypes = ctypes.c_int, _ARGTYPES
+
+
+def library() -> Library | None:
+    """The compiled loop, or None for the Python loop. Never raises: any problem means
+    None."""
     if _LIB:
         return _LIB[0]
     lib = None
@@ -60,16 +78,16 @@ def library():
         try:
             built, _ = native.build_cached(SOURCE, "orchestrator_stepper")
             if built is not None:
-                lib = ctypes.PyDLL(str(built))
-                lib.sr_advance.restype = ctypes.c_int
-                lib.sr_advance.argtypes = [ctypes.POINTER(SlaveC), ctypes.c_int,
-                                           ctypes.c_double, ctypes.c_double, ctypes.c_long,
-                                           ctypes.c_long, ctypes.POINTER(ctypes.c_int),
-                                           ctypes.POINTER(FailC)]
+                lib = Library(str(built))
         except Exception:  # noqa: BLE001 - an unusable loop is the fallback, never an error
             lib = None
     _LIB.append(lib)
     return lib
+
+
+def runs_python(slave) -> bool:
+    """True for an FMU made with PythonFMU or PythonFMU3 (its calls run Python)."""
+    return "pythonfmu" in (getattr(slave.md, "generationTool", None) or "").lower()
 
 
 class Plan:
@@ -79,9 +97,10 @@ class Plan:
     Python loop does; it returns None, or a :class:`FailC` naming the first failure.
     """
 
-    def __init__(self, lib, order, start_time: float, h: float, gs: bool, feeds: dict,
-                 pull_after_step: dict, stop_flag):
-        self._lib = lib
+    def __init__(self, lib: Library, order, start_time: float, h: float, gs: bool,
+                 feeds: dict, pull_after_step: dict, stop_flag):
+        self.holds_gil = all(runs_python(s) for s in order)
+        self._advance = lib.holding_gil if self.holds_gil else lib.releasing_gil
         self._keep = []                 # the arrays the C structs point into
         self.slaves = (SlaveC * len(order))()
         for c, s in zip(self.slaves, order):
@@ -109,8 +128,8 @@ class Plan:
         self._fail_ref = ctypes.byref(self.fail)
 
     def advance(self, n: int, n_stop: int):
-        code = self._lib.sr_advance(self.slaves, self.n_slaves, self.start_time, self.h, n,
-                                    n_stop, self.stop, self._fail_ref)
+        code = self._advance(self.slaves, self.n_slaves, self.start_time, self.h, n, n_stop,
+                             self.stop, self._fail_ref)
         return None if code == OK else self.fail
 
 
