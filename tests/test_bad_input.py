@@ -523,6 +523,9 @@ def test_sweep_ctrl_c_records_no_interrupted_case_and_resumes(cli, build_dir, tm
     assert rc == 130, err
     assert took < 15
     assert "interrupted" in err and "resume" in err
+    # the user sees our lines only: no log of Dask's workers or scheduler shutting down
+    # (cancelled tasks, a heartbeat racing the scheduler's close)
+    assert not [ln for ln in err.splitlines() if " - distributed." in ln], err[-3000:]
     rows = _rows(tmp_path / "sweep.csv")
     assert 1 <= len(rows) < 6
     assert all(r["status"] == "ok" for r in rows), rows      # no 'failed' or 'interrupted'

@@ -633,10 +633,14 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
                 client.cancel(list(pending.values()))
             except Exception:
                 pass
-        try:
-            own.close()
-        except Exception:
-            pass
+        with ExitStack() as quiet:
+            if cluster is not None:
+                # closing our own cluster is not news to the user (docs/design.md, section 6)
+                quiet.enter_context(_teardown_quiet(client))
+            try:
+                own.close()
+            except Exception:
+                pass
 
 
 def _check_workers(cluster, alone_since):
@@ -660,6 +664,44 @@ def _quiet_close(obj):
         obj.close()
     except Exception:
         pass
+
+
+def quiet_distributed_logs(level: int = logging.CRITICAL) -> dict:
+    """Set the ``distributed`` loggers of this process to ``level``; returns their old
+    levels (for :func:`_restore_levels`). Run on the workers by :func:`_teardown_quiet`."""
+    names = ["distributed"] + [n for n in logging.root.manager.loggerDict
+                               if n.startswith("distributed.")]
+    old = {}
+    for n in names:
+        lg = logging.getLogger(n)
+        old[n] = lg.level
+        if n == "distributed" or lg.level != logging.NOTSET:
+            lg.setLevel(level)
+    return old
+
+
+def _restore_levels(old: dict):
+    for n, level in old.items():
+        logging.getLogger(n).setLevel(level)
+
+
+@contextmanager
+def _teardown_quiet(client):
+    """While the sweep's own cluster closes, its processes log nothing below CRITICAL.
+
+    A worker whose heartbeat meets the scheduler closing logs that as an ERROR with a
+    traceback, and the workers log each cancelled task as a WARNING: the race of an
+    orderly shutdown, printed after a Ctrl-C or at the end of a sweep. The workers are
+    closed with the cluster, so their levels are not restored; this process's are."""
+    try:
+        client.run(quiet_distributed_logs)
+    except Exception:
+        pass
+    old = quiet_distributed_logs()
+    try:
+        yield
+    finally:
+        _restore_levels(old)
 
 
 def _hard_timeouts(client, pending, by_key, starts, limit, record, submit_next, ac):
