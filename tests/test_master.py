@@ -154,12 +154,16 @@ VARIABLES = [
     dict(name="fail_time", causality="parameter", unit="s", description="when to fail",
          start=0.5, variability="fixed", type="Real"),
     dict(name="fail_mode", causality="parameter", unit="1",
-         description="1 log error, 2 raise, 3 NaN output", start=1.0, variability="fixed",
+         description="1 log error, 2 raise, 3 NaN output, 4 SIGINT to its own process once",
+         start=1.0, variability="fixed",
          type="Real"),
 ]
 '''
 
 FAULTY_SLAVE = '''\
+import os
+import signal
+
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.enums import Fmi2Status
 
@@ -185,6 +189,10 @@ class FaultyTorque(Fmi2Slave):
                 self.log(f"injected failure at t = {t}", Fmi2Status.error)
             elif self.fail_mode == 2:
                 raise RuntimeError("injected exception")
+            elif self.fail_mode == 4:
+                if not getattr(self, "sent", False):
+                    self.sent = True
+                    os.kill(os.getpid(), signal.SIGINT)
             else:
                 self.tau1 = float("nan")
         return True
@@ -385,4 +393,28 @@ def test_compiled_loop_keeps_the_gil_only_for_python_fmus(build_dir, monkeypatch
     monkeypatch.setattr(stepper, "runs_python", lambda slave: False)
     b = build_master(sc, build_dir).run(0.5)
     assert [p.holds_gil for p in plans] == [True, False]
+    assert_same_result(a, b)
+
+
+@pytest.mark.parametrize("record_in_c", [True, False], ids=["c-records", "python-records"])
+def test_sigint_inside_an_fmu_call_stops_both_loops_at_the_next_boundary(build_dir, faulty_fmu,
+                                                                        record_in_c):
+    """A real SIGINT that arrives while an FMU steps (the FMU sends it to its own process in
+    the doStep that ends past 0.3 s): the handler runs inside the FMU's Python, and both
+    loops stop at the next step boundary with the same samples. Without a progress callback
+    the compiled loop also records; with one, Python records."""
+    from orchestrator.cosim.master import INTERRUPT
+
+    results = {}
+    for compiled in (True, False):
+        m = Master([Slave("plant", build_dir / "SpaceRobotPlant.fmu"),
+                    Slave("src", faulty_fmu, parameters={"fail_mode": 4.0, "fail_time": 0.3})])
+        m.compiled_loop = compiled
+        with INTERRUPT:
+            results[compiled] = m.run(1.0, output_interval=0.01,
+                                      progress=None if record_in_c else (lambda t: None))
+        assert m.ran_compiled is compiled
+    a, b = results[True], results[False]
+    assert a.stop_reason == "interrupted" and "SIGINT" in a.error, a.error
+    assert 0.29 <= a.time[-1] <= 0.31, a.time[-1]
     assert_same_result(a, b)

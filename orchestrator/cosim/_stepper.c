@@ -7,10 +7,14 @@
  * computed as the Python loop computes them: start + (double)m * h, no fused
  * multiply-add), so the results are identical; see docs/design.md, section 13.
  *
- * What it does not do is left to Python at the chunk boundaries: recording, bounds,
- * progress, the wall-time limit, the messages of a failure. A SIGINT is seen between
- * steps through *stop (the master's interrupt flag mirrors its count there).
+ * With a recorder (sr_record), it also records the samples that fall inside the chunk
+ * as the Python loop does: the recorded-only outputs are read, the row is copied into the
+ * recording buffer, and a row with a non-finite value or a value past its bound ends the
+ * chunk (Python then names the failure). Left to Python at the chunk boundaries: the
+ * progress callback, the wall-time limit, the messages of a failure. A SIGINT is seen
+ * between steps through *stop (the master's interrupt flag mirrors its count there).
  */
+#include <math.h>
 #include <stddef.h>
 #include <stdbool.h>
 
@@ -37,7 +41,25 @@ typedef struct {
     double *out_buf;
     double *const *feed;      /* n_in pointers: the source output of each input */
     int warning, fatal;       /* the version's Warning status (higher fails) */
+    const unsigned *ex_vr;    /* the outputs that are only recorded */
+    size_t n_ex;
+    double *ex_buf;
 } sr_slave;
+
+/* keep in step with stepper.RECORD_FIELDS */
+typedef struct {
+    long every;               /* a sample after the feeds of each step m with m % every == 0 */
+    long n_rows;              /* rows of the buffer */
+    long k;                   /* rows written so far (in and out) */
+    int n_cols;
+    double *const *cols;      /* the value of each column */
+    double *rows;             /* the recording buffer, row-major */
+    int n_extra;              /* slaves whose recorded-only outputs are read at a sample, */
+    const int *extra;         /* in the Python loop's order (indices into the slaves) */
+    int n_bounds;
+    const int *bound_col;     /* a sample fails when |value| > limit */
+    const double *bound_lim;
+} sr_record;
 
 /* keep in step with stepper.FAIL_FIELDS */
 typedef struct {
@@ -48,7 +70,8 @@ typedef struct {
     double t;                 /* the time the Python loop names in its message */
 } sr_fail;
 
-enum { SR_OK = 0, SR_SET = 1, SR_GET = 2, SR_STEP = 3, SR_TERMINATE = 4, SR_STOP = 5 };
+enum { SR_OK = 0, SR_SET = 1, SR_GET = 2, SR_STEP = 3, SR_TERMINATE = 4, SR_STOP = 5,
+       SR_ROW = 6, SR_FULL = 7 };
 
 static int set_inputs(sr_slave *s)
 {
@@ -65,6 +88,13 @@ static int get_outputs(sr_slave *s)
                                          s->n_conn);
 }
 
+static int get_extra(sr_slave *s)
+{
+    if (s->version == 2)
+        return ((fmi2_get_real_t)s->get_real)(s->instance, s->ex_vr, s->n_ex, s->ex_buf);
+    return ((fmi3_get_f64_t)s->get_real)(s->instance, s->ex_vr, s->n_ex, s->ex_buf, s->n_ex);
+}
+
 static int fail(sr_fail *f, int code, int slave, int status, long step, double t)
 {
     f->code = code;
@@ -75,12 +105,36 @@ static int fail(sr_fail *f, int code, int slave, int status, long step, double t
     return code;
 }
 
+/* A sample at step m (time t), as Master._loop takes it: SR_OK, or why the run stops. */
+static int sample(sr_slave *slaves, sr_record *r, long m, double t, sr_fail *f)
+{
+    for (int e = 0; e < r->n_extra; e++) {
+        sr_slave *s = &slaves[r->extra[e]];
+        int status = get_extra(s);
+        if (status > s->warning)
+            return fail(f, SR_GET, r->extra[e], status, m, t);
+    }
+    if (r->k >= r->n_rows)
+        return fail(f, SR_FULL, -1, 0, m, t);
+    double *row = r->rows + (size_t)r->k * (size_t)r->n_cols;
+    int bad = 0;
+    for (int c = 0; c < r->n_cols; c++) {
+        row[c] = *r->cols[c];
+        bad |= !isfinite(row[c]);
+    }
+    r->k++;
+    for (int b = 0; b < r->n_bounds; b++)
+        bad |= fabs(row[r->bound_col[b]]) > r->bound_lim[b];
+    return bad ? fail(f, SR_ROW, -1, 0, m, t) : SR_OK;
+}
+
 /* Steps n .. n_stop-1 of the base step h, each followed by the feeds of the next step
  * (Master._loop's order: step the due FMUs, read their outputs, then feed the FMUs due at
- * the next step). Before each step after the first, *stop != 0 ends the chunk (SR_STOP).
- * Returns SR_OK, or the code of the first failure with its details in *f. */
+ * the next step) and, with a recorder r (else NULL), the sample due after them. Before
+ * each step after the first, *stop != 0 ends the chunk (SR_STOP). Returns SR_OK, or the
+ * code of the first failure with its details in *f. */
 int sr_advance(sr_slave *slaves, int n_slaves, double start, double h, long n, long n_stop,
-               const volatile int *stop, sr_fail *f)
+               const volatile int *stop, sr_record *r, sr_fail *f)
 {
     for (long m = n; m < n_stop; m++) {
         double t = start + (double)m * h;
@@ -129,6 +183,11 @@ int sr_advance(sr_slave *slaves, int n_slaves, double start, double h, long n, l
                 if (status > s->warning)
                     return fail(f, SR_GET, i, status, m1, t1);
             }
+        }
+        if (r != NULL && m1 % r->every == 0) {
+            int code = sample(slaves, r, m1, t1, f);
+            if (code != SR_OK)
+                return code;
         }
     }
     return SR_OK;

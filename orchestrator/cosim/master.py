@@ -678,6 +678,9 @@ class Master:
             fast = None if not self.compiled_loop else stepper.plan(
                 self.order, start_time, h, gs, self._feeds, pull_after_step, flag.c_count)
             self.ran_compiled = fast is not None
+            # without a progress callback (called at each sample) it records the samples too
+            crec = None if fast is None or progress is not None else fast.recorder(
+                buf, rec_cols, bound_cols, every, self._extra)
             self._stepping_from = (_time.perf_counter(), _time.thread_time())
             n = 0
             while True:
@@ -688,7 +691,7 @@ class Master:
                         # initial exchange: always consistent; later: GS refreshes, Jacobi
                         # delays
                         self._feed(s, t, refresh=gs or n == 0)
-                if n % every == 0:
+                if n % every == 0 and (crec is None or n == 0):   # else recorded in C
                     # also at t0: after the initial exchange, like the connected outputs
                     # (before it, a feedthrough FMU's recorded-only outputs are stale)
                     for s in self._extra:
@@ -711,12 +714,21 @@ class Master:
                     raise TimedOut(t, "the wall-time limit was reached; the samples up to "
                                       "here are kept")
                 if fast is not None:
-                    # up to the next recording point, the next deadline check or the end;
-                    # the same calls as below, step by step, and the feeds of n_stop
-                    n_stop = min(n - n % every + every, (n | 63) + 1, N)
-                    failed = fast.advance(n, n_stop)
+                    # up to the next deadline check or the end (without a recorder: the next
+                    # recording point); the same calls as below, step by step, the feeds of
+                    # n_stop and with a recorder the samples up to it
+                    n_stop = min((n | 63) + 1, N)
+                    if crec is None:
+                        n_stop = min(n_stop, n - n % every + every)
+                    else:
+                        crec.k = k_rec
+                    failed = fast.advance(n, n_stop, crec)
+                    if crec is not None:
+                        k_rec = crec.k
                     if failed is not None:
                         t = failed.t
+                        if failed.code == stepper.ROW:      # the last sample fails
+                            raise row_failure(buf[k_rec - 1], t, record, bound_cols)
                         self._compiled_failure(failed)
                     n = n_stop
                     continue

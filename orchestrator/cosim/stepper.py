@@ -31,7 +31,7 @@ from fmu_plant import native
 SOURCE = Path(__file__).with_name("_stepper.c")
 
 # the codes of sr_advance
-OK, SET, GET, STEP, TERMINATE, STOP = range(6)
+OK, SET, GET, STEP, TERMINATE, STOP, ROW, FULL = range(8)
 
 
 class SlaveC(ctypes.Structure):
@@ -43,7 +43,18 @@ class SlaveC(ctypes.Structure):
                 ("in_vr", ctypes.c_void_p), ("n_in", ctypes.c_size_t),
                 ("in_buf", ctypes.c_void_p), ("out_vr", ctypes.c_void_p),
                 ("n_conn", ctypes.c_size_t), ("out_buf", ctypes.c_void_p),
-                ("feed", ctypes.c_void_p), ("warning", ctypes.c_int), ("fatal", ctypes.c_int)]
+                ("feed", ctypes.c_void_p), ("warning", ctypes.c_int), ("fatal", ctypes.c_int),
+                ("ex_vr", ctypes.c_void_p), ("n_ex", ctypes.c_size_t),
+                ("ex_buf", ctypes.c_void_p)]
+
+
+class RecordC(ctypes.Structure):
+    """``sr_record`` of _stepper.c."""
+    _fields_ = [("every", ctypes.c_long), ("n_rows", ctypes.c_long), ("k", ctypes.c_long),
+                ("n_cols", ctypes.c_int), ("cols", ctypes.c_void_p), ("rows", ctypes.c_void_p),
+                ("n_extra", ctypes.c_int), ("extra", ctypes.c_void_p),
+                ("n_bounds", ctypes.c_int), ("bound_col", ctypes.c_void_p),
+                ("bound_lim", ctypes.c_void_p)]
 
 
 class FailC(ctypes.Structure):
@@ -55,7 +66,8 @@ class FailC(ctypes.Structure):
 _LIB: list = []          # [the loaded library or None], once per process
 
 _ARGTYPES = [ctypes.POINTER(SlaveC), ctypes.c_int, ctypes.c_double, ctypes.c_double,
-             ctypes.c_long, ctypes.c_long, ctypes.POINTER(ctypes.c_int), ctypes.POINTER(FailC)]
+             ctypes.c_long, ctypes.c_long, ctypes.POINTER(ctypes.c_int), ctypes.c_void_p,
+             ctypes.POINTER(FailC)]
 
 
 class Library:
@@ -121,15 +133,43 @@ class Plan:
                                              ctypes.addressof(s.out_buf))
             c.feed = ctypes.addressof(feed)
             c.warning, c.fatal = s.api.WARNING, s.api.FATAL
+            c.ex_vr, c.n_ex = ctypes.cast(s._extra[0], ctypes.c_void_p), s.n_out - s.n_conn
+            c.ex_buf = ctypes.cast(s._extra[1], ctypes.c_void_p)
+        self.order = list(order)
         self.n_slaves = len(order)
         self.start_time, self.h = start_time, h
         self.stop = ctypes.byref(stop_flag)
         self.fail = FailC()
         self._fail_ref = ctypes.byref(self.fail)
 
-    def advance(self, n: int, n_stop: int):
+    def recorder(self, buf, rec_cols, bound_cols, every: int, extra) -> RecordC:
+        """The compiled loop's recorder: samples every ``every`` base steps into ``buf``
+        (the master's C-contiguous float64 buffer), column j from ``rec_cols[j]``
+        ((ctypes buffer, index)), checked against ``bound_cols`` ((column, limit, name));
+        before each sample the recorded-only outputs of the ``extra`` slaves are read."""
+        assert buf.flags.c_contiguous and buf.dtype == "float64"
+        r = RecordC()
+        cols = (ctypes.c_void_p * max(1, len(rec_cols)))(
+            *[ctypes.addressof(src) + j * ctypes.sizeof(ctypes.c_double)
+              for src, j in rec_cols])
+        n_extra = len(extra)
+        extra = (ctypes.c_int * max(1, n_extra))(*[self.order.index(s) for s in extra])
+        bcol = (ctypes.c_int * max(1, len(bound_cols)))(*[j for j, _, _ in bound_cols])
+        blim = (ctypes.c_double * max(1, len(bound_cols)))(*[lim for _, lim, _ in bound_cols])
+        self._keep += [cols, extra, bcol, blim, buf]
+        r.every, r.n_rows, r.k = every, buf.shape[0], 0
+        r.n_cols, r.cols, r.rows = len(rec_cols), ctypes.addressof(cols), buf.ctypes.data
+        r.n_extra, r.extra = n_extra, ctypes.addressof(extra)
+        r.n_bounds, r.bound_col, r.bound_lim = (len(bound_cols), ctypes.addressof(bcol),
+                                                ctypes.addressof(blim))
+        return r
+
+    def advance(self, n: int, n_stop: int, recorder: RecordC | None = None):
+        """Steps n .. n_stop-1 (and the samples among them, with a recorder): None, or the
+        :class:`FailC` of the first failure."""
         code = self._advance(self.slaves, self.n_slaves, self.start_time, self.h, n, n_stop,
-                             self.stop, self._fail_ref)
+                             self.stop, None if recorder is None else ctypes.byref(recorder),
+                             self._fail_ref)
         return None if code == OK else self.fail
 
 
