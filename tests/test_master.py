@@ -371,6 +371,8 @@ def test_without_the_compiled_loop_the_python_loop_runs(build_dir, monkeypatch):
     without = build_master(sc, build_dir)
     b = without.run(0.5)
     assert with_it.ran_compiled and not without.ran_compiled
+    # the result's metadata (and so its JSON) says which loop made it
+    assert (a.meta["stepping_loop"], b.meta["stepping_loop"]) == ("compiled", "python")
     assert_same_result(a, b)
 
 

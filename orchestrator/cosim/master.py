@@ -628,6 +628,7 @@ class Master:
         flag = INTERRUPT
         completed = False
         self._stepping_from = None
+        self.ran_compiled = False
         with INTERRUPT:
             try:
                 k_rec, _ = self._loop(N, h, start_time, stop_time, every, rec, record, bounds,
@@ -652,7 +653,9 @@ class Master:
                       error=error, diverged=diverged, wall_time=wall, stop_reason=stop_reason,
                       timing=timing,
                       meta=self.describe(stop_time=stop_time, start_time=start_time,
-                                         output_interval=h * every))
+                                         output_interval=h * every,
+                                         stepping_loop="compiled" if self.ran_compiled
+                                         else "python"))
 
     def _loop(self, N, h, start_time, stop_time, every, rec, record, bounds, buf, logging_on,
               flag, deadline, progress=None):
