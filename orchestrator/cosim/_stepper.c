@@ -25,7 +25,7 @@ typedef int (*fmi3_set_f64_t)(void *, const unsigned *, size_t, const double *, 
 typedef int (*fmi3_get_f64_t)(void *, const unsigned *, size_t, double *, size_t);
 typedef int (*fmi3_do_step_t)(void *, double, double, bool, bool *, bool *, bool *, double *);
 
-/* keep in step with stepper.SLAVE_FIELDS */
+/* keep in step with stepper.SlaveC */
 typedef struct {
     int version;              /* 2: FMI 2.0, 3: FMI 3.0 */
     int multiple;             /* step multiple of the base step */
@@ -40,13 +40,13 @@ typedef struct {
     size_t n_conn;
     double *out_buf;
     double *const *feed;      /* n_in pointers: the source output of each input */
-    int warning, fatal;       /* the version's Warning status (higher fails) */
+    int warning;              /* the version's Warning status (higher fails) */
     const unsigned *ex_vr;    /* the outputs that are only recorded */
     size_t n_ex;
     double *ex_buf;
 } sr_slave;
 
-/* keep in step with stepper.RECORD_FIELDS */
+/* keep in step with stepper.RecordC */
 typedef struct {
     long every;               /* a sample after the feeds of each step m with m % every == 0 */
     long n_rows;              /* rows of the buffer */
@@ -61,12 +61,11 @@ typedef struct {
     const double *bound_lim;
 } sr_record;
 
-/* keep in step with stepper.FAIL_FIELDS */
+/* keep in step with stepper.FailC */
 typedef struct {
     int code;                 /* one of the SR_* below */
     int slave;                /* index into the slaves */
     int status;               /* the FMI status returned */
-    long step;                /* base step at which it happened */
     double t;                 /* the time the Python loop names in its message */
 } sr_fail;
 
@@ -95,27 +94,26 @@ static int get_extra(sr_slave *s)
     return ((fmi3_get_f64_t)s->get_real)(s->instance, s->ex_vr, s->n_ex, s->ex_buf, s->n_ex);
 }
 
-static int fail(sr_fail *f, int code, int slave, int status, long step, double t)
+static int fail(sr_fail *f, int code, int slave, int status, double t)
 {
     f->code = code;
     f->slave = slave;
     f->status = status;
-    f->step = step;
     f->t = t;
     return code;
 }
 
-/* A sample at step m (time t), as Master._loop takes it: SR_OK, or why the run stops. */
-static int sample(sr_slave *slaves, sr_record *r, long m, double t, sr_fail *f)
+/* A sample at time t, as Master._loop takes it: SR_OK, or why the run stops. */
+static int sample(sr_slave *slaves, sr_record *r, double t, sr_fail *f)
 {
     for (int e = 0; e < r->n_extra; e++) {
         sr_slave *s = &slaves[r->extra[e]];
         int status = get_extra(s);
         if (status > s->warning)
-            return fail(f, SR_GET, r->extra[e], status, m, t);
+            return fail(f, SR_GET, r->extra[e], status, t);
     }
     if (r->k >= r->n_rows)
-        return fail(f, SR_FULL, -1, 0, m, t);
+        return fail(f, SR_FULL, -1, 0, t);
     double *row = r->rows + (size_t)r->k * (size_t)r->n_cols;
     int bad = 0;
     for (int c = 0; c < r->n_cols; c++) {
@@ -125,7 +123,7 @@ static int sample(sr_slave *slaves, sr_record *r, long m, double t, sr_fail *f)
     r->k++;
     for (int b = 0; b < r->n_bounds; b++)
         bad |= fabs(row[r->bound_col[b]]) > r->bound_lim[b];
-    return bad ? fail(f, SR_ROW, -1, 0, m, t) : SR_OK;
+    return bad ? fail(f, SR_ROW, -1, 0, t) : SR_OK;
 }
 
 /* Steps n .. n_stop-1 of the base step h, each followed by the feeds of the next step
@@ -139,7 +137,7 @@ int sr_advance(sr_slave *slaves, int n_slaves, double start, double h, long n, l
     for (long m = n; m < n_stop; m++) {
         double t = start + (double)m * h;
         if (m > n && *stop)
-            return fail(f, SR_STOP, -1, 0, m, t);
+            return fail(f, SR_STOP, -1, 0, t);
         for (int i = 0; i < n_slaves; i++) {
             sr_slave *s = &slaves[i];
             if (m % s->multiple)
@@ -154,10 +152,10 @@ int sr_advance(sr_slave *slaves, int n_slaves, double start, double h, long n, l
                 status = ((fmi3_do_step_t)s->do_step)(s->instance, t, step, true, &event,
                                                       &terminate, &early, &last);
                 if (terminate && status <= s->warning)
-                    return fail(f, SR_TERMINATE, i, status, m, t);
+                    return fail(f, SR_TERMINATE, i, status, t);
             }
             if (status > s->warning)
-                return fail(f, SR_STEP, i, status, m, t);
+                return fail(f, SR_STEP, i, status, t);
         }
         for (int i = 0; i < n_slaves; i++) {
             sr_slave *s = &slaves[i];
@@ -165,7 +163,7 @@ int sr_advance(sr_slave *slaves, int n_slaves, double start, double h, long n, l
                 continue;
             int status = get_outputs(s);
             if (status > s->warning)
-                return fail(f, SR_GET, i, status, m, t + (double)s->multiple * h);
+                return fail(f, SR_GET, i, status, t + (double)s->multiple * h);
         }
         long m1 = m + 1;
         double t1 = start + (double)m1 * h;
@@ -177,15 +175,15 @@ int sr_advance(sr_slave *slaves, int n_slaves, double start, double h, long n, l
                 s->in_buf[k] = *s->feed[k];
             int status = set_inputs(s);
             if (status > s->warning)
-                return fail(f, SR_SET, i, status, m1, t1);
+                return fail(f, SR_SET, i, status, t1);
             if (s->refresh_pull && s->n_conn) {
                 status = get_outputs(s);
                 if (status > s->warning)
-                    return fail(f, SR_GET, i, status, m1, t1);
+                    return fail(f, SR_GET, i, status, t1);
             }
         }
         if (r != NULL && m1 % r->every == 0) {
-            int code = sample(slaves, r, m1, t1, f);
+            int code = sample(slaves, r, t1, f);
             if (code != SR_OK)
                 return code;
         }

@@ -180,7 +180,6 @@ class _Fmi3(FmiApi):
                 lambda: get_f(c, ex_vr, n_ex, ex_buf, n_ex),
                 step)
 
-
     def terminate_message(self, status: int) -> str:
         """Why a step that returned ``status`` with terminateSimulation set stops the run."""
         return (f"fmi3DoStep returned {self.status_name(status)} with terminateSimulation = "

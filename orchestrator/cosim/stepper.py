@@ -43,7 +43,7 @@ class SlaveC(ctypes.Structure):
                 ("in_vr", ctypes.c_void_p), ("n_in", ctypes.c_size_t),
                 ("in_buf", ctypes.c_void_p), ("out_vr", ctypes.c_void_p),
                 ("n_conn", ctypes.c_size_t), ("out_buf", ctypes.c_void_p),
-                ("feed", ctypes.c_void_p), ("warning", ctypes.c_int), ("fatal", ctypes.c_int),
+                ("feed", ctypes.c_void_p), ("warning", ctypes.c_int),
                 ("ex_vr", ctypes.c_void_p), ("n_ex", ctypes.c_size_t),
                 ("ex_buf", ctypes.c_void_p)]
 
@@ -60,7 +60,7 @@ class RecordC(ctypes.Structure):
 class FailC(ctypes.Structure):
     """``sr_fail`` of _stepper.c."""
     _fields_ = [("code", ctypes.c_int), ("slave", ctypes.c_int), ("status", ctypes.c_int),
-                ("step", ctypes.c_long), ("t", ctypes.c_double)]
+                ("t", ctypes.c_double)]
 
 
 _LIB: list = []          # [the loaded library or None], once per process
@@ -103,11 +103,7 @@ def runs_python(slave) -> bool:
 
 
 class Plan:
-    """The C loop bound to one run's slaves (in stepping order) and buffers.
-
-    ``advance(n, n_stop)`` makes steps n .. n_stop-1 and the feeds after each, as the
-    Python loop does; it returns None, or a :class:`FailC` naming the first failure.
-    """
+    """The C loop bound to one run's slaves (in stepping order) and buffers."""
 
     def __init__(self, lib: Library, order, start_time: float, h: float, gs: bool,
                  feeds: dict, pull_after_step: dict, stop_flag):
@@ -132,7 +128,7 @@ class Plan:
             c.out_vr, c.n_conn, c.out_buf = (ctypes.addressof(s.out_vr), s.n_conn,
                                              ctypes.addressof(s.out_buf))
             c.feed = ctypes.addressof(feed)
-            c.warning, c.fatal = s.api.WARNING, s.api.FATAL
+            c.warning = s.api.WARNING
             c.ex_vr, c.n_ex = ctypes.cast(s._extra[0], ctypes.c_void_p), s.n_out - s.n_conn
             c.ex_buf = ctypes.cast(s._extra[1], ctypes.c_void_p)
         self.order = list(order)
