@@ -78,11 +78,20 @@ class _InterruptFlag:
     FORCE_AFTER = 3
 
     def __init__(self):
-        self.count = 0
+        # the count lives in a C int: the compiled loop reads it between steps
+        # (cosim/stepper.py), Python through :attr:`count`
+        self.c_count = ctypes.c_int(0)
         self._depth = 0
         self._prev = None
-        # the count as a C int, read between steps by the compiled loop (cosim/stepper.py)
-        self.c_count = ctypes.c_int(0)
+
+    @property
+    def count(self) -> int:
+        """The SIGINTs received inside the outermost ``with INTERRUPT:`` so far."""
+        return self.c_count.value
+
+    @count.setter
+    def count(self, value: int):
+        self.c_count.value = value
 
     @property
     def requested(self) -> bool:
@@ -90,7 +99,6 @@ class _InterruptFlag:
 
     def _handler(self, signum, frame):
         self.count += 1
-        self.c_count.value = self.count
         if self.count == 1:
             os.write(2, b"\ninterrupted: stopping after the current step (Ctrl-C twice more "
                         b"to force)\n")
@@ -101,7 +109,6 @@ class _InterruptFlag:
         if threading.current_thread() is threading.main_thread():
             if self._depth == 0:
                 self.count = 0
-                self.c_count.value = 0
                 self._prev = signal.signal(signal.SIGINT, self._handler)
             self._depth += 1
         return self
