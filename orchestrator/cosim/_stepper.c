@@ -12,7 +12,7 @@
  * recording buffer, and a row with a non-finite value or a value past its bound ends the
  * chunk (Python then names the failure). Left to Python at the chunk boundaries: the
  * progress callback, the wall-time limit, the messages of a failure. A SIGINT is seen
- * between steps through *stop (the master's interrupt flag mirrors its count there).
+ * between steps through *stop (the C int that holds the master's count of SIGINTs).
  */
 #include <math.h>
 #include <stddef.h>
