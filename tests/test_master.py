@@ -325,7 +325,6 @@ def test_compiled_loop_stops_where_the_python_loop_does(build_dir, faulty_fmu):
 def test_sigint_stops_both_loops_at_the_same_step(build_dir):
     """A real SIGINT, sent by the process to itself after the sample at 0.5 s: both loops
     stop at that step boundary as 'interrupted' and keep the same samples."""
-    import os
     import signal
 
     from orchestrator.cosim.master import INTERRUPT
