@@ -64,19 +64,29 @@ class SpaceRobotPlant(CoreSlave, Fmi2Slave):
             self._error(missing_dependency(itf.MODEL_NAME, core.IMPORT_ERROR, self.resources))
             return
         self._core = c = core.PlantCore(self._error, _WORDS)
-        for i, v in enumerate(itf.VARIABLES):
-            self.register_variable(Real(
-                v["name"],
-                causality=getattr(Fmi2Causality, v["causality"]),
-                variability=getattr(Fmi2Variability, v["variability"]),
-                description=v["description"],
-                getter=(lambda i=i: c.get_reals([i])[0]),
-                setter=(lambda x, i=i: c.set_reals([i], [x])),
-            ))
         # the value calls, mapped one to one onto the core (life cycle, step, FMU state:
-        # CoreSlave)
+        # CoreSlave); the variables are registered by to_xml only (see there)
         self.set_real = c.set_reals
         self.get_real = c.get_reals
+
+    def to_xml(self, model_options=dict()):  # noqa: B006 - pythonfmu's signature
+        """modelDescription.xml (pythonfmu's build): registers the variables first.
+
+        Registering them in ``__init__`` would cost 48 ``Real`` objects at every
+        instance and every fmi2Reset (pythonfmu re-constructs the slave), and nothing
+        else reads ``vars``: every value call and the FMU state are the core's."""
+        if not self.vars:
+            c = self._core
+            for i, v in enumerate(itf.VARIABLES):
+                self.register_variable(Real(
+                    v["name"],
+                    causality=getattr(Fmi2Causality, v["causality"]),
+                    variability=getattr(Fmi2Variability, v["variability"]),
+                    description=v["description"],
+                    getter=(lambda i=i: c.get_reals([i])[0]),
+                    setter=(lambda x, i=i: c.set_reals([i], [x])),
+                ))
+        return super().to_xml(model_options)
 
     def _error(self, msg):
         self.log(msg, Fmi2Status.error)
