@@ -54,6 +54,32 @@ class Words:
     set_state: str         # "setFMUstate" | "setFMUState"
 
 
+def _maps():
+    """(rmap, imap, bmap, fixed) of ``interface.VARIABLES``: see ControllerCore.__init__."""
+    rmap, imap, bmap, fixed = {}, {}, {}, set()
+    for vr, var in enumerate(interface.VARIABLES):
+        name = var["name"]
+        causality = var["causality"]
+        if causality == "input":
+            rmap[vr] = (_IN, _INPUT_NAMES.index(name))
+        elif causality == "output":
+            rmap[vr] = (_OUT, _OUTPUT_NAMES.index(name))
+        else:
+            kind = var["type"]
+            if kind == "Real":
+                rmap[vr] = (_PAR, name)
+            elif kind == "Integer":
+                imap[vr] = name
+            else:
+                bmap[vr] = name
+            if var["variability"] == "fixed":
+                fixed.add(vr)
+    return rmap, imap, bmap, frozenset(fixed)
+
+
+_MAPS = _maps()
+
+
 class ControllerCore(PhaseGuards):
     """The controller's variables, phases, network and state; ``error(msg)`` reports a failed call."""
 
@@ -72,32 +98,12 @@ class ControllerCore(PhaseGuards):
         self._p = None
         self._net = None
         self._net_key = None
-        self._rmap = {}                       # vr -> (kind, index or name) for Real variables
-        self._imap = {}                       # vr -> name for Integer parameters
-        self._bmap = {}                       # vr -> name for Boolean parameters
-        self._fixed = set()                   # vrs of fixed parameters
-        for vr, var in enumerate(interface.VARIABLES):
-            self._index(vr, var)
+        # the value-reference maps of the variable table (read-only, shared by instances):
+        # vr -> (kind, index or name) for Real variables, vr -> name for Integer and for
+        # Boolean parameters, the vrs of fixed parameters
+        self._rmap, self._imap, self._bmap, self._fixed = _MAPS
         self._all_inputs = [vr for vr, (kind, _) in self._rmap.items() if kind == _IN]
         self._out_index = {vr: i for vr, (kind, i) in self._rmap.items() if kind == _OUT}
-
-    def _index(self, vr, var):
-        name = var["name"]
-        causality = var["causality"]
-        if causality == "input":
-            self._rmap[vr] = (_IN, _INPUT_NAMES.index(name))
-        elif causality == "output":
-            self._rmap[vr] = (_OUT, _OUTPUT_NAMES.index(name))
-        else:
-            kind = var["type"]
-            if kind == "Real":
-                self._rmap[vr] = (_PAR, name)
-            elif kind == "Integer":
-                self._imap[vr] = name
-            else:
-                self._bmap[vr] = name
-            if var["variability"] == "fixed":
-                self._fixed.add(vr)
 
     @property
     def time(self) -> float:

@@ -315,8 +315,13 @@ KERNEL_CONSTANTS = ("G00", "G11", "G22", "W01", "W02", "W12", "K1", "K2", "B1", 
 """Order of the model constants passed to the compiled kernel (``_kernel.c``, enum)."""
 
 
+@functools.lru_cache(maxsize=32)
 def make_model(p: PlantParams) -> Model:
-    """Validate p and precompute the scalar constants used by :func:`derivative`."""
+    """Validate p and precompute the scalar constants used by :func:`derivative`.
+
+    A pure function of p (a frozen, hashable dataclass) with an immutable result, so
+    computed once per parameter set: every instance and fmi2Reset of the FMU starts from
+    the table's defaults. An invalid p raises ValueError each time (not cached)."""
     p.validate()
     m, J, l = lever_arms(p)
     g, u = barycentric_arms(p)
