@@ -494,9 +494,10 @@ def local_cluster(n_workers: int):
     it and the Dask configuration keeps its default "spawn"): a new worker, also one
     restarted after a crash, a hard timeout or recycling, costs about 0.1-0.3 s of CPU
     instead of the 1.2-2.5 s a fresh interpreter needs to import them (with and without
-    compiled bytecode; docs/design.md, section 6). The SPACEROBOT_* variables of
-    this process's environment are passed to the workers at their start (a forked worker
-    inherits the server's environment, not this process's current one)."""
+    compiled bytecode; docs/design.md, section 6). Their statistical profiler is off. The
+    SPACEROBOT_* variables of this process's environment are passed to the workers at their
+    start (a forked worker inherits the server's environment, not this process's current
+    one)."""
     import multiprocessing
 
     import dask
@@ -504,6 +505,11 @@ def local_cluster(n_workers: int):
 
     env = {k: v for k, v in os.environ.items() if k.startswith("SPACEROBOT_")}
     with ExitStack() as stack:
+        # no statistical profiler in our own workers: it samples the case thread's stack
+        # every 10 ms under the GIL, for a dashboard the sweep does not show (about 3 % of a
+        # case's wall time, benchmarks/bench_sweep.py); the nannies pass this on to the
+        # workers, also to restarted ones. A user's own cluster keeps its configuration.
+        stack.enter_context(dask.config.set({"distributed.worker.profile.enabled": False}))
         if dask.config.get("distributed.worker.multiprocessing-method") == "spawn" and \
                 "forkserver" in multiprocessing.get_all_start_methods():
             stack.enter_context(dask.config.set(
