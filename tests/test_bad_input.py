@@ -580,7 +580,7 @@ def test_default_case_timeout_follows_the_stop_time():
 HANGING_INTERFACE = '''\
 """A fake plant whose doStep can hang (one FMU call that never returns in time)."""
 MODEL_NAME = "HangingPlant"
-MODEL_DESCRIPTION = "Zero outputs; doStep sleeps `hang` s once t >= 0.05 s"
+MODEL_DESCRIPTION = "Zero outputs; doStep sleeps `hang` s once t >= 0.05 s (hang < 0: SIGKILL)"
 _O = dict(causality="output", variability="continuous", type="Real", depends_on=())
 VARIABLES = [dict(name=n, unit="rad", description=n, **_O) for n in
              ("q1", "q2", "dq1", "dq2", "theta1", "theta2", "dtheta1", "dtheta2", "q0")] + [
@@ -589,6 +589,8 @@ VARIABLES = [dict(name=n, unit="rad", description=n, **_O) for n in
 '''
 
 HANGING_SLAVE = '''\
+import os
+import signal
 import time
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
@@ -608,22 +610,32 @@ class HangingPlant(Fmi2Slave):
     def do_step(self, t, h):
         if t >= 0.05 and self.hang > 0:
             time.sleep(self.hang)
+        if t >= 0.05 and self.hang < 0:          # a crash that takes its process along
+            os.kill(os.getpid(), signal.SIGKILL)
         return True
 '''
 
 
-def test_sweep_frees_a_worker_stuck_inside_one_fmu_call(built_fmus, tmp_path, monkeypatch):
+@pytest.fixture(scope="module")
+def hanging_plant(tmp_path_factory):
+    from spacerobot_build.build_fmus import build_fmu
+
+    tmp = tmp_path_factory.mktemp("hanging")
+    root = tmp / "src" / "fmu_hanging"
+    root.mkdir(parents=True)
+    (root / "interface.py").write_text(HANGING_INTERFACE)
+    (root / "HangingPlant.py").write_text(HANGING_SLAVE)
+    return build_fmu(root, tmp / "fmu")
+
+
+def test_sweep_frees_a_worker_stuck_inside_one_fmu_call(built_fmus, hanging_plant, tmp_path,
+                                                        monkeypatch):
     """A case stuck inside a single doStep (the between-steps check cannot stop it) is a
     timeout row after the limit + grace; its worker is restarted and the sweep finishes."""
     import orchestrator.sweep.run as sweep
     from orchestrator.sweep.design import Axis, Design, Settings
-    from spacerobot_build.build_fmus import build_fmu
 
-    root = tmp_path / "src" / "fmu_hanging"
-    root.mkdir(parents=True)
-    (root / "interface.py").write_text(HANGING_INTERFACE)
-    (root / "HangingPlant.py").write_text(HANGING_SLAVE)
-    plant = build_fmu(root, tmp_path / "fmu")
+    plant = hanging_plant
     # the sweep's own LocalCluster of one real worker process; the grace is shortened (the
     # client's check runs every 0.5 s, so any grace shows the same)
     monkeypatch.setattr(sweep, "HARD_TIMEOUT_GRACE", 1.0)
@@ -645,6 +657,76 @@ def test_sweep_frees_a_worker_stuck_inside_one_fmu_call(built_fmus, tmp_path, mo
     assert by_hang[1e-6]["status"] == "ok" and by_hang[1e-6]["worker"] != \
         by_hang[0.0]["worker"]
     assert took < 2.0 + sweep.HARD_TIMEOUT_GRACE + 120    # not 1000 s
+
+
+def _batch_sizes(monkeypatch):
+    """The sizes of the batches the sweep submits (orchestrator.sweep.run._BatchSizer)."""
+    import orchestrator.sweep.run as sweep
+
+    sizes = []
+    real = sweep._BatchSizer.size
+
+    def spy(self, left, next_case_id):
+        sizes.append(real(self, left, next_case_id))
+        return sizes[-1]
+
+    monkeypatch.setattr(sweep._BatchSizer, "size", spy)
+    monkeypatch.setattr(sweep, "BATCH_SECONDS", 1e3)    # every case left in one batch
+    return sizes
+
+
+def test_sweep_frees_a_worker_stuck_inside_a_batch(built_fmus, hanging_plant, tmp_path,
+                                                   monkeypatch):
+    """The stuck case is the third of a batch of eight: it is the timeout row, and the
+    other seven (two of them ran before it, their outcomes went with the task) run again on
+    the restarted worker."""
+    import orchestrator.sweep.run as sweep
+    from orchestrator.sweep.design import Axis, Design, Settings
+
+    sizes = _batch_sizes(monkeypatch)
+    monkeypatch.setattr(sweep, "HARD_TIMEOUT_GRACE", 1.0)
+    hangs = [0.0, 1e-9, 2e-9, 3e-9, 1000.0, 4e-9, 5e-9, 6e-9, 7e-9, 8e-9]
+    d = Design(grid=[Axis("plant.hang", hangs)], settings=Settings(stop_time=0.5, t_from=0.0))
+    t0 = time.monotonic()
+    res = sweep.run_sweep(d, {"plant": hanging_plant, "controller": built_fmus["controller"]},
+                          tmp_path / "out", workers=1, progress=False, plots=[],
+                          case_timeout=2.0)
+    took = time.monotonic() - t0
+    assert sizes[:3] == [1, 1, 8], sizes
+    assert res.ran == 10 and (res.counts["ok"], res.counts["timeout"]) == (9, 1), res.counts
+    rows = _rows(tmp_path / "out" / "sweep.csv")
+    assert [float(r["plant.hang"]) for r in rows] == hangs          # design order, one each
+    status = {float(r["plant.hang"]): r["status"] for r in rows}
+    assert status.pop(1000.0) == "timeout" and set(status.values()) == {"ok"}
+    assert took < 2.0 + sweep.HARD_TIMEOUT_GRACE + 120    # not 1000 s
+
+
+def test_sweep_batch_lost_with_its_worker_runs_again_case_by_case(built_fmus, hanging_plant,
+                                                                  tmp_path, monkeypatch):
+    """A case that kills its worker process every time, inside a batch: the batch is lost
+    (KilledWorker: no retry allowed here). The case it was running is the error row, and
+    the batch's other cases (one of them ran before, its outcome went with the task) run
+    again."""
+    import dask
+
+    import orchestrator.sweep.run as sweep
+    from orchestrator.sweep.design import Axis, Design, Settings
+
+    sizes = _batch_sizes(monkeypatch)
+    hangs = [0.0, 1e-9, 2e-9, -1.0, 3e-9, 4e-9]
+    d = Design(grid=[Axis("plant.hang", hangs)], settings=Settings(stop_time=0.5, t_from=0.0))
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        res = sweep.run_sweep(d, {"plant": hanging_plant,
+                                  "controller": built_fmus["controller"]},
+                              tmp_path / "out", workers=1, progress=False, plots=[])
+    assert sizes == [1, 1, 4, 3], sizes           # the lost batch again, but the killer
+    assert res.ran == 6 and (res.counts["ok"], res.counts["error"]) == (5, 1), res.counts
+    rows = _rows(tmp_path / "out" / "sweep.csv")
+    assert [float(r["plant.hang"]) for r in rows] == hangs
+    by_hang = {float(r["plant.hang"]): r for r in rows}
+    assert by_hang[-1.0]["status"] == "error"
+    assert "KilledWorker" in by_hang[-1.0]["error"], by_hang[-1.0]["error"]
+    assert {r["status"] for h, r in by_hang.items() if h != -1.0} == {"ok"}
 
 
 # ================================================================ divergence and windows

@@ -281,6 +281,58 @@ def test_same_design_and_seed_give_the_same_table(built_fmus, client, tmp_path):
     assert {r["case_id"] for r in table(tmp_path / "c")}.isdisjoint(r["case_id"] for r in a)
 
 
+def test_batched_tasks_give_the_rows_of_single_cases(built_fmus, client, tmp_path,
+                                                     monkeypatch):
+    # once the first outcomes tell how long a case takes, a Dask task runs several cases
+    # (worker.run_cases); every case still gets its own row, equal to the serial run's
+    import orchestrator.sweep.run as sweep
+
+    sizes = []
+    real = sweep._BatchSizer.size
+
+    def spy(self, left, next_case_id):
+        sizes.append(real(self, left, next_case_id))
+        return sizes[-1]
+
+    monkeypatch.setattr(sweep._BatchSizer, "size", spy)
+    d = Design(random=[Dist("m_payload", "uniform", (0, 20)),
+                       Dist("plant.K1", "loguniform", (50, 1000))],
+               samples=24, seed=11, settings=FAST)
+    res = run_sweep(d, built_fmus, tmp_path / "a", client=client, progress=False, plots=[])
+    assert res.ran == 24 and res.counts["ok"] == 24
+    assert sizes[:4] == [1, 1, 1, 1]            # two single cases per worker thread first
+    assert max(sizes) > 1 and len(sizes) < 24    # then batches
+    run_sweep(d, built_fmus, tmp_path / "b", workers=0, progress=False, plots=[])
+
+    def strip(rows):
+        return [{k: v for k, v in r.items() if k not in NONDETERMINISTIC} for r in rows]
+
+    assert strip(table(tmp_path / "a")) == strip(table(tmp_path / "b"))
+
+
+def test_batch_sizer():
+    from orchestrator.sweep.run import BATCH_SECONDS, MAX_BATCH, _BatchSizer
+
+    b = _BatchSizer(window=64, threads=2)
+    assert b.size(100, "x") == 1                 # no wall time known yet
+    b.seen(float("nan"))
+    b.seen(None)
+    assert b.size(100, "x") == 1                 # lost cases tell nothing
+    b.seen(BATCH_SECONDS / 5)
+    assert b.size(100, "x") == 5
+    assert b.size(7, "x") == 3                   # the rest is shared by the two threads
+    assert b.size(1, "x") == 1
+    b.seen(BATCH_SECONDS / 5 * 3)                # the mean wall time counts: 0.2 s
+    assert b.size(100, "x") == 2
+    b.singles.add("y")
+    assert b.size(1000, "y") == 1                # its last batch was lost with a worker
+    short = _BatchSizer(window=64, threads=2)
+    short.seen(0.0)                              # ignored, not a division by zero
+    short.seen(BATCH_SECONDS / 5e3)
+    assert short.size(1000, "x") == min(MAX_BATCH, 64 // 4)
+    assert _BatchSizer(window=3, threads=2).size(100, "x") == 1
+
+
 class Stop(Exception):
     pass
 
@@ -395,6 +447,27 @@ def test_lost_case_is_an_error_row():
                {"plant": "p" * 64, "controller": "c" * 64})
     assert row["status"] == "error" and row["error"].startswith("KilledWorker")
     assert "worker process died" in row["error"] and row["plant.m_payload"] == 1.0
+
+
+def test_lost_batch_blames_the_case_it_was_running():
+    from distributed.scheduler import KilledWorker
+
+    from orchestrator.sweep.design import Case
+    from orchestrator.sweep.run import _lost_batch
+
+    batch = [Case(i, f"id{i}", {"plant.m_payload": float(i)}) for i in range(4)]
+    exc = KilledWorker("spacerobot-case-id0", SimpleNamespace(address="tcp://w"), 0)
+    singles = set()
+    # the workers announced case 2 last: it is the error row, the others run again in order
+    cases, outcomes = _lost_batch(batch, 2, exc, singles)
+    assert [c.case_id for c in cases] == ["id2", "id0", "id1", "id3"]
+    assert len(outcomes) == 1 and outcomes[0]["status"] == "error" and not singles
+    # no case announced: no culprit, each case runs again alone ...
+    cases, outcomes = _lost_batch(batch, None, exc, singles)
+    assert cases == batch and outcomes == [] and singles == {"id0", "id1", "id2", "id3"}
+    # ... and one lost that way again is the error row
+    cases, outcomes = _lost_batch(batch[1:2], None, exc, singles)
+    assert cases == batch[1:2] and outcomes[0]["error"].startswith("KilledWorker")
 
 
 def test_fmu_extraction_is_cached_per_process(built_fmus, tmp_path):

@@ -17,12 +17,17 @@ cluster by scheduler address.
   status and error; the sweep goes on. A worker killed mid-sweep loses no finished row:
   rows are on disk before the next result is taken, and Dask reruns the cases that were
   running on the dead worker.
+* A Dask task runs a batch of cases (about ``BATCH_SECONDS`` of them, one after another:
+  ``worker.run_cases``), so Dask's own cost per task is shared; every case still has its
+  own row, wall-time limit and outcome. A batch lost with its worker runs again case by
+  case, so only the case that kills its worker becomes an error row.
 * At the end the table is rewritten in design order (so the same design and seed give
   the same file apart from the wall-time and worker columns), optionally as Parquet,
   and the chosen metrics are plotted.
 """
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import math
@@ -30,6 +35,7 @@ import os
 import sys
 import time
 import uuid
+from collections import deque
 from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass, field
 from importlib import metadata
@@ -47,6 +53,7 @@ from orchestrator.sweep.worker import (
     install_fmu,
     metric_columns,
     run_case,
+    run_cases,
 )
 
 TABLE = "sweep.csv"
@@ -524,6 +531,37 @@ def local_cluster(n_workers: int):
         yield cluster
 
 
+#: a task runs cases for about this long [s] (a batch, worker.run_cases), at most
+#: MAX_BATCH of them: Dask's cost per task, ~4 ms here, is shared by the batch
+BATCH_SECONDS = 0.5
+MAX_BATCH = 16
+
+
+class _BatchSizer:
+    """How many cases the next task runs (``size``): 1 until an outcome's wall time is
+    known (:meth:`seen`), then ``BATCH_SECONDS`` of cases at their mean wall time, at most
+    ``MAX_BATCH``, and small enough that the window (in cases) holds two batches per
+    worker thread and that what is left is shared among the threads. A case in
+    ``singles`` (its batch was lost with a worker: which case killed it?) runs alone."""
+
+    def __init__(self, window: int, threads: int):
+        self.window, self.threads = window, threads
+        self.singles: set = set()
+        self._n, self._total = 0, 0.0
+
+    def seen(self, wall_time):
+        if isinstance(wall_time, (int, float)) and math.isfinite(wall_time) and wall_time > 0:
+            self._n += 1
+            self._total += wall_time
+
+    def size(self, left: int, next_case_id: str) -> int:
+        if not self._n or next_case_id in self.singles:
+            return 1
+        by_time = int(BATCH_SECONDS / (self._total / self._n))
+        return max(1, min(MAX_BATCH, by_time, self.window // (2 * self.threads),
+                          left // self.threads))
+
+
 def _timeout_outcome(limit, elapsed, worker) -> dict:
     return dict(status="timeout", error=f"the case was still running after {elapsed:.0f} s "
                 f"of wall time (limit {limit:g} s, --case-timeout) inside one FMU call; its "
@@ -569,35 +607,55 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
         # keys unique per call: a resumed sweep never meets the cancelled tasks of the last
         tag = uuid.uuid4().hex[:12]
         threads = sum(w.get("nthreads", 1) for w in ws.values()) or 1
-        window = max(MIN_IN_FLIGHT, IN_FLIGHT_PER_THREAD * threads)
-        queue = iter(todo)
-        by_key = {}
+        window = max(MIN_IN_FLIGHT, IN_FLIGHT_PER_THREAD * threads)     # in cases
+        queue = deque(todo)         # not submitted yet, in design order
+        by_key = {}                 # task key -> its batch of cases
+        sizer = _BatchSizer(window, threads)
+        seq = itertools.count()
 
         def submit_next():
-            c = next(queue, None)
-            if c is None:
+            if not queue:
                 return None
-            f = client.submit(run_case, c.parameters, settings, shas, limit,
-                              key=f"spacerobot-case-{c.case_id}-{tag}", pure=False)
-            by_key[f.key] = c
+            n = min(sizer.size(len(queue), queue[0].case_id), len(queue))
+            batch = [queue.popleft() for _ in range(n)]
+            f = client.submit(run_cases, [c.parameters for c in batch], settings, shas, limit,
+                              key=f"spacerobot-case-{batch[0].case_id}-{tag}-{next(seq)}",
+                              pure=False)
+            by_key[f.key] = batch
             pending[f.key] = f
             return f
 
-        # when and where each case started (the workers announce it, see run_case)
+        def in_flight():            # cases submitted and not yet taken back
+            return sum(len(by_key.get(k, ())) for k in pending)
+
+        def refill(limit_cases=window):
+            while in_flight() < limit_cases:
+                f = submit_next()
+                if f is None:
+                    return
+                ac.add(f)
+
+        def again(cases):
+            """Cases a task did not return: to the front of the queue, in design order."""
+            queue.extendleft(reversed(cases))
+
+        # when and where each task's current case started (the workers announce it, see
+        # worker.run_case): key -> (time, worker, index in the batch)
         starts = {}
 
         def on_start(event):
             _, msg = event
             if isinstance(msg, dict) and msg.get("key") in pending:
-                starts[msg["key"]] = (time.monotonic(), msg.get("worker"))
+                starts[msg["key"]] = (time.monotonic(), msg.get("worker"), msg.get("index", 0))
 
         if limit:
             client.subscribe_topic(START_TOPIC, on_start)
         if started:
             started()
-        while len(pending) < window and submit_next() is not None:
-            pass
-        ac = as_completed(list(pending.values()))
+        ac = as_completed()
+        # single cases first, two per thread, until the first outcomes tell how long a case
+        # takes (_BatchSizer); then the window fills
+        refill(min(window, 2 * threads))
         # poll (not block): a SIGINT only sets a flag, and hung cases must be seen
         last_check = time.monotonic()
         alone_since = None          # since when our own cluster has had no worker
@@ -606,33 +664,41 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
                 break
             if limit and time.monotonic() - last_check > 0.5:
                 last_check = time.monotonic()
-                _hard_timeouts(client, pending, by_key, starts, limit, record, submit_next, ac)
+                _hard_timeouts(client, pending, by_key, starts, limit, record, again)
+                refill()
             if cluster is not None:
                 alone_since = _check_workers(cluster, alone_since)
             if not ac.has_ready():
                 time.sleep(0.05)
                 continue
             for f in ac.next_batch(block=False):
-                c = by_key.pop(f.key, None)
-                if c is None:             # already recorded as a timeout
+                batch = by_key.pop(f.key, None)
+                if batch is None:         # already recorded as a timeout
                     continue
-                try:
-                    outcome = f.result()
-                except Exception as exc:      # KilledWorker, CancelledError, ...
-                    outcome = _lost(exc)
                 pending.pop(f.key, None)
-                _, worker = starts.pop(f.key, (None, None))
+                _, worker, index = starts.pop(f.key, (None, None, None))
+                try:
+                    outcomes = f.result()
+                except Exception as exc:      # KilledWorker, CancelledError, ...
+                    batch, outcomes = _lost_batch(batch, index, exc, sizer.singles)
                 f.release()
-                if not record(c, outcome):
+                for c, outcome in zip(batch, outcomes):
+                    if record(c, outcome):
+                        sizer.seen(outcome.get("wall_time"))
+                if INTERRUPT.requested:
                     break
-                if outcome.get("recycle") and worker:   # worker.run_case: memory.should_recycle
+                # the cases the task did not reach: it stopped after a case that asked for
+                # recycling or that a SIGINT to the worker interrupted (that one is not
+                # recorded and, as before batches, not run again in this call); or the
+                # cases of a lost batch but its culprit
+                again(batch[len(outcomes):])
+                if any(o.get("recycle") for o in outcomes) and worker:
+                    # worker.run_case: memory.should_recycle
                     try:
                         client.restart_workers([worker], raise_for_error=False)
                     except Exception:
                         pass
-                nxt = submit_next()           # keep the window full, in design order
-                if nxt is not None:
-                    ac.add(nxt)
+            refill()                      # keep the window full, in design order
     finally:
         if pending and client is not None:      # interrupted: do not leave work queued
             try:
@@ -710,17 +776,35 @@ def _teardown_quiet(client):
         _restore_levels(old)
 
 
-def _hard_timeouts(client, pending, by_key, starts, limit, record, submit_next, ac):
+def _lost_batch(batch, index, exc, singles):
+    """(cases, outcomes) of a batch whose task raised (its worker died as often as Dask
+    allows): the case it was running (``index``, from its start announcement) gets the
+    error row, the others go back to the queue (``outcomes`` is shorter than ``cases``:
+    the cases after them run again, see the caller). A task that never announced a case
+    gives no culprit: each of its cases runs again alone (``singles``), and a single case
+    lost that way is the error row, as it was before batches."""
+    if index is not None and 0 <= index < len(batch):
+        culprit = batch[index]
+        return [culprit] + batch[:index] + batch[index + 1:], [_lost(exc)]
+    if len(batch) == 1 and batch[0].case_id in singles:
+        return batch, [_lost(exc)]
+    singles.update(c.case_id for c in batch)
+    return batch, []
+
+
+def _hard_timeouts(client, pending, by_key, starts, limit, record, again):
     """Cases running past limit + grace are stuck inside one FMU call (the run's own check
     at each step would have stopped them): record a timeout row, cancel the task and
-    restart its worker, which frees it (a thread cannot be stopped inside a C call)."""
+    restart its worker, which frees it (a thread cannot be stopped inside a C call). The
+    other cases of that task's batch go back to the queue (``again``): those before the
+    stuck one ran, but their outcomes went with the task."""
     now = time.monotonic()
-    for key, (t0, worker) in list(starts.items()):
+    for key, (t0, worker, index) in list(starts.items()):
         if now - t0 < limit + HARD_TIMEOUT_GRACE or key not in pending:
             continue
         f = pending.pop(key)
         starts.pop(key, None)
-        c = by_key.pop(key)
+        batch = by_key.pop(key)
         try:
             client.cancel([f])
         except Exception:
@@ -730,10 +814,8 @@ def _hard_timeouts(client, pending, by_key, starts, limit, record, submit_next, 
                 client.restart_workers([worker], raise_for_error=False)
             except Exception:
                 pass
-        record(c, _timeout_outcome(limit, now - t0, worker))
-        nxt = submit_next()
-        if nxt is not None:
-            ac.add(nxt)
+        record(batch[index], _timeout_outcome(limit, now - t0, worker))
+        again(batch[:index] + batch[index + 1:])
 
 
 def _check_builds(client, shas, fmus, restart_workers):

@@ -204,33 +204,55 @@ def status_of(result) -> str:
 START_TOPIC = "spacerobot-case-start"
 
 
-def _announce_start():
-    """Tell the client (Dask event topic) which task started on which worker and when:
-    the client's hard wall-time limit counts from here, not from submission."""
+def _announce_start(index: int = 0):
+    """Tell the client (Dask event topic) which case (``index`` in its task's batch) started
+    on which worker and when: the client's hard wall-time limit counts from here, not from
+    submission."""
     w = _dask_worker()
     if w is None:
         return                      # not in a Dask worker (serial sweep)
     try:
-        w.log_event(START_TOPIC, {"key": w.get_current_task(), "worker": w.address})
+        w.log_event(START_TOPIC, {"key": w.get_current_task(), "index": index,
+                                  "worker": w.address})
     except (ValueError, AttributeError):
         pass
 
 
+def run_cases(cases: list[dict], settings: dict, shas: dict,
+              wall_time_limit: float | None = None) -> list[dict]:
+    """Run a batch of cases (their ``parameters``), one after another: one Dask task.
+
+    Dask's own cost per task (about 4 ms on the 2-core machine of the README, as much as
+    7 % of a 2 s case) is then paid once per batch. Returns the outcomes of
+    :func:`run_case` in order; it stops early, after the outcome that says so, when a
+    SIGINT interrupted a case or when this process should be recycled (``recycle``): the
+    client runs the cases it did not reach again.
+    """
+    out = []
+    for i, parameters in enumerate(cases):
+        o = run_case(parameters, settings, shas, wall_time_limit, index=i)
+        out.append(o)
+        if o["status"] == "interrupted" or o["recycle"]:
+            break
+    return out
+
+
 def run_case(parameters: dict, settings: dict, shas: dict,
-             wall_time_limit: float | None = None) -> dict:
+             wall_time_limit: float | None = None, index: int = 0) -> dict:
     """Run one case; never raises for case failures. Returns the outcome columns.
 
     ``parameters``: 'plant.NAME' / 'controller.NAME' -> value; ``settings``: the
     Settings fields; ``shas``: role ('plant', 'controller') -> sha256 of the FMU;
     ``wall_time_limit`` [s]: the run stops at the first step boundary past it (status
-    timeout). Outcome: status (ok / diverged / failed / error / timeout / interrupted:
+    timeout); ``index``: the case's place in its task's batch (:func:`run_cases`).
+    Outcome: status (ok / diverged / failed / error / timeout / interrupted:
     a SIGINT stopped it, never recorded), error, metrics (flattened
     orchestrator.analysis.metrics.compute), wall_time [s] of the whole case, sim_wall_time [s]
     of Master.run, worker ('host:pid'); not a table column: timing, the wall and CPU seconds
     of the case ('case', 'case_cpu') and of its stepping loop ('stepping', 'stepping_cpu',
     :attr:`orchestrator.cosim.result.Result.timing`), what benchmarks/bench_sweep.py reads.
     """
-    _announce_start()
+    _announce_start(index)
     t0, c0 = time.perf_counter(), time.thread_time()
     timing = {}
     out = dict(status="error", error=None, metrics={}, sim_wall_time=math.nan,
