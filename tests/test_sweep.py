@@ -281,6 +281,21 @@ def test_same_design_and_seed_give_the_same_table(built_fmus, client, tmp_path):
     assert {r["case_id"] for r in table(tmp_path / "c")}.isdisjoint(r["case_id"] for r in a)
 
 
+def test_own_cluster_thins_dask_bookkeeping(client):
+    # sweep.run.LOCAL_CLUSTER_CONFIG reaches the worker processes (through their nannies)
+    def settings(dask_worker):
+        import dask
+
+        pcs = dask_worker.periodic_callbacks
+        return (dask.config.get("distributed.worker.profile.enabled"),
+                pcs["monitor"].callback_time, pcs["tick"].callback_time,
+                pcs["memory_monitor"].callback_time, "profile" in pcs)
+
+    got = client.run(settings)
+    assert len(got) == 2
+    assert set(got.values()) == {(False, 5000.0, 1000.0, 100.0, False)}, got
+
+
 def test_batched_tasks_give_the_rows_of_single_cases(built_fmus, client, tmp_path,
                                                      monkeypatch):
     # once the first outcomes tell how long a case takes, a Dask task runs several cases

@@ -489,6 +489,12 @@ def _execute(rd, todo, shas, fmus, table_path, cols, *, client, scheduler, worke
 WORKER_PRELOAD = ("distributed", "orchestrator.sweep.worker")
 
 
+#: the Dask configuration of the sweep's own LocalCluster (see local_cluster)
+LOCAL_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False,
+                        "distributed.admin.system-monitor.interval": "5s",
+                        "distributed.admin.tick.interval": "1s"}
+
+
 @contextmanager
 def local_cluster(n_workers: int):
     """The sweep's LocalCluster, closed on exit: n worker processes with one thread each (the
@@ -501,10 +507,10 @@ def local_cluster(n_workers: int):
     it and the Dask configuration keeps its default "spawn"): a new worker, also one
     restarted after a crash, a hard timeout or recycling, costs about 0.1-0.3 s of CPU
     instead of the 1.2-2.5 s a fresh interpreter needs to import them (with and without
-    compiled bytecode; docs/design.md, section 6). Their statistical profiler is off. The
-    SPACEROBOT_* variables of this process's environment are passed to the workers at their
-    start (a forked worker inherits the server's environment, not this process's current
-    one)."""
+    compiled bytecode; docs/design.md, section 6). Dask's dashboard bookkeeping is thinned
+    (:data:`LOCAL_CLUSTER_CONFIG`). The SPACEROBOT_* variables of this process's environment
+    are passed to the workers at their start (a forked worker inherits the server's
+    environment, not this process's current one)."""
     import multiprocessing
 
     import dask
@@ -512,11 +518,16 @@ def local_cluster(n_workers: int):
 
     env = {k: v for k, v in os.environ.items() if k.startswith("SPACEROBOT_")}
     with ExitStack() as stack:
-        # no statistical profiler in our own workers: it samples the case thread's stack
-        # every 10 ms under the GIL, for a dashboard the sweep does not show (about 3 % of a
-        # case's wall time, benchmarks/bench_sweep.py); the nannies pass this on to the
-        # workers, also to restarted ones. A user's own cluster keeps its configuration.
-        stack.enter_context(dask.config.set({"distributed.worker.profile.enabled": False}))
+        # Dask's own bookkeeping, thinned for the dashboard the sweep does not show: no
+        # statistical profiler in the workers (it samples the case thread's stack every
+        # 10 ms under the GIL: about 3 % of a case's wall time), the system monitor (psutil:
+        # CPU, memory, disk and network counters) every 5 s instead of 0.5 s and the
+        # event-loop watchdog's tick every 1 s instead of 20 ms, in the workers, the
+        # nannies and the scheduler. On 2 cores the scheduler's process then takes a
+        # quarter less CPU from the workers (measured: docs/design.md, section 6). Dask's
+        # memory monitor keeps its interval. The nannies pass this on to
+        # the workers, also to restarted ones; a user's own cluster keeps its configuration.
+        stack.enter_context(dask.config.set(LOCAL_CLUSTER_CONFIG))
         if dask.config.get("distributed.worker.multiprocessing-method") == "spawn" and \
                 "forkserver" in multiprocessing.get_all_start_methods():
             stack.enter_context(dask.config.set(
