@@ -659,31 +659,16 @@ def test_sweep_frees_a_worker_stuck_inside_one_fmu_call(built_fmus, hanging_plan
     assert took < 2.0 + sweep.HARD_TIMEOUT_GRACE + 120    # not 1000 s
 
 
-def _batch_sizes(monkeypatch):
-    """The sizes of the batches the sweep submits (orchestrator.sweep.run._BatchSizer)."""
-    import orchestrator.sweep.run as sweep
-
-    sizes = []
-    real = sweep._BatchSizer.size
-
-    def spy(self, left, next_case_id):
-        sizes.append(real(self, left, next_case_id))
-        return sizes[-1]
-
-    monkeypatch.setattr(sweep._BatchSizer, "size", spy)
-    monkeypatch.setattr(sweep, "BATCH_SECONDS", 1e3)    # every case left in one batch
-    return sizes
-
-
 def test_sweep_frees_a_worker_stuck_inside_a_batch(built_fmus, hanging_plant, tmp_path,
-                                                   monkeypatch):
+                                                   monkeypatch, batch_sizes):
     """The stuck case is the third of a batch of eight: it is the timeout row, and the
     other seven (two of them ran before it, their outcomes went with the task) run again on
     the restarted worker."""
     import orchestrator.sweep.run as sweep
     from orchestrator.sweep.design import Axis, Design, Settings
 
-    sizes = _batch_sizes(monkeypatch)
+    sizes = batch_sizes
+    monkeypatch.setattr(sweep, "BATCH_SECONDS", 1e3)    # every case left in one batch
     monkeypatch.setattr(sweep, "HARD_TIMEOUT_GRACE", 1.0)
     hangs = [0.0, 1e-9, 2e-9, 3e-9, 1000.0, 4e-9, 5e-9, 6e-9, 7e-9, 8e-9]
     d = Design(grid=[Axis("plant.hang", hangs)], settings=Settings(stop_time=0.5, t_from=0.0))
@@ -701,25 +686,30 @@ def test_sweep_frees_a_worker_stuck_inside_a_batch(built_fmus, hanging_plant, tm
     assert took < 2.0 + sweep.HARD_TIMEOUT_GRACE + 120    # not 1000 s
 
 
-def test_sweep_batch_lost_with_its_worker_runs_again_case_by_case(built_fmus, hanging_plant,
-                                                                  tmp_path, monkeypatch):
+def test_sweep_batch_lost_with_its_worker_runs_again(built_fmus, hanging_plant, tmp_path,
+                                                     monkeypatch, batch_sizes):
     """A case that kills its worker process every time, inside a batch: the batch is lost
-    (KilledWorker: no retry allowed here). The case it was running is the error row, and
-    the batch's other cases (one of them ran before, its outcome went with the task) run
-    again."""
+    (KilledWorker: no retry allowed here). Its cases run again, those from the last one the
+    worker announced one at a time with nothing else in flight: only the killer is an error
+    row."""
     import dask
 
     import orchestrator.sweep.run as sweep
     from orchestrator.sweep.design import Axis, Design, Settings
 
-    sizes = _batch_sizes(monkeypatch)
+    sizes = batch_sizes
+    monkeypatch.setattr(sweep, "BATCH_SECONDS", 1e3)    # every case left in one batch
     hangs = [0.0, 1e-9, 2e-9, -1.0, 3e-9, 4e-9]
     d = Design(grid=[Axis("plant.hang", hangs)], settings=Settings(stop_time=0.5, t_from=0.0))
     with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
         res = sweep.run_sweep(d, {"plant": hanging_plant,
                                   "controller": built_fmus["controller"]},
                               tmp_path / "out", workers=1, progress=False, plots=[])
-    assert sizes == [1, 1, 4, 3], sizes           # the lost batch again, but the killer
+    # the lost batch again, its suspects one per task: all four, or the last three when
+    # the announcement of the killer's start reached the client before the worker died
+    # (then the first, which finished before it, is a batch of its own: the next is a
+    # suspect)
+    assert sizes[:3] == [1, 1, 4] and sizes[3:] == [1, 1, 1, 1], sizes
     assert res.ran == 6 and (res.counts["ok"], res.counts["error"]) == (5, 1), res.counts
     rows = _rows(tmp_path / "out" / "sweep.csv")
     assert [float(r["plant.hang"]) for r in rows] == hangs

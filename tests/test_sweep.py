@@ -297,19 +297,10 @@ def test_own_cluster_thins_dask_bookkeeping(client):
 
 
 def test_batched_tasks_give_the_rows_of_single_cases(built_fmus, client, tmp_path,
-                                                     monkeypatch):
+                                                     batch_sizes):
     # once the first outcomes tell how long a case takes, a Dask task runs several cases
     # (worker.run_cases); every case still gets its own row, equal to the serial run's
-    import orchestrator.sweep.run as sweep
-
-    sizes = []
-    real = sweep._BatchSizer.size
-
-    def spy(self, left, next_case_id):
-        sizes.append(real(self, left, next_case_id))
-        return sizes[-1]
-
-    monkeypatch.setattr(sweep._BatchSizer, "size", spy)
+    sizes = batch_sizes
     d = Design(random=[Dist("m_payload", "uniform", (0, 20)),
                        Dist("plant.K1", "loguniform", (50, 1000))],
                samples=24, seed=11, settings=FAST)
@@ -339,8 +330,18 @@ def test_batch_sizer():
     assert b.size(1, "x") == 1
     b.seen(BATCH_SECONDS / 5 * 3)                # the mean wall time counts: 0.2 s
     assert b.size(100, "x") == 2
-    b.singles.add("y")
+    b.suspects.add("y")
     assert b.size(1000, "y") == 1                # its last batch was lost with a worker
+    from collections import deque
+
+    from orchestrator.sweep.design import Case
+
+    queue = deque(Case(i, f"c{i}", {}) for i in range(6))
+    b.suspects.add("c3")                        # a suspect ends the batch before it ...
+    assert [c.case_id for c in b.take(queue)] == ["c0", "c1"]
+    assert [c.case_id for c in b.take(queue)] == ["c2"]
+    assert [c.case_id for c in b.take(queue)] == ["c3"]      # ... and runs alone
+    assert [c.case_id for c in b.take(queue)] == ["c4"] and len(queue) == 1
     short = _BatchSizer(window=64, threads=2)
     short.seen(0.0)                              # ignored, not a division by zero
     short.seen(BATCH_SECONDS / 5e3)
@@ -464,7 +465,7 @@ def test_lost_case_is_an_error_row():
     assert "worker process died" in row["error"] and row["plant.m_payload"] == 1.0
 
 
-def test_lost_batch_blames_the_case_it_was_running():
+def test_lost_batch_suspects_the_cases_from_the_last_announced_one():
     from distributed.scheduler import KilledWorker
 
     from orchestrator.sweep.design import Case
@@ -472,17 +473,19 @@ def test_lost_batch_blames_the_case_it_was_running():
 
     batch = [Case(i, f"id{i}", {"plant.m_payload": float(i)}) for i in range(4)]
     exc = KilledWorker("spacerobot-case-id0", SimpleNamespace(address="tcp://w"), 0)
-    singles = set()
-    # the workers announced case 2 last: it is the error row, the others run again in order
-    cases, outcomes = _lost_batch(batch, 2, exc, singles)
-    assert [c.case_id for c in cases] == ["id2", "id0", "id1", "id3"]
-    assert len(outcomes) == 1 and outcomes[0]["status"] == "error" and not singles
-    # no case announced: no culprit, each case runs again alone ...
-    cases, outcomes = _lost_batch(batch, None, exc, singles)
-    assert cases == batch and outcomes == [] and singles == {"id0", "id1", "id2", "id3"}
-    # ... and one lost that way again is the error row
-    cases, outcomes = _lost_batch(batch[1:2], None, exc, singles)
-    assert cases == batch[1:2] and outcomes[0]["error"].startswith("KilledWorker")
+    suspects = set()
+    # the worker announced case 2 last: cases 0 and 1 finished, 2 and 3 are suspects; no
+    # row yet, all four run again
+    assert _lost_batch(batch, 2, exc, suspects) == [] and suspects == {"id2", "id3"}
+    # no case announced (it may only have been queued there): all are suspects
+    assert _lost_batch(batch, None, exc, suspects) == [] and len(suspects) == 4
+    # a suspect lost while it ran alone is the error row
+    out = _lost_batch(batch[1:2], 0, exc, suspects)
+    assert len(out) == 1 and out[0]["status"] == "error"
+    assert out[0]["error"].startswith("KilledWorker")
+    # a single case that is no suspect (one of the first tasks, two per worker) is one now
+    other = [Case(9, "id9", {"plant.m_payload": 9.0})]
+    assert _lost_batch(other, None, exc, suspects) == [] and "id9" in suspects
 
 
 def test_fmu_extraction_is_cached_per_process(built_fmus, tmp_path):

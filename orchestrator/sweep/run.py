@@ -19,8 +19,9 @@ cluster by scheduler address.
   running on the dead worker.
 * A Dask task runs a batch of cases (about ``BATCH_SECONDS`` of them, one after another:
   ``worker.run_cases``), so Dask's own cost per task is shared; every case still has its
-  own row, wall-time limit and outcome. A batch lost with its worker runs again case by
-  case, so only the case that kills its worker becomes an error row.
+  own row, wall-time limit and outcome. The cases of a batch lost with its worker that may
+  have killed it run again one at a time, with nothing else in flight, so only the case
+  that kills its worker becomes an error row.
 * At the end the table is rewritten in design order (so the same design and seed give
   the same file apart from the wall-time and worker columns), optionally as Parquet,
   and the chosen metrics are plotted.
@@ -552,12 +553,13 @@ class _BatchSizer:
     """How many cases the next task runs (``size``): 1 until an outcome's wall time is
     known (:meth:`seen`), then ``BATCH_SECONDS`` of cases at their mean wall time, at most
     ``MAX_BATCH``, and small enough that the window (in cases) holds two batches per
-    worker thread and that what is left is shared among the threads. A case in
-    ``singles`` (its batch was lost with a worker: which case killed it?) runs alone."""
+    worker thread and that what is left is shared among the threads. ``suspects``: cases
+    of a task that was lost with its worker, from the one it was running on (which of them
+    killed it?); each runs alone, with nothing else in flight (see ``_execute_dask``)."""
 
     def __init__(self, window: int, threads: int):
         self.window, self.threads = window, threads
-        self.singles: set = set()
+        self.suspects: set = set()
         self._n, self._total = 0, 0.0
 
     def seen(self, wall_time):
@@ -566,11 +568,18 @@ class _BatchSizer:
             self._total += wall_time
 
     def size(self, left: int, next_case_id: str) -> int:
-        if not self._n or next_case_id in self.singles:
+        if not self._n or next_case_id in self.suspects:
             return 1
         by_time = int(BATCH_SECONDS / (self._total / self._n))
         return max(1, min(MAX_BATCH, by_time, self.window // (2 * self.threads),
                           left // self.threads))
+
+    def take(self, queue) -> list:
+        """The next batch, taken from the front of ``queue`` (a deque of cases): ``size``
+        cases, but a suspect only alone and never after another case."""
+        n = min(self.size(len(queue), queue[0].case_id), len(queue))
+        n = next((i for i in range(1, n) if queue[i].case_id in self.suspects), n)
+        return [queue.popleft() for _ in range(n)]
 
 
 def _timeout_outcome(limit, elapsed, worker) -> dict:
@@ -624,11 +633,14 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
         sizer = _BatchSizer(window, threads)
         seq = itertools.count()
 
+        suspects = sizer.suspects
+
         def submit_next():
-            if not queue:
+            if not queue or suspect_in_flight():
                 return None
-            n = min(sizer.size(len(queue), queue[0].case_id), len(queue))
-            batch = [queue.popleft() for _ in range(n)]
+            if queue[0].case_id in suspects and pending:
+                return None         # a suspect runs alone: when nothing else is in flight
+            batch = sizer.take(queue)
             f = client.submit(run_cases, [c.parameters for c in batch], settings, shas, limit,
                               key=f"spacerobot-case-{batch[0].case_id}-{tag}-{next(seq)}",
                               pure=False)
@@ -638,6 +650,9 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
 
         def in_flight():            # cases submitted and not yet taken back
             return sum(len(by_key.get(k, ())) for k in pending)
+
+        def suspect_in_flight():
+            return any(by_key[k][0].case_id in suspects for k in pending if k in by_key)
 
         def refill(limit_cases=window):
             while in_flight() < limit_cases:
@@ -691,7 +706,7 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
                 try:
                     outcomes = f.result()
                 except Exception as exc:      # KilledWorker, CancelledError, ...
-                    batch, outcomes = _lost_batch(batch, index, exc, sizer.singles)
+                    outcomes = _lost_batch(batch, index, exc, suspects)
                 f.release()
                 for c, outcome in zip(batch, outcomes):
                     if record(c, outcome):
@@ -700,8 +715,8 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
                     break
                 # the cases the task did not reach: it stopped after a case that asked for
                 # recycling or that a SIGINT to the worker interrupted (that one is not
-                # recorded and, as before batches, not run again in this call); or the
-                # cases of a lost batch but its culprit
+                # recorded and, as before batches, not run again in this call); or all the
+                # cases of a lost batch
                 again(batch[len(outcomes):])
                 if any(o.get("recycle") for o in outcomes) and worker:
                     # worker.run_case: memory.should_recycle
@@ -787,20 +802,21 @@ def _teardown_quiet(client):
         _restore_levels(old)
 
 
-def _lost_batch(batch, index, exc, singles):
-    """(cases, outcomes) of a batch whose task raised (its worker died as often as Dask
-    allows): the case it was running (``index``, from its start announcement) gets the
-    error row, the others go back to the queue (``outcomes`` is shorter than ``cases``:
-    the cases after them run again, see the caller). A task that never announced a case
-    gives no culprit: each of its cases runs again alone (``singles``), and a single case
-    lost that way is the error row, as it was before batches."""
-    if index is not None and 0 <= index < len(batch):
-        culprit = batch[index]
-        return [culprit] + batch[:index] + batch[index + 1:], [_lost(exc)]
-    if len(batch) == 1 and batch[0].case_id in singles:
-        return batch, [_lost(exc)]
-    singles.update(c.case_id for c in batch)
-    return batch, []
+def _lost_batch(batch, index, exc, suspects) -> list[dict]:
+    """The outcomes of a task that raised (its worker died as often as Dask allows).
+
+    A suspect that ran alone (nothing else was in flight) killed its worker: its outcome is
+    the error row. Otherwise none is recorded (an empty list: the caller queues the whole
+    batch again) and the cases from the one the task last announced (``index``; the start
+    if none) become ``suspects``. The cases before it finished; the announcement of a case
+    that kills its worker within milliseconds may be lost with the worker, so the culprit
+    can only be later. A task that never started may only have been queued on that
+    worker."""
+    if len(batch) == 1 and batch[0].case_id in suspects:
+        return [_lost(exc)]
+    start = index if index is not None and 0 <= index < len(batch) else 0
+    suspects.update(c.case_id for c in batch[start:])
+    return []
 
 
 def _hard_timeouts(client, pending, by_key, starts, limit, record, again):
