@@ -140,6 +140,24 @@ def build_dir_both(built_fmus, fmi3_fmus) -> Path:
     return root
 
 
+@pytest.fixture
+def batch_sizes(monkeypatch) -> list[int]:
+    """The sizes of the batches a sweep submits, in order (a spy on
+    ``orchestrator.sweep.run._BatchSizer.take``)."""
+    import orchestrator.sweep.run as sweep
+
+    sizes = []
+    real = sweep._BatchSizer.take
+
+    def spy(self, queue):
+        batch = real(self, queue)
+        sizes.append(len(batch))
+        return batch
+
+    monkeypatch.setattr(sweep._BatchSizer, "take", spy)
+    return sizes
+
+
 # --------------------------------------------------------------------------- scheduling
 # pytest-xdist runs the work units (an xdist_group, or one test) in collection order
 # (pyproject: --dist loadgroup --no-loadscope-reorder). The longest units go first, so that
@@ -171,20 +189,3 @@ def pytest_collection_modifyitems(config, items):
     # longest unit first; a unit's tests stay together and in their own order
     items.sort(key=lambda it: (-unit_cost[_unit_of(it)], first[_unit_of(it)], order[id(it)]))
 
-
-@pytest.fixture
-def batch_sizes(monkeypatch) -> list[int]:
-    """The sizes of the batches a sweep submits, in order (a spy on
-    ``orchestrator.sweep.run._BatchSizer.take``)."""
-    import orchestrator.sweep.run as sweep
-
-    sizes = []
-    real = sweep._BatchSizer.take
-
-    def spy(self, queue):
-        batch = real(self, queue)
-        sizes.append(len(batch))
-        return batch
-
-    monkeypatch.setattr(sweep._BatchSizer, "take", spy)
-    return sizes
