@@ -188,4 +188,3 @@ def pytest_collection_modifyitems(config, items):
         first.setdefault(_unit_of(item), order[id(item)])
     # longest unit first; a unit's tests stay together and in their own order
     items.sort(key=lambda it: (-unit_cost[_unit_of(it)], first[_unit_of(it)], order[id(it)]))
-
