@@ -44,14 +44,20 @@ from pythonfmu.enums import Fmi2Status
 
 from fmu_controller import interface
 from fmu_controller import slave_core as core
-from fmu_controller.pythonfmu_compat import CoreSlave, drop_duplicate_paths, first_definition, missing_dependency
+from fmu_controller.pythonfmu_compat import (
+    CoreSlave,
+    VariablesAtBuild,
+    drop_duplicate_paths,
+    first_definition,
+    missing_dependency,
+)
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
 _WORDS = core.Words(real="Real", integer="Integer", reset="fmi2Reset", set_state="setFMUstate")
 
 
 @first_definition
-class FlexJointController(CoreSlave, Fmi2Slave):
+class FlexJointController(VariablesAtBuild, CoreSlave, Fmi2Slave):
     """Adaptive RBF-NN + robust + VDFC controller (Zhou); see the module docstring."""
 
     description = interface.MODEL_DESCRIPTION
@@ -66,27 +72,21 @@ class FlexJointController(CoreSlave, Fmi2Slave):
                      Fmi2Status.error)
             return
         self._core = c = core.ControllerCore(self._error, _WORDS)
-        # the FMI calls, mapped one to one onto the core; the variables are registered by
-        # to_xml only (see there)
+        # the FMI calls, mapped one to one onto the core; the variables are registered at
+        # the build only (VariablesAtBuild)
         self.get_real, self.set_real = c.get_reals, c.set_reals
         self.get_integer, self.set_integer = c.get_integers, c.set_integers
         self.get_boolean, self.set_boolean = c.get_booleans, c.set_booleans
         self.get_string, self.set_string = c.get_strings, c.set_strings
 
-    def to_xml(self, model_options=dict()):  # noqa: B006 - pythonfmu's signature
-        """modelDescription.xml (pythonfmu's build): registers the variables first.
-
-        Registering them in ``__init__`` would cost 51 variable objects at every instance
-        and every fmi2Reset (pythonfmu re-constructs the slave), and nothing else reads
-        ``vars``: every value call and the FMU state are the core's."""
-        if not self.vars:
-            c = self._core
-            for vr, var in enumerate(interface.VARIABLES):
-                self.register_variable(_TYPES[var["type"]](
-                    var["name"], causality=getattr(Fmi2Causality, var["causality"]),
-                    variability=getattr(Fmi2Variability, var["variability"]),
-                    description=var["description"], getter=lambda vr=vr: c.value(vr)))
-        return super().to_xml(model_options)
+    def _register_variables(self):
+        """The table's variables, for modelDescription.xml (VariablesAtBuild)."""
+        c = self._core
+        for vr, var in enumerate(interface.VARIABLES):
+            self.register_variable(_TYPES[var["type"]](
+                var["name"], causality=getattr(Fmi2Causality, var["causality"]),
+                variability=getattr(Fmi2Variability, var["variability"]),
+                description=var["description"], getter=lambda vr=vr: c.value(vr)))
 
     def _error(self, msg):
         self.log(f"{self.instance_name}: {msg}", Fmi2Status.error)

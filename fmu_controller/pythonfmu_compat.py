@@ -108,6 +108,20 @@ class CoreSlave:
         self._core.set_state(state)
 
 
+class VariablesAtBuild:
+    """Mixin of the FMI 2.0 slave classes: the variables are registered when pythonfmu's
+    build asks for modelDescription.xml (``to_xml``), by the class's
+    ``_register_variables()``, not in ``__init__``. pythonfmu 0.7.0's fmi2Reset constructs
+    the slave again, and at run time nothing reads ``vars``: every value call and the FMU
+    state go to the core. That spares some fifty variable objects per instance and per
+    reset. (The FMI 3.0 slaves read ``vars`` and register in ``__init__``.)"""
+
+    def to_xml(self, model_options=dict()):  # noqa: B006 - pythonfmu's signature
+        if not self.vars:
+            self._register_variables()
+        return super().to_xml(model_options)
+
+
 class PhaseGuards:
     """Mixin of the slave cores (docs/design.md, section 5): the guard every life-cycle call
     passes first. The core provides ``_phase``, ``_refused_after_terminate(call)`` (reports

@@ -38,6 +38,7 @@ from fmu_plant import interface as itf
 from fmu_plant import slave_core as core
 from fmu_plant.pythonfmu_compat import (
     CoreSlave,
+    VariablesAtBuild,
     drop_duplicate_paths,
     first_definition,
     missing_dependency,
@@ -50,7 +51,7 @@ _WORDS = core.Words(real="Real", reset="fmi2Reset", set_state="setFMUstate",
 
 
 @first_definition
-class SpaceRobotPlant(CoreSlave, Fmi2Slave):
+class SpaceRobotPlant(VariablesAtBuild, CoreSlave, Fmi2Slave):
     author = "spacerobot"
     description = itf.MODEL_DESCRIPTION
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=1e-3)
@@ -65,28 +66,22 @@ class SpaceRobotPlant(CoreSlave, Fmi2Slave):
             return
         self._core = c = core.PlantCore(self._error, _WORDS)
         # the value calls, mapped one to one onto the core (life cycle, step, FMU state:
-        # CoreSlave); the variables are registered by to_xml only (see there)
+        # CoreSlave); the variables are registered at the build only (VariablesAtBuild)
         self.set_real = c.set_reals
         self.get_real = c.get_reals
 
-    def to_xml(self, model_options=dict()):  # noqa: B006 - pythonfmu's signature
-        """modelDescription.xml (pythonfmu's build): registers the variables first.
-
-        Registering them in ``__init__`` would cost 48 ``Real`` objects at every
-        instance and every fmi2Reset (pythonfmu re-constructs the slave), and nothing
-        else reads ``vars``: every value call and the FMU state are the core's."""
-        if not self.vars:
-            c = self._core
-            for i, v in enumerate(itf.VARIABLES):
-                self.register_variable(Real(
-                    v["name"],
-                    causality=getattr(Fmi2Causality, v["causality"]),
-                    variability=getattr(Fmi2Variability, v["variability"]),
-                    description=v["description"],
-                    getter=(lambda i=i: c.get_reals([i])[0]),
-                    setter=(lambda x, i=i: c.set_reals([i], [x])),
-                ))
-        return super().to_xml(model_options)
+    def _register_variables(self):
+        """The table's variables, for modelDescription.xml (VariablesAtBuild)."""
+        c = self._core
+        for i, v in enumerate(itf.VARIABLES):
+            self.register_variable(Real(
+                v["name"],
+                causality=getattr(Fmi2Causality, v["causality"]),
+                variability=getattr(Fmi2Variability, v["variability"]),
+                description=v["description"],
+                getter=(lambda i=i: c.get_reals([i])[0]),
+                setter=(lambda x, i=i: c.set_reals([i], [x])),
+            ))
 
     def _error(self, msg):
         self.log(msg, Fmi2Status.error)
