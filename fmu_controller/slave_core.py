@@ -78,6 +78,8 @@ def _maps():
 
 
 _MAPS = _maps()
+_ALL_INPUTS = [vr for vr, (kind, _) in _MAPS[0].items() if kind == _IN]     # in table order
+_OUT_INDEX = {vr: i for vr, (kind, i) in _MAPS[0].items() if kind == _OUT}   # vr -> output
 
 
 class ControllerCore(PhaseGuards):
@@ -100,10 +102,9 @@ class ControllerCore(PhaseGuards):
         self._net_key = None
         # the value-reference maps of the variable table (read-only, shared by instances):
         # vr -> (kind, index or name) for Real variables, vr -> name for Integer and for
-        # Boolean parameters, the vrs of fixed parameters
+        # Boolean parameters, the vrs of fixed parameters, of all inputs, of the outputs
         self._rmap, self._imap, self._bmap, self._fixed = _MAPS
-        self._all_inputs = [vr for vr, (kind, _) in self._rmap.items() if kind == _IN]
-        self._out_index = {vr: i for vr, (kind, i) in self._rmap.items() if kind == _OUT}
+        self._all_inputs, self._out_index = _ALL_INPUTS, _OUT_INDEX
 
     @property
     def time(self) -> float:
