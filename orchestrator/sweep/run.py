@@ -526,8 +526,8 @@ def local_cluster(n_workers: int):
         # event-loop watchdog's tick every 1 s instead of 20 ms, in the workers, the
         # nannies and the scheduler. On 2 cores the scheduler's process then takes a
         # quarter less CPU from the workers (measured: docs/design.md, section 6). Dask's
-        # memory monitor keeps its interval. The nannies pass this on to
-        # the workers, also to restarted ones; a user's own cluster keeps its configuration.
+        # memory monitor keeps its interval. The nannies pass this on to the workers, also
+        # to restarted ones; a user's own cluster keeps its configuration.
         stack.enter_context(dask.config.set(LOCAL_CLUSTER_CONFIG))
         if dask.config.get("distributed.worker.multiprocessing-method") == "spawn" and \
                 "forkserver" in multiprocessing.get_all_start_methods():
@@ -631,9 +631,8 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
         queue = deque(todo)         # not submitted yet, in design order
         by_key = {}                 # task key -> its batch of cases
         sizer = _BatchSizer(window, threads)
+        suspects = sizer.suspects   # cases that may kill their worker: each runs alone
         seq = itertools.count()
-
-        suspects = sizer.suspects
 
         def submit_next():
             if not queue or suspect_in_flight():
