@@ -345,7 +345,8 @@ def build_fmu(package: str | os.PathLike, out_dir: str | os.PathLike | None = No
         tmp = Path(tmp)
         shim_library = None
         if shim:
-            shim_library = (_compile_shim(tmp / f"{model_name}.so", guid) if fmi_version == 2
+            shim_library = (_compile_shim(tmp / f"{model_name}.so", guid,
+                                          _staged_name(pkg_dir, tag)) if fmi_version == 2
                             else _compile_shim3(tmp / f"{model_name}.so", guid, pkg_dir))
         staged_script, staged_pkg = _stage(pkg_dir, script, tag, tmp / "stage")
         _build_kernel(pkg_dir, staged_pkg)
@@ -448,18 +449,23 @@ def _run_pythonfmu(script: Path, pkg_dir: Path, tmp: Path, fmi_version: int = 2)
 SHIM_OPT = ("-O1",)
 
 
-def shim_compile_command(library: Path, guid: str, extra_flags=()) -> list[str]:
-    """The command that compiles the FMI status shim for an FMU of GUID ``guid``."""
+def shim_compile_command(library: Path, guid: str, package: str, extra_flags=()) -> list[str]:
+    """The command that compiles the FMI status shim for an FMU of GUID ``guid``.
+
+    ``package`` is the FMU's (staged) Python package; the shim's direct calls take the
+    slave from its ``pythonfmu_compat`` (docs/design.md, section 9).
+    """
     compiler = shlex.split(os.environ.get("CC", "cc"))
     headers = Path(fmpy.__file__).parent / "c-code"  # the official FMI 2.0 headers
     return [*compiler, "-shared", "-fPIC", *SHIM_OPT, "-fvisibility=hidden", *extra_flags,
             f"-I{headers}", f"-DSHIM_MODEL_GUID={json.dumps(guid)}",
+            f"-DSHIM_PY_MODULE={json.dumps(package + '.pythonfmu_compat')}",
             "-o", str(library), str(SHIM_SOURCE), "-ldl", "-pthread"]
 
 
-def _compile_shim(library: Path, guid: str) -> Path:
+def _compile_shim(library: Path, guid: str, package: str) -> Path:
     """Compile the FMI status shim into ``library`` and return that path."""
-    return _run_compiler(shim_compile_command(library, guid))
+    return _run_compiler(shim_compile_command(library, guid, package))
 
 
 def _run_compiler(command: list[str]) -> Path:
@@ -659,9 +665,14 @@ def _rename_package(source: str, old: str, new: str, where: str) -> str:
     return "".join(lines)
 
 
+def _staged_name(pkg_dir: Path, tag: str) -> str:
+    """The name of the package in the FMU (unique per build, section 9 of docs/design.md)."""
+    return f"{pkg_dir.name}_{tag}"
+
+
 def _stage(pkg_dir: Path, script: Path, tag: str, stage: Path) -> tuple[Path, Path]:
     """Copy package and slave script under their build names; return both paths."""
-    old, new = pkg_dir.name, f"{pkg_dir.name}_{tag}"
+    old, new = pkg_dir.name, _staged_name(pkg_dir, tag)
     staged_pkg = stage / new
     scripts = {script} | {slave_script(pkg_dir, v) for v in FMI_VERSIONS}
     for f in _package_files(pkg_dir):

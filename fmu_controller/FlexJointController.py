@@ -50,6 +50,7 @@ from fmu_controller.pythonfmu_compat import (
     drop_duplicate_paths,
     first_definition,
     missing_dependency,
+    offer_direct_calls,
 )
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
@@ -78,6 +79,7 @@ class FlexJointController(VariablesAtBuild, CoreSlave, Fmi2Slave):
         self.get_integer, self.set_integer = c.get_integers, c.set_integers
         self.get_boolean, self.set_boolean = c.get_booleans, c.set_booleans
         self.get_string, self.set_string = c.get_strings, c.set_strings
+        offer_direct_calls(self)             # to the status shim (docs/design.md, section 9)
 
     def _register_variables(self):
         """The table's variables, for modelDescription.xml (VariablesAtBuild)."""

@@ -42,6 +42,7 @@ from fmu_plant.pythonfmu_compat import (
     drop_duplicate_paths,
     first_definition,
     missing_dependency,
+    offer_direct_calls,
     refuse_type,
 )
 
@@ -69,6 +70,7 @@ class SpaceRobotPlant(VariablesAtBuild, CoreSlave, Fmi2Slave):
         # CoreSlave); the variables are registered at the build only (VariablesAtBuild)
         self.set_real = c.set_reals
         self.get_real = c.get_reals
+        offer_direct_calls(self)             # to the status shim (docs/design.md, section 9)
 
     def _register_variables(self):
         """The table's variables, for modelDescription.xml (VariablesAtBuild)."""

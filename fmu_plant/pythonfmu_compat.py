@@ -19,7 +19,9 @@ in ``PySlaveInstance.cpp``) leaks at every instance:
 ``first_definition`` and ``drop_duplicate_paths`` reduce that to about 1 kB per
 instance (a list and a few short strings that only pythonfmu's C++ could release).
 """
+import _thread
 import sys
+import weakref
 
 #: Value reference on which the FMI 3.0 status shim (build/fmi3_status_shim.c) hands the
 #: ``startTime`` of fmi3EnterInitializationMode to the slave, with an fmi3SetFloat64 just
@@ -74,6 +76,41 @@ def missing_dependency(model_name, exc, resources, tool="pythonfmu"):
             f"install -r {resources}/requirements.txt' or '{tool} deploy -f "
             f"{model_name}.fmu'; a C host may instead set PYTHONPATH to a "
             f"site-packages that has it (see documentation/externalDependencies.txt)")
+
+
+# the slave each thread constructed last (weakly held), until the FMI 2.0 status shim takes it
+_OFFERED = {}
+#: How many slaves the status shim has taken for its direct calls (tests read it).
+DIRECT_TAKEN = 0
+
+
+def offer_direct_calls(slave):
+    """End of an FMI 2.0 slave's ``__init__``: offer the slave to the status shim.
+
+    Right after pythonfmu's fmi2Instantiate or fmi2Reset has constructed the slave, the
+    shim (build/fmi2_status_shim.c, "Direct calls") takes it on the same thread with
+    :func:`direct_calls` and then makes fmi2SetReal, fmi2GetReal and fmi2DoStep call its
+    methods itself, past pythonfmu's C++ (docs/design.md, section 9). Held weakly: a
+    slave that no shim takes (a build without the shim) is not kept alive.
+    """
+    _OFFERED[_thread.get_ident()] = weakref.ref(slave)
+
+
+def direct_calls(instance_name):
+    """For the status shim: ``(set_real, get_real, do_step, log_queue)`` of the slave this
+    thread offered last, which is then no longer offered; None if there is none, or if it
+    is not the instance ``instance_name`` (an older offer).
+
+    These are what pythonfmu calls by name at each fmi2SetReal, fmi2GetReal, fmi2DoStep
+    and the list it drains after each call; the slaves never rebind them.
+    """
+    global DIRECT_TAKEN
+    ref = _OFFERED.pop(_thread.get_ident(), None)
+    slave = None if ref is None else ref()
+    if slave is None or slave.instance_name != instance_name:
+        return None
+    DIRECT_TAKEN += 1
+    return slave.set_real, slave.get_real, slave.do_step, slave.log_queue
 
 
 class CoreSlave:

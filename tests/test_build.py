@@ -512,13 +512,13 @@ def test_instances_in_parallel_threads(probe_fmu, tmp_path):
 
 def test_shim_source_compiles_without_warnings(tmp_path):
     command = build_fmus.shim_compile_command(tmp_path / "shim.so", "some-guid",
-                                              ["-Wall", "-Wextra"])
+                                              "fmu_plant_0123", ["-Wall", "-Wextra"])
     proc = subprocess.run(command, capture_output=True, text=True)
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
 
 
 def test_shim_source_needs_a_guid(tmp_path):
-    command = [c for c in build_fmus.shim_compile_command(tmp_path / "shim.so", "x")
+    command = [c for c in build_fmus.shim_compile_command(tmp_path / "shim.so", "x", "p")
                if not c.startswith("-DSHIM_MODEL_GUID")]
     proc = subprocess.run(command, capture_output=True, text=True)
     assert proc.returncode != 0 and "SHIM_MODEL_GUID" in proc.stderr
