@@ -299,24 +299,25 @@ static fmi2Status null_array(fmi2Component c, const char *function)
     return fmi2Error;
 }
 
-/* Forward FMI function `name` of instance `c`; a NULL instance gives fmi2Error. */
+/* The start of a call of FMI function `function` on instance `c`, as `s`: a NULL
+ * instance gives fmi2Error, an instance that had fmi2Fatal is refused. */
+#define BEGIN_LIVE_CALL(s, c, function)                                        \
+    ShimComponent *s = begin_call(c);                                          \
+    if (s == NULL)                                                             \
+        return fmi2Error;                                                      \
+    if (s->dead)                                                               \
+        return refuse_dead(s, function)
+
+/* Forward FMI function `name` of instance `c`. */
 #define FORWARD(name, c, ...)                                                  \
     do {                                                                       \
-        ShimComponent *s_ = begin_call(c);                                     \
-        if (s_ == NULL)                                                        \
-            return fmi2Error;                                                  \
-        if (s_->dead)                                                          \
-            return refuse_dead(s_, "fmi2" #name);                              \
+        BEGIN_LIVE_CALL(s_, c, "fmi2" #name);                                  \
         return end_call(s_, inner_lib.name(s_->inner, __VA_ARGS__));           \
     } while (0)
 
 #define FORWARD0(name, c)                                                      \
     do {                                                                       \
-        ShimComponent *s_ = begin_call(c);                                     \
-        if (s_ == NULL)                                                        \
-            return fmi2Error;                                                  \
-        if (s_->dead)                                                          \
-            return refuse_dead(s_, "fmi2" #name);                              \
+        BEGIN_LIVE_CALL(s_, c, "fmi2" #name);                                  \
         return end_call(s_, inner_lib.name(s_->inner));                        \
     } while (0)
 
@@ -641,11 +642,7 @@ static fmi2Status direct_do_step(ShimComponent *s, fmi2Real t, fmi2Real h)
 /* Like FORWARD, with the direct call `call` when the instance has direct calls. */
 #define FORWARD_DIRECT(name, call, c, ...)                                     \
     do {                                                                       \
-        ShimComponent *s_ = begin_call(c);                                     \
-        if (s_ == NULL)                                                        \
-            return fmi2Error;                                                  \
-        if (s_->dead)                                                          \
-            return refuse_dead(s_, "fmi2" #name);                              \
+        BEGIN_LIVE_CALL(s_, c, "fmi2" #name);                                  \
         if (s_->direct[0] != NULL)                                             \
             return end_call(s_, call(s_, __VA_ARGS__));                        \
         return end_call(s_, inner_lib.name(s_->inner, __VA_ARGS__));           \
@@ -938,11 +935,7 @@ fmi2Status fmi2Terminate(fmi2Component c) { FORWARD0(Terminate, c); }
 
 fmi2Status fmi2Reset(fmi2Component c)
 {
-    ShimComponent *s = begin_call(c);
-    if (s == NULL)
-        return fmi2Error;
-    if (s->dead)
-        return refuse_dead(s, "fmi2Reset");
+    BEGIN_LIVE_CALL(s, c, "fmi2Reset");
     fmi2Status status = end_call(s, inner_lib.Reset(s->inner));
     if (s->dead)
         direct_release(s);
@@ -1140,11 +1133,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                       fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint)
 {
-    ShimComponent *s = begin_call(c);
-    if (s == NULL)
-        return fmi2Error;
-    if (s->dead)
-        return refuse_dead(s, "fmi2DoStep");
+    BEGIN_LIVE_CALL(s, c, "fmi2DoStep");
     if (s->direct[0] != NULL)
         return end_call(s, direct_do_step(s, currentCommunicationPoint, communicationStepSize));
     return end_call(s, record_step(s, inner_lib.DoStep(s->inner, currentCommunicationPoint,
