@@ -1,5 +1,6 @@
-"""Work-arounds for the native libraries of pythonfmu 0.7.0 and pythonfmu3 0.3.4, and the
-missing-dependency message (no FMI import, no model code).
+"""Work-arounds for the native libraries of pythonfmu 0.7.0 and pythonfmu3 0.3.4, the slave's
+hand-over to the FMI 2.0 status shim's direct calls, and the missing-dependency message (no
+FMI import, no model code).
 
 The same file is in ``fmu_plant`` and ``fmu_controller`` (each FMU bundles only its own
 package; tests/test_fmu_robustness.py checks that the copies are identical).
