@@ -138,6 +138,8 @@ static struct {
 
 static pthread_once_t inner_lib_once = PTHREAD_ONCE_INIT;
 
+typedef struct _object PyObject; /* Python's, opaque (the direct calls below) */
+
 /* One FMU instance as seen by the host. */
 typedef struct {
     fmi2Component inner;                   /* the pythonfmu instance */
@@ -155,14 +157,13 @@ typedef struct {
                                               "resources" symlink, or NULL */
     int dead;                              /* the inner returned fmi2Fatal */
     char *instance_name;                   /* for the direct calls' messages */
-    void *direct[4];                       /* the direct calls (below): the slave's
+    PyObject *direct[4];                   /* the direct calls (below): the slave's
                                               set_real, get_real, do_step and
                                               log_queue, owned references; NULL:
                                               every call goes through pythonfmu */
     double last_successful_time;           /* fmi2LastSuccessfulTime and */
-    int wants_to_terminate;                /* fmi2Terminated as pythonfmu keeps them */
-    int direct_stepped;                    /* a direct doStep ran: the shim's copies
-                                              of the two are the ones that hold */
+    int wants_to_terminate;                /* fmi2Terminated as pythonfmu keeps them
+                                              (record_step, at every doStep) */
 } ShimComponent;
 
 /* pthread_once routine: open the inner library and resolve its functions. */
@@ -353,8 +354,6 @@ static fmi2Status null_array(fmi2Component c, const char *function)
 #error "compile with -DSHIM_PY_MODULE='\"<package>.pythonfmu_compat\"'"
 #endif
 
-typedef struct _object PyObject;
-
 /* The Python C API functions the direct calls use (all of the stable ABI). */
 #define SHIM_PY_FUNCTIONS(X)                                                   \
     X(int, Py_IsInitialized, (void))                                           \
@@ -421,7 +420,7 @@ static void direct_release(ShimComponent *s)
     if (py.Py_IsInitialized()) {
         int gil = py.PyGILState_Ensure();
         for (int i = 0; i < 4; ++i)
-            py.Py_DecRef((PyObject *)s->direct[i]);
+            py.Py_DecRef(s->direct[i]);
         py.PyGILState_Release(gil);
     }
     memset(s->direct, 0, sizeof s->direct);
@@ -461,7 +460,7 @@ static void direct_acquire(ShimComponent *s)
     if (calls != NULL && calls != py.none && py.PyTuple_Size(calls) == 4) {
         for (int i = 0; i < 4; ++i) {
             s->direct[i] = py.PyTuple_GetItem(calls, i);
-            py.Py_IncRef((PyObject *)s->direct[i]);
+            py.Py_IncRef(s->direct[i]);
         }
     }
     if (calls != NULL)
@@ -499,7 +498,7 @@ static fmi2Status direct_finish(ShimComponent *s, PyObject *result, const char *
     }
     py.Py_DecRef(result);
     /* PySlaveInstance::clearLogBuffer */
-    PyObject *queue = (PyObject *)s->direct[DIRECT_LOG_QUEUE];
+    PyObject *queue = s->direct[DIRECT_LOG_QUEUE];
     long n = py.PyList_Size(queue);
     for (long i = 0; i < n; ++i) {
         PyObject *msg = py.PyList_GetItem(queue, i);
@@ -560,7 +559,7 @@ static fmi2Status direct_set_real(ShimComponent *s, const fmi2ValueReference vr[
         }
     }
     if (values != NULL)
-        result = py.PyObject_CallFunctionObjArgs((PyObject *)s->direct[DIRECT_SET_REAL], vrs,
+        result = py.PyObject_CallFunctionObjArgs(s->direct[DIRECT_SET_REAL], vrs,
                                                  values, NULL);
     if (vrs != NULL)
         py.Py_DecRef(vrs);
@@ -578,7 +577,7 @@ static fmi2Status direct_get_real(ShimComponent *s, const fmi2ValueReference vr[
     PyObject *result = NULL;
     PyObject *vrs = direct_vr_list(vr, nvr);
     if (vrs != NULL) {
-        result = py.PyObject_CallFunctionObjArgs((PyObject *)s->direct[DIRECT_GET_REAL], vrs,
+        result = py.PyObject_CallFunctionObjArgs(s->direct[DIRECT_GET_REAL], vrs,
                                                  NULL);
         py.Py_DecRef(vrs);
     }
@@ -598,7 +597,8 @@ static fmi2Status direct_get_real(ShimComponent *s, const fmi2ValueReference vr[
 }
 
 /* What pythonfmu's fmi2DoStep records of a step from t over h that returned `status`
- * (before the shim's rules): fmi2LastSuccessfulTime and fmi2Terminated. */
+ * (before the shim's rules): fmi2LastSuccessfulTime and fmi2Terminated. The shim keeps
+ * both for direct and forwarded steps alike, so it answers the two inquiries itself. */
 static fmi2Status record_step(ShimComponent *s, fmi2Status status, fmi2Real t, fmi2Real h)
 {
     if (status == fmi2OK) {
@@ -617,7 +617,7 @@ static fmi2Status direct_do_step(ShimComponent *s, fmi2Real t, fmi2Real h)
     PyObject *pt = py.PyFloat_FromDouble(t);
     PyObject *ph = pt == NULL ? NULL : py.PyFloat_FromDouble(h);
     if (ph != NULL)
-        result = py.PyObject_CallFunctionObjArgs((PyObject *)s->direct[DIRECT_DO_STEP], pt, ph,
+        result = py.PyObject_CallFunctionObjArgs(s->direct[DIRECT_DO_STEP], pt, ph,
                                                  NULL);
     if (pt != NULL)
         py.Py_DecRef(pt);
@@ -635,7 +635,6 @@ static fmi2Status direct_do_step(ShimComponent *s, fmi2Real t, fmi2Real h)
     py.PyGILState_Release(gil);
     if (status != fmi2OK)
         return status;
-    s->direct_stepped = 1;
     return record_step(s, ok ? fmi2OK : fmi2Discard, t, h);
 }
 
@@ -1154,8 +1153,7 @@ fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s,
                              fmi2Real *value)
 {
     ShimComponent *sc = (ShimComponent *)c;
-    if (sc != NULL && !sc->dead && sc->direct_stepped && s == fmi2LastSuccessfulTime &&
-        value != NULL) {
+    if (sc != NULL && !sc->dead && s == fmi2LastSuccessfulTime && value != NULL) {
         *value = sc->last_successful_time;
         return fmi2OK;
     }
@@ -1172,8 +1170,7 @@ fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s,
                                 fmi2Boolean *value)
 {
     ShimComponent *sc = (ShimComponent *)c;
-    if (sc != NULL && !sc->dead && sc->direct_stepped && s == fmi2Terminated &&
-        value != NULL) {
+    if (sc != NULL && !sc->dead && s == fmi2Terminated && value != NULL) {
         *value = sc->wants_to_terminate ? fmi2True : fmi2False;
         return fmi2OK;
     }
