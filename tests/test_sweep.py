@@ -296,6 +296,66 @@ def test_own_cluster_thins_dask_bookkeeping(client):
     assert set(got.values()) == {(False, 5000.0, 1000.0, 100.0, False)}, got
 
 
+def test_workers_announce_the_running_case_periodically(built_fmus, client, tmp_path):
+    # after a sweep registered its plugin, every worker announces the case it runs every
+    # ANNOUNCE_INTERVAL from its event loop (worker.announce_running), once per case, with
+    # the time since the case's start: here a task that marks a case and keeps running
+    from orchestrator.sweep.worker import (
+        ANNOUNCE_CALLBACK,
+        ANNOUNCE_INTERVAL,
+        START_TOPIC,
+    )
+
+    d = Design(grid=[Axis("plant.m_payload", [1.0, 2.0])], settings=FAST)
+    run_sweep(d, built_fmus, tmp_path / "a", client=client, progress=False, plots=[])
+
+    def callback(dask_worker):
+        pc = dask_worker.periodic_callbacks.get(ANNOUNCE_CALLBACK)
+        return None if pc is None else (pc.callback_time, pc.is_running())
+
+    assert set(client.run(callback).values()) == {(ANNOUNCE_INTERVAL * 1e3, True)}
+
+    def long_case(index, seconds):
+        from orchestrator.sweep import worker
+
+        worker._mark_start(index)
+        try:
+            time.sleep(seconds)
+        finally:
+            worker._RUNNING[0] = None
+
+    f = client.submit(long_case, 3, 3 * ANNOUNCE_INTERVAL, pure=False)
+    f.result()
+    mine = [m for _, m in client.get_events(START_TOPIC) if m.get("key") == f.key]
+    assert len(mine) == 1, mine                 # once, although it ran over three intervals
+    assert mine[0]["index"] == 3 and mine[0]["worker"] in client.scheduler_info()["workers"]
+    assert 0.0 <= mine[0]["elapsed"] <= 2 * ANNOUNCE_INTERVAL + 1.0, mine
+
+
+def test_announce_running_reports_each_case_once():
+    from orchestrator.sweep import worker
+
+    sent = []
+    fake = SimpleNamespace(address="tcp://w:1", log_event=lambda topic, msg: sent.append((topic, msg)))
+    saved = worker._RUNNING[0], worker._ANNOUNCED[0]
+    try:
+        worker._RUNNING[0] = None
+        worker.announce_running(fake)                       # nothing runs: nothing sent
+        assert sent == []
+        worker._RUNNING[0] = ("task-a", 0, time.monotonic() - 2.0)
+        worker.announce_running(fake)
+        worker.announce_running(fake)                       # the same case: sent once
+        assert len(sent) == 1 and sent[0][0] == worker.START_TOPIC
+        msg = sent[0][1]
+        assert (msg["key"], msg["index"], msg["worker"]) == ("task-a", 0, "tcp://w:1")
+        assert 2.0 <= msg["elapsed"] < 60.0
+        worker._RUNNING[0] = ("task-a", 1, time.monotonic())   # the next case of the batch
+        worker.announce_running(fake)
+        assert len(sent) == 2 and sent[1][1]["index"] == 1 and sent[1][1]["elapsed"] >= 0.0
+    finally:
+        worker._RUNNING[0], worker._ANNOUNCED[0] = saved
+
+
 def test_batched_tasks_give_the_rows_of_single_cases(built_fmus, client, tmp_path,
                                                      batch_sizes):
     # once the first outcomes tell how long a case takes, a Dask task runs several cases

@@ -6,15 +6,26 @@ imports it only to register it on a cluster, so a serial sweep (``--workers 0``)
 """
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 from distributed.diagnostics.plugin import WorkerPlugin
+from tornado.ioloop import PeriodicCallback
 
-from orchestrator.sweep.worker import CACHE_FOLDER, install_fmu
+from orchestrator.sweep.worker import (
+    ANNOUNCE_CALLBACK,
+    ANNOUNCE_INTERVAL,
+    CACHE_FOLDER,
+    announce_running,
+    install_fmu,
+)
 
 
 class FMUPlugin(WorkerPlugin):
-    """Carries the FMU bytes to every worker (also restarted ones) and installs them once."""
+    """Carries the FMU bytes to every worker (also restarted ones) and installs them once;
+    starts the worker's periodic announcement of the case it runs
+    (:func:`orchestrator.sweep.worker.announce_running`), which the worker stops when it
+    closes."""
 
     idempotent = True
 
@@ -26,3 +37,7 @@ class FMUPlugin(WorkerPlugin):
         root = Path(worker.local_directory) / CACHE_FOLDER
         for sha, name, data in self.fmus.values():
             install_fmu(sha, name, root, data=data)
+        if ANNOUNCE_CALLBACK not in worker.periodic_callbacks:
+            pc = PeriodicCallback(partial(announce_running, worker), ANNOUNCE_INTERVAL * 1e3)
+            worker.periodic_callbacks[ANNOUNCE_CALLBACK] = pc
+            pc.start()

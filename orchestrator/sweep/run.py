@@ -664,14 +664,21 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
             """Cases a task did not return: to the front of the queue, in design order."""
             queue.extendleft(reversed(cases))
 
-        # when and where each task's current case started (the workers announce it, see
-        # worker.run_case): key -> (time, worker, index in the batch)
+        # when and where each task's current case started: key -> (time, worker, index in
+        # the batch). A worker announces the case it runs every worker.ANNOUNCE_INTERVAL
+        # (worker.announce_running) with the time since its start, so the time is its start
+        # on this clock (at most the message's latency late); a case that ended before the
+        # worker's next announcement is never announced.
         starts = {}
 
         def on_start(event):
             _, msg = event
             if isinstance(msg, dict) and msg.get("key") in pending:
-                starts[msg["key"]] = (time.monotonic(), msg.get("worker"), msg.get("index", 0))
+                elapsed = msg.get("elapsed", 0.0)
+                if not (isinstance(elapsed, (int, float)) and 0.0 <= elapsed < math.inf):
+                    elapsed = 0.0
+                starts[msg["key"]] = (time.monotonic() - elapsed, msg.get("worker"),
+                                      msg.get("index", 0))
 
         if limit:
             client.subscribe_topic(START_TOPIC, on_start)
@@ -807,9 +814,10 @@ def _lost_batch(batch, index, exc, suspects) -> list[dict]:
     A suspect that ran alone (nothing else was in flight) killed its worker: its outcome is
     the error row. Otherwise none is recorded (an empty list: the caller queues the whole
     batch again) and the cases from the one the task last announced (``index``; the start
-    if none) become ``suspects``. The cases before it finished; the announcement of a case
-    that kills its worker within milliseconds may be lost with the worker, so the culprit
-    can only be later. A task that never started may only have been queued on that
+    if none) become ``suspects``. The cases before it finished; a worker announces the case
+    it runs only every ``worker.ANNOUNCE_INTERVAL`` (a case that ends sooner may never be
+    announced, and an announcement may be lost with the dying worker), so the culprit can
+    only be later. A task that never started may only have been queued on that
     worker."""
     if len(batch) == 1 and batch[0].case_id in suspects:
         return [_lost(exc)]

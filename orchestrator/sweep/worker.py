@@ -202,19 +202,53 @@ def status_of(result) -> str:
 
 
 START_TOPIC = "spacerobot-case-start"
+#: how often [s] a worker tells the client which case it runs (:func:`announce_running`)
+ANNOUNCE_INTERVAL = 0.25
+#: the name of that periodic callback in the worker (``Worker.periodic_callbacks``)
+ANNOUNCE_CALLBACK = "spacerobot-case-start"
+
+# the case this process runs now: (task key, index in its batch, time.monotonic() at its
+# start), or None; and the (key, index) last announced. Written by the case's thread, read
+# by the worker's event loop (announce_running): whole tuples, so either sees one case.
+_RUNNING: list = [None]
+_ANNOUNCED: list = [None]
 
 
-def _announce_start(index: int = 0):
-    """Tell the client (Dask event topic) which case (``index`` in its task's batch) started
-    on which worker and when: the client's hard wall-time limit counts from here, not from
-    submission."""
+def _mark_start(index: int = 0):
+    """Note which case (``index`` in its task's batch) starts now, for
+    :func:`announce_running`; nothing outside a Dask worker (a serial sweep)."""
     w = _dask_worker()
     if w is None:
-        return                      # not in a Dask worker (serial sweep)
+        return
     try:
-        w.log_event(START_TOPIC, {"key": w.get_current_task(), "index": index,
-                                  "worker": w.address})
+        key = w.get_current_task()
     except (ValueError, AttributeError):
+        return
+    _RUNNING[0] = (key, index, time.monotonic())
+
+
+def announce_running(worker):
+    """Tell the client (Dask event topic ``START_TOPIC``) which case of which task runs on
+    this worker and since when: ``elapsed`` [s] before the message, so the client's hard
+    wall-time limit counts from the case's start, not from submission or from this message.
+
+    The worker's periodic callback ``ANNOUNCE_CALLBACK`` (registered by
+    :class:`orchestrator.sweep.plugin.FMUPlugin`), every ``ANNOUNCE_INTERVAL``, in the
+    worker's event loop: a case is announced at most that late, once, and only if it is
+    still running then. Announcing every start from the case's thread instead cost about
+    0.5 ms per case in the worker (waking the event loop, which then takes the GIL) and as
+    many messages through the scheduler to the client as cases (docs/design.md, section 6).
+    A case stuck inside one FMU call is still announced: the call holds no GIL (an FMU's
+    Python gives it up every few milliseconds, a C call that waits releases it)."""
+    cur = _RUNNING[0]
+    if cur is None or cur[:2] == _ANNOUNCED[0]:
+        return
+    key, index, t0 = cur
+    _ANNOUNCED[0] = (key, index)
+    try:
+        worker.log_event(START_TOPIC, {"key": key, "index": index, "worker": worker.address,
+                                       "elapsed": max(0.0, time.monotonic() - t0)})
+    except (ValueError, AttributeError, TypeError):
         pass
 
 
@@ -252,12 +286,12 @@ def run_case(parameters: dict, settings: dict, shas: dict,
     of the case ('case', 'case_cpu') and of its stepping loop ('stepping', 'stepping_cpu',
     :attr:`orchestrator.cosim.result.Result.timing`), what benchmarks/bench_sweep.py reads.
     """
-    _announce_start(index)
     t0, c0 = time.perf_counter(), time.thread_time()
     timing = {}
     out = dict(status="error", error=None, metrics={}, sim_wall_time=math.nan,
                worker=f"{socket.gethostname()}:{os.getpid()}")
     with _LOCK:
+        _mark_start(index)              # running from here (not while waiting for the lock)
         try:
             result = _simulate(parameters, settings, shas, wall_time_limit)
             out["status"] = status_of(result)
@@ -269,6 +303,8 @@ def run_case(parameters: dict, settings: dict, shas: dict,
             out["error"] = f"ConfigurationError: {exc}"
         except Exception as exc:  # a bug or an unexpected failure: recorded, not raised
             out["error"] = f"{type(exc).__name__}: {exc}"
+        finally:
+            _RUNNING[0] = None
     out["wall_time"] = time.perf_counter() - t0
     out["timing"] = dict(timing, case=out["wall_time"], case_cpu=time.thread_time() - c0)
     out["recycle"] = _count_case()
