@@ -356,6 +356,46 @@ def test_announce_running_reports_each_case_once():
         worker._RUNNING[0], worker._ANNOUNCED[0] = saved
 
 
+def test_client_wakes_when_a_result_arrives():
+    # sweep.run._wait_for_ready: woken by as_completed's thread condition, not a sleep
+    import threading
+
+    from distributed import as_completed
+
+    from orchestrator.sweep.run import _wait_for_ready
+
+    class Ready(as_completed):              # no futures: readiness set by hand
+        def __init__(self):
+            super().__init__(loop=SimpleNamespace())
+            self.ready = False
+
+        def has_ready(self):
+            return self.ready
+
+    ac = Ready()
+
+    def finish():
+        time.sleep(0.05)
+        with ac.thread_condition:
+            ac.ready = True
+            ac.thread_condition.notify()
+
+    threading.Thread(target=finish).start()
+    t0 = time.monotonic()
+    _wait_for_ready(ac, 30.0)
+    assert ac.ready and time.monotonic() - t0 < 10.0
+    t0 = time.monotonic()
+    _wait_for_ready(ac, 30.0)                # already ready: no wait at all
+    assert time.monotonic() - t0 < 1.0
+    ac.ready = False
+    t0 = time.monotonic()
+    _wait_for_ready(ac, 0.2)                 # nothing arrives: back after the timeout
+    assert 0.15 <= time.monotonic() - t0 < 10.0
+    t0 = time.monotonic()
+    _wait_for_ready(SimpleNamespace(), 0.2)  # an as_completed without the condition: sleeps
+    assert 0.15 <= time.monotonic() - t0 < 10.0
+
+
 def test_batched_tasks_give_the_rows_of_single_cases(built_fmus, client, tmp_path,
                                                      batch_sizes):
     # once the first outcomes tell how long a case takes, a Dask task runs several cases

@@ -71,6 +71,8 @@ HARD_TIMEOUT_GRACE = 10.0          # s
 # replace them) is given up: WorkersLost instead of waiting forever. An external
 # scheduler's cluster may legitimately have none for a while (workers join later).
 NO_WORKER_TIMEOUT = 60.0           # s
+# the client's loop checks for a SIGINT, hung cases and lost workers at least this often
+POLL_INTERVAL = 0.05               # s
 
 
 def default_case_timeout(stop_time: float) -> float:
@@ -701,7 +703,7 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
             if cluster is not None:
                 alone_since = _check_workers(cluster, alone_since)
             if not ac.has_ready():
-                time.sleep(0.05)
+                _wait_for_ready(ac, POLL_INTERVAL)
                 continue
             for f in ac.next_batch(block=False):
                 batch = by_key.pop(f.key, None)
@@ -745,6 +747,21 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
                 own.close()
             except Exception:
                 pass
+
+
+def _wait_for_ready(ac, timeout):
+    """Wait until a future of ``ac`` (a distributed.as_completed) is ready, at most
+    ``timeout`` [s]: woken by as_completed's own thread condition, which it notifies for
+    each finished future (what its blocking iteration waits on), so a result is taken as
+    soon as it arrives, not up to a poll interval later. Without that attribute (another
+    Dask), a plain sleep."""
+    cond = getattr(ac, "thread_condition", None)
+    if cond is None:
+        time.sleep(timeout)
+        return
+    with cond:                  # notified under the same condition: no wake-up is missed
+        if not ac.has_ready():
+            cond.wait(timeout)
 
 
 def _check_workers(cluster, alone_since):
