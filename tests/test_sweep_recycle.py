@@ -11,18 +11,25 @@ from __future__ import annotations
 
 import csv
 
+import pytest
+
 from orchestrator.sweep.design import Axis, Design, Settings
 from orchestrator.sweep.run import TABLE, local_cluster, run_sweep
 
 
-def test_workers_are_recycled_after_their_case_limit(built_fmus, tmp_path, monkeypatch):
+# with and without the case timeout: the client then does not follow which case runs where
+# (no announcements), and the outcome names the worker to restart
+@pytest.mark.parametrize("case_timeout", [None, 0])
+def test_workers_are_recycled_after_their_case_limit(built_fmus, tmp_path, monkeypatch,
+                                                     case_timeout):
     monkeypatch.setenv("SPACEROBOT_CASES_PER_PROCESS", "2")    # inherited by the workers
     from distributed import Client
 
     d = Design(grid=[Axis("m_payload", [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0])],
                settings=Settings(stop_time=0.05, output_interval=1e-2))
     with local_cluster(2) as cluster, Client(cluster) as client:
-        res = run_sweep(d, built_fmus, tmp_path, client=client, progress=False, plots=[])
+        res = run_sweep(d, built_fmus, tmp_path, client=client, progress=False, plots=[],
+                        case_timeout=case_timeout)
     assert res.counts["ok"] == 8 and res.ran == 8
     with open(tmp_path / TABLE, newline="") as f:
         rows = list(csv.DictReader(f))

@@ -726,10 +726,13 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
                 # recorded and, as before batches, not run again in this call); or all the
                 # cases of a lost batch
                 again(batch[len(outcomes):])
-                if any(o.get("recycle") for o in outcomes) and worker:
-                    # worker.run_case: memory.should_recycle
+                # worker.run_case: memory.should_recycle; the address from the outcome (a
+                # short case is never announced), else from the announcement
+                recycle = [o.get("recycle_worker") or worker for o in outcomes
+                           if o.get("recycle")]
+                if recycle and recycle[0]:
                     try:
-                        client.restart_workers([worker], raise_for_error=False)
+                        client.restart_workers([recycle[0]], raise_for_error=False)
                     except Exception:
                         pass
             refill()                      # keep the window full, in design order

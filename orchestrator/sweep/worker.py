@@ -284,7 +284,9 @@ def run_case(parameters: dict, settings: dict, shas: dict,
     orchestrator.analysis.metrics.compute), wall_time [s] of the whole case, sim_wall_time [s]
     of Master.run, worker ('host:pid'); not a table column: timing, the wall and CPU seconds
     of the case ('case', 'case_cpu') and of its stepping loop ('stepping', 'stepping_cpu',
-    :attr:`orchestrator.cosim.result.Result.timing`), what benchmarks/bench_sweep.py reads.
+    :attr:`orchestrator.cosim.result.Result.timing`), what benchmarks/bench_sweep.py reads;
+    recycle: True when this process should be replaced, then recycle_worker: the Dask
+    address of this worker (None outside Dask).
     """
     t0, c0 = time.perf_counter(), time.thread_time()
     timing = {}
@@ -308,6 +310,9 @@ def run_case(parameters: dict, settings: dict, shas: dict,
     out["wall_time"] = time.perf_counter() - t0
     out["timing"] = dict(timing, case=out["wall_time"], case_cpu=time.thread_time() - c0)
     out["recycle"] = _count_case()
+    if out["recycle"]:                  # the address the client restarts (not announced if short)
+        w = _dask_worker()
+        out["recycle_worker"] = getattr(w, "address", None)
     return out
 
 
