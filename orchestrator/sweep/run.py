@@ -726,13 +726,14 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
                 # recorded and, as before batches, not run again in this call); or all the
                 # cases of a lost batch
                 again(batch[len(outcomes):])
-                # worker.run_case: memory.should_recycle; the address from the outcome (a
-                # short case is never announced), else from the announcement
-                recycle = [o.get("recycle_worker") or worker for o in outcomes
-                           if o.get("recycle")]
-                if recycle and recycle[0]:
+                # worker.run_case: memory.should_recycle (run_cases stops after that case);
+                # its worker named by the outcome (a short case is never announced), else by
+                # the announcement
+                recycled = next((o for o in outcomes if o.get("recycle")), None)
+                address = recycled and (recycled.get("recycle_worker") or worker)
+                if address:
                     try:
-                        client.restart_workers([recycle[0]], raise_for_error=False)
+                        client.restart_workers([address], raise_for_error=False)
                     except Exception:
                         pass
             refill()                      # keep the window full, in design order
