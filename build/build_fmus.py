@@ -130,6 +130,10 @@ SHIM_COMMON = BUILD_DIR / "shim_common.h"
 #: FMU packages of the project, by the short names of the ``--only`` option.
 PACKAGES = {"plant": "fmu_plant", "controller": "fmu_controller"}
 
+#: The runtime package staged into every FMU beside its model package (docs/design.md,
+#: section 9): the life cycle, the pythonfmu work-arounds, the kernels' loading.
+RUNTIME_DIR = REPO_ROOT / "fmu_runtime"
+
 #: Attributes of the ``DefaultExperiment`` element of every FMU.
 DEFAULT_EXPERIMENT = {"startTime": 0.0, "stopTime": 20.0, "stepSize": 1e-3}
 
@@ -219,9 +223,9 @@ _LIBRARY_SUFFIXES = (".so", ".dll", ".dylib")
 # FMU package) into the interpreter that builds, and caches it there.
 _PYTHONFMU_STEP = """\
 import importlib, json, sys
-tool, script, dest, project, options = sys.argv[1:]
+tool, script, dest, projects, options = sys.argv[1:]
 FmuBuilder = importlib.import_module(tool).FmuBuilder
-FmuBuilder.build_FMU(script_file=script, dest=dest, project_files=[project],
+FmuBuilder.build_FMU(script_file=script, dest=dest, project_files=json.loads(projects),
                      **json.loads(options))
 """
 
@@ -346,11 +350,11 @@ def build_fmu(package: str | os.PathLike, out_dir: str | os.PathLike | None = No
         shim_library = None
         if shim:
             shim_library = (_compile_shim(tmp / f"{model_name}.so", guid,
-                                          _staged_name(pkg_dir, tag)) if fmi_version == 2
-                            else _compile_shim3(tmp / f"{model_name}.so", guid, pkg_dir))
-        staged_script, staged_pkg = _stage(pkg_dir, script, tag, tmp / "stage")
+                                          _staged_name(RUNTIME_DIR, tag)) if fmi_version == 2
+                            else _compile_shim3(tmp / f"{model_name}.so", guid))
+        staged_script, staged_pkg, staged_runtime = _stage(pkg_dir, script, tag, tmp / "stage")
         _build_kernel(pkg_dir, staged_pkg)
-        raw_fmu = _run_pythonfmu(staged_script, staged_pkg, tmp, fmi_version)
+        raw_fmu = _run_pythonfmu(staged_script, [staged_pkg, staged_runtime], tmp, fmi_version)
         with zipfile.ZipFile(raw_fmu) as raw:
             rewrite = (_rewrite_model_description if fmi_version == 2
                        else _rewrite_model_description3)
@@ -425,17 +429,18 @@ def _check_table(interface: ModuleType, pkg: str) -> None:
                 raise BuildError(f"{where}: {exc}") from None
 
 
-def _run_pythonfmu(script: Path, pkg_dir: Path, tmp: Path, fmi_version: int = 2) -> Path:
-    """Run pythonfmu's (FMI 3.0: pythonfmu3's) builder on the slave script; return its FMU."""
+def _run_pythonfmu(script: Path, projects: list[Path], tmp: Path, fmi_version: int = 2) -> Path:
+    """Run pythonfmu's (FMI 3.0: pythonfmu3's) builder on the slave script, bundling the
+    staged packages ``projects`` (model and runtime, in one folder); return its FMU."""
     env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
-    # The slave imports its package by name (e.g. ``from fmu_plant import ...``).
-    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(pkg_dir.parent),
+    # The slave imports its packages by name (e.g. ``from fmu_plant import ...``).
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(projects[0].parent),
                                                       env.get("PYTHONPATH")]))
     dest = tmp / "pythonfmu"
     options = PYTHONFMU_OPTIONS if fmi_version == 2 else PYTHONFMU3_OPTIONS
     proc = subprocess.run(
         [sys.executable, "-c", _PYTHONFMU_STEP, _TOOL[fmi_version], str(script), str(dest),
-         str(pkg_dir), json.dumps(options)],
+         json.dumps([str(p) for p in projects]), json.dumps(options)],
         cwd=tmp, env=env, capture_output=True, text=True)
     fmus = list(dest.glob("*.fmu"))
     if proc.returncode != 0 or len(fmus) != 1:
@@ -585,9 +590,9 @@ def shim3_compile_command(library: Path, token: str, forwarders_dir: Path,
             "-o", str(library), str(SHIM3_SOURCE), "-ldl", "-pthread"]
 
 
-def _start_time_vr(pkg_dir: Path) -> int:
-    """``START_TIME_VR`` of the package's pythonfmu_compat.py (the shim's start-time channel)."""
-    path = pkg_dir / "pythonfmu_compat.py"
+def _start_time_vr() -> int:
+    """``START_TIME_VR`` of the runtime's pythonfmu_compat.py (the shim's start-time channel)."""
+    path = RUNTIME_DIR / "pythonfmu_compat.py"
     match = re.search(r"^START_TIME_VR = (0x[0-9A-Fa-f]+|[0-9]+)$",
                       path.read_text(encoding="utf-8") if path.is_file() else "", re.M)
     if match is None:
@@ -595,7 +600,7 @@ def _start_time_vr(pkg_dir: Path) -> int:
     return int(match.group(1), 0)
 
 
-def _compile_shim3(library: Path, token: str, pkg_dir: Path) -> Path:
+def _compile_shim3(library: Path, token: str) -> Path:
     """Generate the forwarders and compile the FMI 3.0 status shim into ``library``."""
     header = _fmi3_headers() / "fmi3FunctionTypes.h"
     if not header.is_file():
@@ -604,7 +609,7 @@ def _compile_shim3(library: Path, token: str, pkg_dir: Path) -> Path:
     forwarders.mkdir(exist_ok=True)
     (forwarders / "fmi3_forwarders.h").write_text(
         fmi3_forwarders(header.read_text(encoding="utf-8")), encoding="utf-8")
-    command = shim3_compile_command(library, token, forwarders, _start_time_vr(pkg_dir))
+    command = shim3_compile_command(library, token, forwarders, _start_time_vr())
     return _run_compiler(command)
 
 
@@ -637,6 +642,8 @@ def content_digest(package: str | os.PathLike, *, shim: bool = True, fmi_version
 
     for f in _package_files(pkg_dir):
         feed(f"package/{f.relative_to(pkg_dir).as_posix()}", f.read_bytes())
+    for f in _package_files(RUNTIME_DIR):
+        feed(f"runtime/{f.relative_to(RUNTIME_DIR).as_posix()}", f.read_bytes())
     feed("build_fmus.py", Path(__file__).read_bytes())
     feed("shim", SHIM_SOURCE.read_bytes() + SHIM_COMMON.read_bytes() if shim else b"no shim")
     feed("pythonfmu", importlib.metadata.version("pythonfmu").encode())
@@ -670,33 +677,44 @@ def _staged_name(pkg_dir: Path, tag: str) -> str:
     return f"{pkg_dir.name}_{tag}"
 
 
-def _stage(pkg_dir: Path, script: Path, tag: str, stage: Path) -> tuple[Path, Path]:
-    """Copy package and slave script under their build names; return both paths."""
-    old, new = pkg_dir.name, _staged_name(pkg_dir, tag)
-    staged_pkg = stage / new
+def _stage(pkg_dir: Path, script: Path, tag: str, stage: Path) -> tuple[Path, Path, Path]:
+    """Copy package, runtime and slave script under their build names into ``stage``;
+    return the staged script, package and runtime. Every Python name token of either
+    package's name is rewritten to its build name in every staged file."""
+    renames = {pkg_dir.name: _staged_name(pkg_dir, tag),
+               RUNTIME_DIR.name: _staged_name(RUNTIME_DIR, tag)}
+
+    def rename(f: Path) -> str:
+        source = f.read_text(encoding="utf-8")
+        for old, new in renames.items():
+            source = _rename_package(source, old, new, str(f))
+        return source
+
     scripts = {script} | {slave_script(pkg_dir, v) for v in FMI_VERSIONS}
-    for f in _package_files(pkg_dir):
-        if f in scripts or f.suffix == ".c":  # this build's script is staged below; the
-            continue                         # other FMI version's is not shipped; C sources
-                                             # are compiled (_build_kernel), not shipped
-        dest = staged_pkg / f.relative_to(pkg_dir)
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        if f.suffix == ".py":
-            dest.write_text(_rename_package(f.read_text(encoding="utf-8"), old, new, str(f)),
-                            encoding="utf-8")
-        else:
-            shutil.copy2(f, dest)
-    staged_pkg.mkdir(parents=True, exist_ok=True)
+    staged = []
+    for src in (pkg_dir, RUNTIME_DIR):
+        staged_dir = stage / renames[src.name]
+        for f in _package_files(src):
+            if f in scripts or f.suffix == ".c":  # this build's script is staged below; the
+                continue                         # other FMI version's is not shipped; C sources
+                                                 # are compiled (_build_kernel), not shipped
+            dest = staged_dir / f.relative_to(src)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            if f.suffix == ".py":
+                dest.write_text(rename(f), encoding="utf-8")
+            else:
+                shutil.copy2(f, dest)
+        staged_dir.mkdir(parents=True, exist_ok=True)
+        staged.append(staged_dir)
     staged_script = stage / f"{script.stem}_{tag}.py"
-    staged_script.write_text(_rename_package(script.read_text(encoding="utf-8"), old, new,
-                                             str(script)), encoding="utf-8")
-    return staged_script, staged_pkg
+    staged_script.write_text(rename(script), encoding="utf-8")
+    return staged_script, staged[0], staged[1]
 
 
 def _build_kernel(pkg_dir: Path, staged_pkg: Path) -> Path | None:
     """Compile the package's optional kernel ``_kernel.c`` into the staged package.
 
-    With the package's own ``native`` module (the one compile command of the kernels),
+    With the runtime's ``native`` module (the one compile command of the kernels),
     as ``_kernel<EXT_SUFFIX>`` of this Python, copied from the kernel cache (compiled
     there on first use; the same entry a source checkout uses), or compiled straight into
     the staged package when the cache cannot be written. A failure only warns: the FMU
@@ -706,7 +724,7 @@ def _build_kernel(pkg_dir: Path, staged_pkg: Path) -> Path | None:
     if not source.is_file():
         return None
     spec = importlib.util.spec_from_file_location(f"_native_of_{pkg_dir.name}",
-                                                  pkg_dir / "native.py")
+                                                  RUNTIME_DIR / "native.py")
     native = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(native)
     target = staged_pkg / f"{native.KERNEL}{native.EXT_SUFFIX}"

@@ -44,7 +44,7 @@ from pythonfmu.enums import Fmi2Status
 
 from fmu_controller import interface
 from fmu_controller import slave_core as core
-from fmu_controller.pythonfmu_compat import (
+from fmu_runtime.pythonfmu_compat import (
     CoreSlave,
     VariablesAtBuild,
     drop_duplicate_paths,

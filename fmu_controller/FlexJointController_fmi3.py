@@ -28,7 +28,7 @@ from pythonfmu3 import (
 
 from fmu_controller import interface
 from fmu_controller import slave_core as core
-from fmu_controller.pythonfmu_compat import START_TIME_VR, CoreSlave, missing_dependency, refuse_type
+from fmu_runtime.pythonfmu_compat import START_TIME_VR, CoreSlave, missing_dependency, refuse_type
 
 _TYPES = {"Real": Float64, "Integer": Int32, "Boolean": Boolean}
 _WORDS = core.Words(real="Float64", integer="Int32", reset="fmi3Reset", set_state="setFMUState")

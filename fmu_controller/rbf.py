@@ -42,7 +42,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import native
+from fmu_runtime import native
 
 _KERNEL = native.load(__package__, __file__)
 

@@ -20,7 +20,7 @@ import math
 from dataclasses import dataclass
 
 from fmu_controller import interface
-from fmu_controller.pythonfmu_compat import PhaseGuards
+from fmu_runtime.pythonfmu_compat import PhaseGuards
 
 try:
     import numpy as np

@@ -36,7 +36,7 @@ from pythonfmu.enums import Fmi2Status
 
 from fmu_plant import interface as itf
 from fmu_plant import slave_core as core
-from fmu_plant.pythonfmu_compat import (
+from fmu_runtime.pythonfmu_compat import (
     CoreSlave,
     VariablesAtBuild,
     drop_duplicate_paths,

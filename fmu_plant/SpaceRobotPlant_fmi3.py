@@ -36,7 +36,7 @@ from pythonfmu3 import (
 
 from fmu_plant import interface as itf
 from fmu_plant import slave_core as core
-from fmu_plant.pythonfmu_compat import START_TIME_VR, CoreSlave, missing_dependency, refuse_type
+from fmu_runtime.pythonfmu_compat import START_TIME_VR, CoreSlave, missing_dependency, refuse_type
 
 _OTHER_TYPES = ("Int32", "Int64", "UInt64", "Boolean", "String")
 _WORDS = core.Words(real="Float64", reset="fmi3Reset", set_state="setFMUState",

@@ -57,8 +57,9 @@ from dataclasses import dataclass, field, make_dataclass
 
 import numpy as np
 
+from fmu_runtime import native
+
 from . import interface as itf
-from . import native
 
 _KERNEL = native.load(__package__, __file__)
 

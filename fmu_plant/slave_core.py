@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from operator import itemgetter
 
 from fmu_plant import interface as itf
-from fmu_plant.pythonfmu_compat import PhaseGuards
+from fmu_runtime.pythonfmu_compat import PhaseGuards
 
 try:
     from fmu_plant import dynamics as dyn

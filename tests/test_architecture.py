@@ -3,7 +3,8 @@
 Read from the sources with ``ast`` (every ``import`` and ``from ... import``,
 including the ones inside functions):
 - the FMU packages import nothing of ``orchestrator`` and the controller
-  nothing of the plant;
+  nothing of the plant; the runtime (``fmu_runtime``) imports no model package;
+- no file exists twice in the tree (the runtime is staged into each FMU, not copied);
 - no module outside ``orchestrator.cli`` imports the CLI;
 - the project's modules import each other without cycles;
 - ``import orchestrator.cli.main`` (what ``spacerobot --help`` runs) and every
@@ -18,7 +19,7 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-PACKAGES = ("fmu_plant", "fmu_controller", "orchestrator")
+PACKAGES = ("fmu_plant", "fmu_controller", "fmu_runtime", "orchestrator")
 
 
 def _module_name(path: Path) -> str:
@@ -78,6 +79,25 @@ def test_fmu_packages_import_no_orchestrator_and_controller_no_plant():
             assert not any(t.startswith("orchestrator") for t in targets), (mod, targets)
         if mod.startswith("fmu_controller"):
             assert not any(t.startswith("fmu_plant") for t in targets), (mod, targets)
+        if mod.startswith("fmu_runtime"):
+            assert not any(t.startswith(("fmu_plant", "fmu_controller")) for t in targets), \
+                (mod, targets)
+
+
+def test_no_source_file_exists_twice():
+    """Every tracked source file is one of its kind: shared code lives in one package."""
+    files = subprocess.run(["git", "ls-files", "*.py", "*.c", "*.h"], cwd=REPO, check=True,
+                           capture_output=True, text=True).stdout.split()
+    seen: dict[bytes, str] = {}
+    twice = []
+    for name in files:
+        data = (REPO / name).read_bytes()
+        if len(data.strip()) < 200:                  # empty __init__.py and the like
+            continue
+        if data in seen:
+            twice.append((seen[data], name))
+        seen[data] = name
+    assert len(files) > 50 and not twice, twice
 
 
 def test_nothing_below_the_cli_imports_it():

@@ -278,8 +278,10 @@ def test_archive_contents(probe_fmu, probe_dir):
     resources = {n.split("/")[1] for n in names if n.startswith("resources/")}
     tag = build_fmus.content_digest(probe_dir)[:12]
     assert resources == {f"ProbeModel_{tag}.py", "slavemodule.txt", "pythonfmu",
-                         f"fmu_probe_{tag}", "requirements.txt"}
+                         f"fmu_probe_{tag}", f"fmu_runtime_{tag}", "requirements.txt"}
     assert f"resources/fmu_probe_{tag}/interface.py" in names
+    # the runtime is staged under the build's name, with its imports renamed
+    assert f"resources/fmu_runtime_{tag}/pythonfmu_compat.py" in names
     assert inner == PYTHONFMU_LIBRARY.read_bytes()
     assert shim != inner
 

@@ -104,7 +104,7 @@ def test_fmi2_and_fmi3_builds_never_share_a_module(built_fmus, fmi3_fmus):
                       for z in (z2, z3))
             scripts3 = [n for n in z3.namelist() if n.startswith("resources/") and n.endswith(".py")
                         and n.count("/") == 1]
-        assert m2 != m3 and p2.isdisjoint(p3) and len(p3) == 1
+        assert m2 != m3 and p2.isdisjoint(p3) and len(p3) == 2      # the model package and the runtime
         assert scripts3 == [f"resources/{m3}.py"]       # the FMI 2.0 slave script is not shipped
 
 

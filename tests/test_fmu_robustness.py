@@ -335,12 +335,6 @@ def test_thousand_instantiate_free_cycles_grow_rss_by_less_than_5_mb(built_fmus,
     assert res["sys_path_growth"] == 0, res
 
 
-def test_the_pythonfmu_work_arounds_are_the_same_file_in_both_packages():
-    a = (REPO / "fmu_plant" / "pythonfmu_compat.py").read_bytes()
-    b = (REPO / "fmu_controller" / "pythonfmu_compat.py").read_bytes()
-    assert a == b
-
-
 def test_recycling_rule_for_long_lived_workers():
     from orchestrator.cosim import memory as fmu_memory
     assert fmu_memory.rss_bytes() > 0

@@ -21,7 +21,7 @@ import pytest
 
 from fmu_controller import laws, rbf
 from fmu_plant import dynamics as dyn
-from fmu_plant import native
+from fmu_runtime import native
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("fmu_plant", "fmu_controller")
@@ -33,12 +33,6 @@ def test_the_kernels_are_loaded_in_a_source_checkout():
     assert not native.disabled()
     assert dyn._KERNEL is not None
     assert rbf._KERNEL is not None
-
-
-def test_the_loader_is_the_same_file_in_both_packages():
-    a = (REPO / "fmu_plant" / "native.py").read_bytes()
-    b = (REPO / "fmu_controller" / "native.py").read_bytes()
-    assert a == b
 
 
 # ------------------------------------------------------------------ plant

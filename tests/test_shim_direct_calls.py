@@ -241,7 +241,7 @@ def test_the_shim_takes_only_a_live_offer_of_its_own_instance():
     not a slave that is gone."""
     import gc
 
-    from fmu_plant import pythonfmu_compat as compat
+    from fmu_runtime import pythonfmu_compat as compat
 
     class Slave:
         def __init__(self, name):

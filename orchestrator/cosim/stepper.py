@@ -26,7 +26,7 @@ from __future__ import annotations
 import ctypes
 from pathlib import Path
 
-from fmu_plant import native
+from fmu_runtime import native
 
 SOURCE = Path(__file__).with_name("_stepper.c")
 

@@ -2,8 +2,8 @@
 hand-over to the FMI 2.0 status shim's direct calls, and the missing-dependency message (no
 FMI import, no model code).
 
-The same file is in ``fmu_plant`` and ``fmu_controller`` (each FMU bundles only its own
-package; tests/test_fmu_robustness.py checks that the copies are identical).
+Part of the FMU runtime (``fmu_runtime``, staged into each FMU beside its model package;
+docs/design.md, section 9).
 
 pythonfmu's ``fmi2Instantiate`` (``findClass`` and the ``PySlaveInstance`` constructor
 in ``PySlaveInstance.cpp``) leaks at every instance:

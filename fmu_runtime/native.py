@@ -1,8 +1,7 @@
 """Optional compiled kernels of the pure functions, with an automatic pure-Python fallback.
 
-The same file is in ``fmu_plant`` and ``fmu_controller`` (each FMU bundles only its own
-package; tests/test_fmu_robustness.py checks that the copies are identical). No FMI
-import, no model code.
+Part of the FMU runtime (``fmu_runtime``, staged into each FMU beside its model package;
+docs/design.md, section 9). No FMI import, no model code.
 
 A package's kernel is the CPython extension module ``_kernel`` compiled from
 ``<package>/_kernel.c`` against this Python's (and numpy's) headers (docs/design.md,
