@@ -1,9 +1,10 @@
 """pythonfmu slave ``FlexJointController``: thin FMI 2.0 co-simulation adapter of the laws.
 
-Only maps the FMI 2.0 calls onto :class:`fmu_controller.slave_core.ControllerCore`
-(shared with the FMI 3.0 slave ``FlexJointController_fmi3.py``, docs/design.md,
-section 11), which holds the variables of :mod:`fmu_controller.interface` and calls
-the pure functions of :mod:`fmu_controller.laws`; no control equation is written here.
+Names the controller's core (:mod:`fmu_controller.slave_core`, shared with the FMI 3.0
+slave ``FlexJointController_fmi3.py``), which holds the variables of
+:mod:`fmu_controller.interface` and calls the pure functions of :mod:`fmu_controller.laws`,
+and the runtime's FMI 2.0 adapter (:class:`fmu_runtime.fmi2.Fmi2Model`, docs/design.md,
+section 11) that maps the FMI calls onto it; no control equation is written here.
 
 Semantics (docs/design.md, section 5, a sampled-data controller):
 
@@ -39,62 +40,16 @@ Semantics (docs/design.md, section 5, a sampled-data controller):
 * Without numpy in the Python that runs the FMU, instantiation fails with an
   error message saying what to install (the shim returns NULL).
 """
-from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
-from pythonfmu.enums import Fmi2Status
-
-from fmu_controller import interface
-from fmu_controller import slave_core as core
-from fmu_runtime.pythonfmu_compat import (
-    CoreSlave,
-    VariablesAtBuild,
-    drop_duplicate_paths,
-    first_definition,
-    missing_dependency,
-    offer_direct_calls,
-)
-
-_TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
-_WORDS = core.Words(real="Real", integer="Integer", reset="fmi2Reset", set_state="setFMUstate")
+from fmu_controller import interface, slave_core
+from fmu_runtime.fmi2 import Fmi2Model
+from fmu_runtime.pythonfmu_compat import first_definition
 
 
 @first_definition
-class FlexJointController(VariablesAtBuild, CoreSlave, Fmi2Slave):
+class FlexJointController(Fmi2Model):
     """Adaptive RBF-NN + robust + VDFC controller (Zhou); see the module docstring."""
 
-    description = interface.MODEL_DESCRIPTION
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=1e-3)
+    interface, model = interface, slave_core
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        drop_duplicate_paths()
-        self.modelName = interface.MODEL_NAME
-        if core.IMPORT_ERROR is not None:
-            self.log(missing_dependency(interface.MODEL_NAME, core.IMPORT_ERROR, self.resources),
-                     Fmi2Status.error)
-            return
-        self._core = c = core.ControllerCore(self._error, _WORDS)
-        # the FMI calls, mapped one to one onto the core; the variables are registered at
-        # the build only (VariablesAtBuild)
-        self.get_real, self.set_real = c.get_reals, c.set_reals
-        self.get_integer, self.set_integer = c.get_integers, c.set_integers
-        self.get_boolean, self.set_boolean = c.get_booleans, c.set_booleans
-        self.get_string, self.set_string = c.get_strings, c.set_strings
-        offer_direct_calls(self)             # to the status shim (docs/design.md, section 9)
-
-    def _register_variables(self):
-        """The table's variables, for modelDescription.xml (VariablesAtBuild)."""
-        c = self._core
-        for vr, var in enumerate(interface.VARIABLES):
-            self.register_variable(_TYPES[var["type"]](
-                var["name"], causality=getattr(Fmi2Causality, var["causality"]),
-                variability=getattr(Fmi2Variability, var["variability"]),
-                description=var["description"], getter=lambda vr=vr: c.value(vr)))
-
-    def _error(self, msg):
-        self.log(f"{self.instance_name}: {msg}", Fmi2Status.error)
-
-    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        self._core.setup(start_time)
-
-    _fmu_state_to_bytes = staticmethod(core.state_to_bytes)
-    _fmu_state_from_bytes = staticmethod(core.state_from_bytes)

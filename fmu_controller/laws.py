@@ -39,6 +39,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from fmu_runtime.table import check_bounds
+
 from . import interface as itf
 from . import rbf
 from .rbf import Network
@@ -51,26 +53,10 @@ def _validate(self) -> ControllerParams:
     """Raise ValueError naming the first invalid parameter; return self.
 
     Each FMU parameter must have its table type (:data:`interface.PARAMETERS`)
-    and lie within its bounds; then the cross-parameter conditions are checked.
+    and lie within its bounds (:func:`fmu_runtime.table.check_bounds`); then the
+    cross-parameter conditions are checked.
     """
-    for var in itf.PARAMETERS:
-        name, kind = var["name"], var["type"]
-        v = getattr(self, name)
-        if kind == "Boolean":
-            if not isinstance(v, (bool, np.bool_, int)):
-                raise ValueError(f"parameter {name} must be a Boolean, got {v!r}")
-            continue
-        if kind == "Integer":
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
-                raise ValueError(f"parameter {name} must be an Integer, got {v!r}")
-        elif not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
-            raise ValueError(f"parameter {name} must be a finite number, got {v!r}")
-        if "gt" in var and not v > var["gt"]:
-            raise ValueError(f"parameter {name} must be > {var['gt']:g}, got {v!r}")
-        if "ge" in var and not v >= var["ge"]:
-            raise ValueError(f"parameter {name} must be >= {var['ge']:g}, got {v!r}")
-        if "le" in var and not v <= var["le"]:
-            raise ValueError(f"parameter {name} must be <= {var['le']:g}, got {v!r}")
+    check_bounds(itf.PARAMETERS, lambda name: getattr(self, name))
     for name in ("x_lo", "x_hi"):
         v = getattr(self, name)
         if len(v) != rbf.N_INPUTS or not all(math.isfinite(a) for a in v):

@@ -14,13 +14,11 @@ versions. Errors never raise: a method reports through the ``error`` callable gi
 the constructor (the adapter logs it with status error; the build's status shim returns
 fmi2Error / fmi3Error) and returns normally. Semantics: see ``FlexJointController.py``.
 """
-import base64
-import json
 import math
-from dataclasses import dataclass
 
 from fmu_controller import interface
-from fmu_runtime.pythonfmu_compat import PhaseGuards
+from fmu_runtime.core import ModelCore, is_number, state_from_bytes, state_to_bytes
+from fmu_runtime.table import VariableTable
 
 try:
     import numpy as np
@@ -34,60 +32,48 @@ else:
     IMPORT_ERROR = None
 
 _IN, _OUT, _PAR = 0, 1, 2
-_INSTANTIATED, _INIT, _STEP, _FAILED, _TERMINATED = "instantiated", "initialization", "step", "failed", "terminated"
+TABLE = VariableTable(interface.MODEL_NAME, interface.VARIABLES)
 _INPUT_NAMES = tuple(v["name"] for v in interface.INPUTS)
 _OUTPUT_NAMES = tuple(v["name"] for v in interface.OUTPUTS)
 _PARAM_NAMES = tuple(v["name"] for v in interface.PARAMETERS)
 _NET_KEYS = ("n_hidden", "seed", "width_min", "width_max")
 _INPUT_RANGES = tuple((v["min"], v["max"]) for v in interface.INPUTS)
 _INPUT_UNITS = tuple(v["unit"] for v in interface.INPUTS)
-_PHASES = (_INSTANTIATED, _INIT, _STEP, _FAILED, _TERMINATED)
-
-
-@dataclass(frozen=True)
-class Words:
-    """The FMI words an adapter's messages use (its version's type and function names)."""
-
-    real: str              # "Real" | "Float64"
-    integer: str           # "Integer" | "Int32"
-    reset: str             # "fmi2Reset" | "fmi3Reset"
-    set_state: str         # "setFMUstate" | "setFMUState"
 
 
 def _maps():
-    """(rmap, imap, bmap, fixed) of ``interface.VARIABLES``: see ControllerCore.__init__."""
-    rmap, imap, bmap, fixed = {}, {}, {}, set()
-    for vr, var in enumerate(interface.VARIABLES):
-        name = var["name"]
-        causality = var["causality"]
+    """(rmap, imap, bmap) of the table: vr -> (kind, index or name) for Real variables,
+    vr -> name for Integer and for Boolean parameters; see ControllerCore.__init__."""
+    rmap, imap, bmap = {}, {}, {}
+    for vr, name in enumerate(TABLE.names):
+        causality, kind = TABLE.causality[vr], TABLE.type[vr]
         if causality == "input":
             rmap[vr] = (_IN, _INPUT_NAMES.index(name))
         elif causality == "output":
             rmap[vr] = (_OUT, _OUTPUT_NAMES.index(name))
+        elif kind == "Real":
+            rmap[vr] = (_PAR, name)
+        elif kind == "Integer":
+            imap[vr] = name
         else:
-            kind = var["type"]
-            if kind == "Real":
-                rmap[vr] = (_PAR, name)
-            elif kind == "Integer":
-                imap[vr] = name
-            else:
-                bmap[vr] = name
-            if var["variability"] == "fixed":
-                fixed.add(vr)
-    return rmap, imap, bmap, frozenset(fixed)
+            bmap[vr] = name
+    return rmap, imap, bmap
 
 
 _MAPS = _maps()
-_ALL_INPUTS = [vr for vr, (kind, _) in _MAPS[0].items() if kind == _IN]     # in table order
-_OUT_INDEX = {vr: i for vr, (kind, i) in _MAPS[0].items() if kind == _OUT}   # vr -> output
+# one output order: the laws' (laws.OUTPUT_NAMES, laws.flatten), checked against the table
+_OUT_INDEX = TABLE.output_index(laws.OUTPUT_NAMES) if laws is not None else {}
 
 
-class ControllerCore(PhaseGuards):
-    """The controller's variables, phases, network and state; ``error(msg)`` reports a failed call."""
+class ControllerCore(ModelCore):
+    """The controller's variables, network and state on the runtime's life cycle (:class:`ModelCore`)."""
 
-    def __init__(self, error, words: Words):
-        self._report = error
-        self.words = words
+    model_name = interface.MODEL_NAME
+    state_format = f"{interface.MODEL_NAME}-state-2"
+    time_rtol = interface.TIME_RTOL
+
+    def __init__(self, error, words):
+        super().__init__(error, words)
         for v in interface.PARAMETERS:
             setattr(self, v["name"], v["start"])
         self._u = [float(v["start"]) for v in interface.INPUTS]
@@ -95,26 +81,17 @@ class ControllerCore(PhaseGuards):
         self._y = [0.0] * len(_OUTPUT_NAMES)
         self._sample = None
         self._dirty = True
-        self._time = 0.0
-        self._phase = _INSTANTIATED
         self._p = None
         self._net = None
         self._net_key = None
         # the value-reference maps of the variable table (read-only, shared by instances):
         # vr -> (kind, index or name) for Real variables, vr -> name for Integer and for
         # Boolean parameters, the vrs of fixed parameters, of all inputs, of the outputs
-        self._rmap, self._imap, self._bmap, self._fixed = _MAPS
-        self._all_inputs, self._out_index = _ALL_INPUTS, _OUT_INDEX
-
-    @property
-    def time(self) -> float:
-        """The controller's time: the next communication point [s]."""
-        return self._time
+        self._rmap, self._imap, self._bmap = _MAPS
+        self._fixed = TABLE.fixed
+        self._all_inputs, self._out_index = TABLE.inputs, _OUT_INDEX
 
     # ------------------------------------------------------------------ helpers
-    def _error(self, msg):
-        self._report(msg)
-
     def _params_from_attributes(self):
         return laws.ControllerParams(**{n: getattr(self, n) for n in _PARAM_NAMES}).validate()
 
@@ -122,7 +99,7 @@ class ControllerCore(PhaseGuards):
         """Recompute the cached outputs from the current time, inputs and estimates."""
         self._dirty = False
         self._sample = None
-        if self._phase == _STEP:
+        if self.initialized:
             p = self._p
         else:                                  # before/while initialising: current parameters
             try:
@@ -133,7 +110,7 @@ class ControllerCore(PhaseGuards):
                 self._error(f"outputs undefined: invalid parameter: {exc}")
                 return
         try:
-            if self._phase != _STEP:
+            if not self.initialized:
                 key = tuple(getattr(p, k) for k in _NET_KEYS)
                 if self._net is None or key != self._net_key:
                     self._net, self._net_key = laws.initial_network(p), key
@@ -152,104 +129,51 @@ class ControllerCore(PhaseGuards):
             self._error(f"evaluating the control law failed: {exc!r}")
 
     def _set_parameter(self, vr, name, value):
-        if self._refused_after_terminate(f"setting parameter {name}"):
-            return
-        if self._phase not in (_INSTANTIATED, _INIT) and vr in self._fixed:
-            self._error(f"parameter {name} is fixed and cannot be set after initialization")
-            return
-        setattr(self, name, value)
+        if self.may_set_parameter(name, vr in self._fixed):
+            setattr(self, name, value)
+            self._dirty = True
+
+    # ------------------------------------------------------------------ life cycle hooks
+    def _on_time_set(self):
         self._dirty = True
 
-    def _refused_after_terminate(self, call):
-        if self._phase == _TERMINATED:
-            self._error(f"{call} refused: the instance is terminated (only reset or free it)")
-            return True
-        return False
-
-    # ------------------------------------------------------------------ life cycle
-    def _out_of_order(self, call, allowed):
-        self._error(f"{call} is not allowed in the {self._phase} phase (only in the {allowed} "
-                    f"phase; {self.words.reset} starts again); call ignored")
-
-    def setup(self, start_time, call="setupExperiment"):
-        """The start time of the experiment (FMI 2.0 setupExperiment; FMI 3.0 through the shim)."""
-        if not self._allowed(call, _INSTANTIATED):
-            return
-        try:
-            if not math.isfinite(start_time):
-                self._error(f"{call}: start time must be finite, got {start_time!r}")
-                return
-            self._time = float(start_time)
-            self._dirty = True
-        except Exception as exc:  # noqa: BLE001
-            self._error(f"{call} failed: {exc!r}")
-
-    def enter_initialization_mode(self):
-        if not self._allowed("enterInitializationMode", _INSTANTIATED):
-            return
-        self._phase = _INIT
-
-    def exit_initialization_mode(self):
-        if not self._allowed("exitInitializationMode", _INIT):
-            return
+    def _initialise(self):
         try:
             p = self._params_from_attributes()
         except ValueError as exc:
-            self._phase = _FAILED
             self._error(f"invalid parameter: {exc}")
-            return
-        except Exception as exc:  # noqa: BLE001
-            self._phase = _FAILED
-            self._error(f"invalid parameters: {exc!r}")
-            return
+            return False
         self._p = p
         self._net = laws.initial_network(p)
         self._net_key = tuple(getattr(p, k) for k in _NET_KEYS)
-        self._phase = _STEP
         self._dirty = True
+        return True
 
-    def terminate(self):
-        self._phase = _TERMINATED
-
-    def do_step(self, current_time, step_size):
+    def _advance(self, t, h):
         """Adapt W, c, sigma over [t, t+h] (docs/design.md, section 5); errors are reported."""
-        try:
-            if self._phase != _STEP:
-                self._error(f"doStep refused: the instance is not initialized (phase: {self._phase})")
-                return
-            if not (step_size > 0.0 and math.isfinite(step_size)):
-                self._error(f"doStep refused: communication step size must be > 0, got {step_size!r}")
-                return
-            if not abs(current_time - self._time) <= interface.TIME_RTOL * max(abs(self._time), step_size):
-                self._error(f"doStep refused: communication point {current_time!r} s does not "
-                            f"continue the previous step (expected {self._time!r} s)")
-                return
-            if self._bad:
-                names = ", ".join(_INPUT_NAMES[i] for i in sorted(self._bad))
-                self._error(f"doStep refused: input {names} is not finite or out of range; "
-                            f"W, c, sigma unchanged")
-                return
-            if abs(current_time - self._time) > 1e-9 * step_size:
-                # a rounding difference (within TIME_RTOL, checked above): the master's t is
-                # used; within 1e-9 h of our own time the cached sample (the one read) is kept
-                self._time = current_time
-                self._dirty = True
-            if self._dirty:
-                self._evaluate()
-            if self._sample is None:
-                self._error("doStep refused: the control law could not be evaluated")
-                return
-            net = laws.adapt(self._net, self._sample, self._p, step_size)
-            if net is not self._net and not rbf.is_finite(net):
-                self._error(f"doStep refused: the adaptation over [{current_time!r}, "
-                            f"{current_time + step_size!r}] s would make W, c or sigma "
-                            f"non-finite; W, c, sigma unchanged")
-                return
-            self._net = net
-            self._time = current_time + step_size
+        if self._bad:
+            names = ", ".join(_INPUT_NAMES[i] for i in sorted(self._bad))
+            self._error(f"doStep refused: input {names} is not finite or out of range; "
+                        f"W, c, sigma unchanged")
+            return False
+        if abs(t - self._time) > 1e-9 * h:
+            # a rounding difference (within TIME_RTOL, checked by the runtime): the master's t
+            # is used; within 1e-9 h of our own time the cached sample (the one read) is kept
+            self._time = t
             self._dirty = True
-        except Exception as exc:  # noqa: BLE001
-            self._error(f"doStep failed: {exc!r}")
+        if self._dirty:
+            self._evaluate()
+        if self._sample is None:
+            self._error("doStep refused: the control law could not be evaluated")
+            return False
+        net = laws.adapt(self._net, self._sample, self._p, h)
+        if net is not self._net and not rbf.is_finite(net):
+            self._error(f"doStep refused: the adaptation over [{t!r}, {t + h!r}] s would make "
+                        f"W, c or sigma non-finite; W, c, sigma unchanged")
+            return False
+        self._net = net
+        self._dirty = True
+        return True
 
     # ------------------------------------------------------------------ get/set
     def get_reals(self, vrs):
@@ -289,7 +213,7 @@ class ControllerCore(PhaseGuards):
 
     def set_reals(self, vrs, values):
         """Set Real inputs/parameters; a bad input is ignored (kept) and blocks doStep."""
-        if vrs == self._all_inputs and self._phase != _TERMINATED:   # fast path: all measurements
+        if vrs == self._all_inputs and not self.terminated:   # fast path: all measurements
             for v, (lo, hi) in zip(values, _INPUT_RANGES):
                 if not lo <= v <= hi:          # also NaN (else: per value below, with errors)
                     break
@@ -305,7 +229,7 @@ class ControllerCore(PhaseGuards):
                 kind, i = rmap[vr]
                 if kind == _IN:
                     lo, hi = _INPUT_RANGES[i]
-                    if self._refused_after_terminate(f"setting input {_INPUT_NAMES[i]}"):
+                    if self.refused_after_terminate(f"setting input {_INPUT_NAMES[i]}"):
                         pass
                     elif lo <= v <= hi:        # in range, hence finite
                         u[i] = v
@@ -386,101 +310,56 @@ class ControllerCore(PhaseGuards):
             return self.get_reals([vr])[0]
         return getattr(self, self._imap.get(vr) or self._bmap[vr])
 
-    def get_state(self):
+    def _snapshot(self):
         net = self._net
         return {
             "params": {n: getattr(self, n) for n in _PARAM_NAMES},
             "u": list(self._u),
             "bad": sorted(self._bad),
-            "time": self._time,
-            "phase": self._phase,
             "net": None if net is None else [a.copy() for a in net],
         }
 
-    def set_state(self, state):
-        call = self.words.set_state
-        if not isinstance(state, dict) or "net" not in state:
-            self._error(f"{call}: not a FlexJointController state ({state.get('error', '')})"
-                        if isinstance(state, dict) else f"{call}: not a FlexJointController state")
-            return
-        why = _state_problem(state)
-        if why is not None:
-            self._error(f"{call} refused: {why}; state unchanged")
-            return
-        saved = dict(self.__dict__)
-        try:
-            for n in _PARAM_NAMES:
-                setattr(self, n, state["params"][n])
-            self._u = [float(v) for v in state["u"]]
-            self._bad = set(int(i) for i in state["bad"])
-            self._time = float(state["time"])
-            self._phase = state["phase"]
-            net = state["net"]
-            if net is None:
-                self._net = None
-                self._net_key = None
-            else:
-                self._net = Network(*(np.array(a, dtype=float) for a in net))
-                self._net_key = tuple(getattr(self, k) for k in _NET_KEYS)
-            self._p = self._params_from_attributes() if self._phase == _STEP else None
-            self._dirty = True
-        except Exception as exc:  # noqa: BLE001
-            self.__dict__.clear()
-            self.__dict__.update(saved)
-            self._error(f"{call} refused: {exc}; state unchanged")
+    def _state_problem(self, state):
+        """Why the controller's part of ``state`` cannot be restored (None if it can)."""
+        params = state.get("params")
+        if not isinstance(params, dict) or set(params) != set(_PARAM_NAMES):
+            return "its parameters are not those of this model"
+        u = state.get("u")
+        if not (isinstance(u, list) and len(u) == len(_INPUT_NAMES) and all(map(is_number, u))):
+            return f"'u' must be {len(_INPUT_NAMES)} finite numbers"
+        bad = state.get("bad")
+        if not (isinstance(bad, list)
+                and all(isinstance(i, int) and 0 <= i < len(_INPUT_NAMES) for i in bad)):
+            return "'bad' must list input indices"
+        if "net" not in state:
+            return "no network"
+        net = state["net"]
+        if net is not None:
+            n = params.get("n_hidden")
+            shapes = [(n, rbf.N_OUTPUTS), (n, rbf.N_INPUTS), (n, rbf.N_INPUTS)]
+            if not (isinstance(net, (list, tuple)) and len(net) == 3
+                    and all(isinstance(a, np.ndarray) and a.shape == shape
+                            for a, shape in zip(net, shapes))):
+                return f"the network arrays must have the shapes {shapes}"
+            if not rbf.is_finite(Network(*net)):
+                return "the network arrays are not finite"
+        return None
+
+    def _restore(self, state):
+        for n in _PARAM_NAMES:
+            setattr(self, n, state["params"][n])
+        self._u = [float(v) for v in state["u"]]
+        self._bad = set(int(i) for i in state["bad"])
+        net = state["net"]
+        if net is None:
+            self._net = None
+            self._net_key = None
+        else:
+            self._net = Network(*(np.array(a, dtype=float) for a in net))
+            self._net_key = tuple(getattr(self, k) for k in _NET_KEYS)
+        self._p = self._params_from_attributes() if self.initialized else None
+        self._dirty = True
 
 
-def state_to_bytes(state):
-    """Serialise a state of :meth:`ControllerCore.get_state` exactly (float repr, base64 arrays)."""
-    doc = dict(state)
-    if state.get("net") is not None:
-        doc["net"] = [{"shape": list(a.shape),
-                       "data": base64.b64encode(np.ascontiguousarray(a, dtype="<f8").tobytes()).decode("ascii")}
-                      for a in state["net"]]
-    doc["format"] = "FlexJointController-state-1"
-    return json.dumps(doc).encode("utf-8")
-
-
-def state_from_bytes(data):
-    """Deserialise without raising: bytes that are not a state give a marker set_state refuses."""
-    try:
-        doc = json.loads(bytes(data).decode("utf-8"))
-        if doc.pop("format", None) != "FlexJointController-state-1":
-            return {"error": "unknown serialized state format"}
-        if doc.get("net") is not None:
-            doc["net"] = [np.frombuffer(base64.b64decode(a["data"]), dtype="<f8").reshape(a["shape"]).copy()
-                          for a in doc["net"]]
-        return doc
-    except Exception as exc:  # noqa: BLE001 - a bad byte string must not crash the host
-        return {"error": f"cannot deserialize: {exc!r}"[:300]}
-
-
-def _is_number(x):
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
-
-def _state_problem(state):
-    """Why ``state`` (a dict from _get_fmu_state or _fmu_state_from_bytes) cannot be restored."""
-    params = state.get("params")
-    if not isinstance(params, dict) or set(params) != set(_PARAM_NAMES):
-        return "its parameters are not those of this model"
-    u = state.get("u")
-    if not (isinstance(u, list) and len(u) == len(_INPUT_NAMES) and all(map(_is_number, u))):
-        return f"'u' must be {len(_INPUT_NAMES)} finite numbers"
-    bad = state.get("bad")
-    if not (isinstance(bad, list) and all(isinstance(i, int) and 0 <= i < len(_INPUT_NAMES) for i in bad)):
-        return "'bad' must list input indices"
-    if not _is_number(state.get("time")):
-        return "'time' must be a finite number"
-    if state.get("phase") not in _PHASES:
-        return f"unknown phase {state.get('phase')!r}"
-    net = state.get("net")
-    if net is not None:
-        n = params.get("n_hidden")
-        shapes = [(n, rbf.N_OUTPUTS), (n, rbf.N_INPUTS), (n, rbf.N_INPUTS)]
-        if not (isinstance(net, (list, tuple)) and len(net) == 3
-                and all(isinstance(a, np.ndarray) and a.shape == shape for a, shape in zip(net, shapes))):
-            return f"the network arrays must have the shapes {shapes}"
-        if not rbf.is_finite(Network(*net)):
-            return "the network arrays are not finite"
-    return None
+CORE = ControllerCore
+__all__ = ["ControllerCore", "CORE", "TABLE", "IMPORT_ERROR", "state_to_bytes", "state_from_bytes"]

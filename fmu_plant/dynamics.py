@@ -58,6 +58,7 @@ from dataclasses import dataclass, field, make_dataclass
 import numpy as np
 
 from fmu_runtime import native
+from fmu_runtime.table import check_bounds
 
 from . import interface as itf
 
@@ -71,17 +72,9 @@ def _validate(self) -> PlantParams:
     """Raise ValueError naming the first invalid parameter; return self.
 
     Every parameter must be a finite number within the bounds of its entry in
-    :data:`fmu_plant.interface.PARAMETERS`.
+    :data:`fmu_plant.interface.PARAMETERS` (:func:`fmu_runtime.table.check_bounds`).
     """
-    for var in itf.PARAMETERS:
-        name = var["name"]
-        v = getattr(self, name)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ValueError(f"parameter {name} must be a finite number, got {v!r}")
-        if "gt" in var and not v > var["gt"]:
-            raise ValueError(f"parameter {name} must be > {var['gt']:g}, got {v!r}")
-        if "ge" in var and not v >= var["ge"]:
-            raise ValueError(f"parameter {name} must be >= {var['ge']:g}, got {v!r}")
+    check_bounds(itf.PARAMETERS, lambda name: getattr(self, name))
     return self
 
 

@@ -160,33 +160,27 @@ class VariablesAtBuild:
         return super().to_xml(model_options)
 
 
-class PhaseGuards:
-    """Mixin of the slave cores (docs/design.md, section 5): the guard every life-cycle call
-    passes first. The core provides ``_phase``, ``_refused_after_terminate(call)`` (reports
-    and returns True after terminate) and ``_out_of_order(call, allowed)`` (reports)."""
+def bind_value_calls(slave, core, calls):
+    """Bind the value calls of ``slave`` to ``core``: for each ``(word, suffix, default)`` of
+    ``calls`` (e.g. ``("Float64", "reals", 0.0)``) ``slave.get_<word>`` / ``slave.set_<word>``
+    become the core's ``get_<suffix>`` / ``set_<suffix>``; a type the core has no methods for
+    is refused (``core.no_such_type(call, vrs)`` reports it, a getter returns ``default`` per
+    value reference). One mapping for every model and both FMI versions."""
+    for word, suffix, default in calls:
+        for op in ("get", "set"):
+            method = getattr(core, f"{op}_{suffix}", None)
+            if method is None:
+                method = _refusal(core, f"{op}{word}", default if op == "get" else None)
+            setattr(slave, f"{op}_{word.lower()}", method)
 
-    def _allowed(self, call, phase) -> bool:
-        """True if ``call`` may run now: not terminated and in ``phase``; else reported."""
-        if self._refused_after_terminate(call):
-            return False
-        if self._phase != phase:
-            self._out_of_order(call, phase)
-            return False
-        return True
 
-
-def refuse_type(call, value=None):
-    """A slave method for an FMI type the model has no variables of (``call``: its FMI name,
-    e.g. "getInteger"): the core reports the access; a getter returns ``value`` per reference.
-    Harmless before the core exists (the status shim's probe after a failed ``__init__``)."""
+def _refusal(core, call, default):
     if call.startswith("get"):
-        def method(self, vrs):
-            if getattr(self, "_core", None) is not None:
-                self._core.no_such_type(call, vrs)
-            return [value] * len(vrs)
+        def refuse(vrs):
+            core.no_such_type(call, vrs)
+            return [default] * len(vrs)
     else:
-        def method(self, vrs, values):
-            if getattr(self, "_core", None) is not None:
-                self._core.no_such_type(call, vrs)
-    method.__name__ = call
-    return method
+        def refuse(vrs, values):
+            core.no_such_type(call, vrs)
+    refuse.__name__ = call
+    return refuse

@@ -182,10 +182,12 @@ def raising_plant(tmp_path_factory) -> Path:
     shutil.copytree(REPO / "fmu_plant", src, ignore=shutil.ignore_patterns("__pycache__"))
     script = src / "SpaceRobotPlant.py"
     text = script.read_text()
-    line = "        offer_direct_calls(self)"
+    # after the runtime's __init__ (which offered the slave): wrap the three calls, offer again
+    line = "        super().__init__(**kwargs)"
     assert text.count(line) == 1, "SpaceRobotPlant.py changed: update RAISING"
-    script.write_text(text.replace(line, textwrap.indent(textwrap.dedent(RAISING), " " * 8)
-                                   .replace(" " * 8 + "\n", "\n")))
+    text = text.replace(line, line + textwrap.indent(textwrap.dedent(RAISING), " " * 8)
+                        .replace(" " * 8 + "\n", "\n"))
+    script.write_text("from fmu_runtime.pythonfmu_compat import offer_direct_calls\n" + text)
     return build_fmus.build_fmu(src, tmp_path_factory.mktemp("raising_fmu"))
 
 
