@@ -30,7 +30,7 @@ import math
 from operator import itemgetter
 
 from fmu_plant import interface as itf
-from fmu_runtime.core import ModelCore, finite_numbers, state_from_bytes, state_to_bytes
+from fmu_runtime.core import FAILED, ModelCore, finite_numbers, state_from_bytes, state_to_bytes
 from fmu_runtime.table import VariableTable
 
 try:
@@ -249,6 +249,10 @@ class PlantCore(ModelCore):
 
     def state_derivatives(self):
         """dy/dt of the current state and held inputs: ``dynamics.derivative`` (eqs 1-2)."""
+        if self._phase == FAILED:
+            self._error("the derivatives are undefined: the FMU is not initialised (invalid "
+                        "parameters at exitInitializationMode)")
+            return [math.nan] * len(self._y)
         tau1, tau2, d1, d2 = self._held(self._vals)
         dy = dyn.derivative(self._y, tau1, tau2, d1, d2, self._model)
         if not math.isfinite(sum(dy)):
