@@ -131,6 +131,13 @@ def controller_fmu(_project_fmus) -> Path:
     return _project_fmu(_project_fmus, "controller")
 
 
+@pytest.fixture(scope="session", params=[2, 3], ids=["fmi2", "fmi3"])
+def project_fmus(request) -> dict[str, Path]:
+    """The plant and controller FMUs of one FMI version, parametrised over FMI 2.0 and 3.0
+    (Co-Simulation): the one fixture of the FMU-level tests that hold for both versions."""
+    return request.getfixturevalue("built_fmus" if request.param == 2 else "fmi3_fmus")
+
+
 @pytest.fixture(scope="session")
 def build_dir_both(built_fmus, fmi3_fmus) -> Path:
     """A build folder as ``spacerobot build --fmi all`` leaves it: the FMI 2.0 FMUs at the

@@ -92,10 +92,11 @@ def test_simulate_fmu_api_runs_default_experiment(plant_fmu):
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
-def test_non_finite_torque_gives_error_and_keeps_state(plant_fmu, bad):
+def test_non_finite_torque_gives_error_and_keeps_state(project_fmus, bad):
+    plant_fmu = project_fmus["plant"]
     p = FmuHost(plant_fmu, name="plant").enter_init().init()
     p.set(tau1=2.0, tau2=1.0)
-    p.fmu.doStep(0.0, 1e-3)
+    p.step(0.0, 1e-3)
     before = p.named(*OUTPUTS)
     with pytest.raises(FMICallException) as ei:
         p.set(tau1=bad)
@@ -103,11 +104,11 @@ def test_non_finite_torque_gives_error_and_keeps_state(plant_fmu, bad):
     assert any("tau1" in m for s, m in p.messages if s == FMI2_ERROR)
     assert p.named(*OUTPUTS) == before
     # the previous input is held and the instance keeps working
-    p.fmu.doStep(1e-3, 1e-3)
+    p.step(1e-3, 1e-3)
     q = FmuHost(plant_fmu, name="ref").enter_init().init()
     q.set(tau1=2.0, tau2=1.0)
-    q.fmu.doStep(0.0, 1e-3)
-    q.fmu.doStep(1e-3, 1e-3)
+    q.step(0.0, 1e-3)
+    q.step(1e-3, 1e-3)
     assert p.named(*OUTPUTS) == q.named(*OUTPUTS)
     p.close()
     q.close()
@@ -117,26 +118,26 @@ def test_non_finite_torque_gives_error_and_keeps_state(plant_fmu, bad):
                                         ("K1", 0.0), ("L2", -1.0), ("a1", 0.0), ("B2", -0.5),
                                         ("m_payload", -1.0), ("Jm1", 0.0),
                                         ("max_substep", 0.0), ("max_substep", -1e-3)])
-def test_invalid_parameter_fails_initialisation_naming_it(plant_fmu, name, value):
-    p = FmuHost(plant_fmu, name="plant").enter_init(**{name: value})
+def test_invalid_parameter_fails_initialisation_naming_it(project_fmus, name, value):
+    p = FmuHost(project_fmus["plant"], name="plant").enter_init(**{name: value})
     with pytest.raises(FMICallException) as ei:
         p.init()
     assert ei.value.status == FMI2_ERROR
     assert any(name in m for s, m in p.messages if s == FMI2_ERROR), p.messages
     with pytest.raises(FMICallException):
-        p.fmu.doStep(0.0, 1e-3)                              # refuses to step
+        p.step(0.0, 1e-3)                                    # refuses to step
     p.close()
 
 
 @pytest.mark.parametrize("h", [0.0, -1e-3])
-def test_non_positive_communication_step_gives_error(plant_fmu, h):
-    p = FmuHost(plant_fmu, name="plant").enter_init().init()
+def test_non_positive_communication_step_gives_error(project_fmus, h):
+    p = FmuHost(project_fmus["plant"], name="plant").enter_init().init()
     before = p.named(*OUTPUTS)
     with pytest.raises(FMICallException) as ei:
-        p.fmu.doStep(0.0, h)
+        p.step(0.0, h)
     assert ei.value.status == FMI2_ERROR
     assert p.named(*OUTPUTS) == before
-    p.fmu.doStep(0.0, 1e-3)                                  # still usable
+    p.step(0.0, 1e-3)                                        # still usable
     p.close()
 
 
