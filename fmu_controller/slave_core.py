@@ -17,7 +17,7 @@ fmi2Error / fmi3Error) and returns normally. Semantics: see ``FlexJointControlle
 import math
 
 from fmu_controller import interface
-from fmu_runtime.core import ModelCore, is_number, state_from_bytes, state_to_bytes
+from fmu_runtime.core import STEP, TERMINATED, ModelCore, is_number, state_from_bytes, state_to_bytes
 from fmu_runtime.table import VariableTable
 
 try:
@@ -99,7 +99,7 @@ class ControllerCore(ModelCore):
         """Recompute the cached outputs from the current time, inputs and estimates."""
         self._dirty = False
         self._sample = None
-        if self.initialized:
+        if self._phase == STEP:
             p = self._p
         else:                                  # before/while initialising: current parameters
             try:
@@ -110,7 +110,7 @@ class ControllerCore(ModelCore):
                 self._error(f"outputs undefined: invalid parameter: {exc}")
                 return
         try:
-            if not self.initialized:
+            if self._phase != STEP:
                 key = tuple(getattr(p, k) for k in _NET_KEYS)
                 if self._net is None or key != self._net_key:
                     self._net, self._net_key = laws.initial_network(p), key
@@ -213,7 +213,7 @@ class ControllerCore(ModelCore):
 
     def set_reals(self, vrs, values):
         """Set Real inputs/parameters; a bad input is ignored (kept) and blocks doStep."""
-        if vrs == self._all_inputs and not self.terminated:   # fast path: all measurements
+        if vrs == self._all_inputs and self._phase != TERMINATED:   # fast path: all measurements
             for v, (lo, hi) in zip(values, _INPUT_RANGES):
                 if not lo <= v <= hi:          # also NaN (else: per value below, with errors)
                     break

@@ -30,7 +30,7 @@ import math
 from operator import itemgetter
 
 from fmu_plant import interface as itf
-from fmu_runtime.core import FAILED, ModelCore, finite_numbers, state_from_bytes, state_to_bytes
+from fmu_runtime.core import FAILED, TERMINATED, ModelCore, finite_numbers, state_from_bytes, state_to_bytes
 from fmu_runtime.table import VariableTable
 
 try:
@@ -156,7 +156,7 @@ class PlantCore(ModelCore):
     # --------------------------------------------------------------- values
     def set_reals(self, vrs, values):
         """Set table variables ``vrs`` (the adapter's setReal / setFloat64)."""
-        if self._input_vrs.issuperset(vrs) and not self.terminated:
+        if self._input_vrs.issuperset(vrs) and self._phase != TERMINATED:
             # fast path (a master's every step): inputs only, all finite -- what _set
             # accepts without a message; otherwise _set below checks each and reports
             values = [float(x) for x in values]

@@ -171,8 +171,7 @@ class ModelCore:
                 self._error(f"doStep refused at t = {current_time!r} s: the FMU is not "
                             f"initialised ({why})")
             return
-        if not (isinstance(step_size, (int, float)) and math.isfinite(step_size)
-                and step_size > 0.0):
+        if not (math.isfinite(step_size) and step_size > 0.0):
             self._error(f"doStep refused: communication step size must be > 0, got {step_size!r}")
             return
         expected = self._time
