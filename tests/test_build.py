@@ -332,7 +332,7 @@ def test_project_fmu_hygiene(request, fmu_fixture, package):
     tag = build_fmus.content_digest(package)[:12]
     assert {n.split("/")[1] for n in names if n.startswith("resources/")} == {
         f"{model}_{tag}.py", "slavemodule.txt", "pythonfmu", f"{package}_{tag}",
-        "requirements.txt"}
+        f"fmu_runtime_{tag}", "requirements.txt"}
     assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
 
 
