@@ -364,9 +364,9 @@ def test_no_shim_fmi3_build_needs_no_compiler_and_still_fails_bad_steps(tmp_path
 
 
 def test_shim_source_compiles_without_warnings(tmp_path):
-    from spacerobot_build import build_fmus
+    from spacerobot_build import build_fmus, shim
 
-    header = (build_fmus._fmi3_headers() / "fmi3FunctionTypes.h").read_text()
+    header = (shim.fmi3_headers() / "fmi3FunctionTypes.h").read_text()
     (tmp_path / "fmi3_forwarders.h").write_text(build_fmus.fmi3_forwarders(header))
     command = build_fmus.shim3_compile_command(tmp_path / "shim.so", "token", tmp_path,
                                                0x7FFFFF00, ["-Wall", "-Wextra"])

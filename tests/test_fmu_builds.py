@@ -32,7 +32,7 @@ from fmpy.validation import validate_fmu
 from fmu_host import FmuHost
 
 from orchestrator.interop.hosts import c_host_env
-from spacerobot_build import build_fmus
+from spacerobot_build import build_fmus, docs, stage, table
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -145,7 +145,7 @@ def test_guid_and_module_names_derive_from_the_content(built_fmus, variants, key
 def test_rename_package_rewrites_names_not_strings():
     source = ('"""Uses fmu_x."""\nimport fmu_x.a as a\nfrom fmu_x import b  # fmu_x\n'
               'from fmu_x.c import d\nimport fmu_xy\nprint("fmu_x", fmu_x.a, my_fmu_x)\n')
-    assert build_fmus._rename_package(source, "fmu_x", "fmu_x_1", "t") == (
+    assert stage.rename_package(source, "fmu_x", "fmu_x_1", "t") == (
         '"""Uses fmu_x."""\nimport fmu_x_1.a as a\nfrom fmu_x_1 import b  # fmu_x\n'
         'from fmu_x_1.c import d\nimport fmu_xy\nprint("fmu_x", fmu_x_1.a, my_fmu_x)\n')
 
@@ -311,13 +311,13 @@ def test_documentation_lists_every_variable_equation_and_a_working_example(built
     parsed.feed(page)
     rows = {row[0]: row for row in parsed.rows if len(row) == 7}
     for var in interface.VARIABLES:
-        start = build_fmus._format_start(var) if "start" in var else ""
+        start = table.format_start(var) if "start" in var else ""
         assert rows[var["name"]] == [var["name"], var["causality"], var["variability"],
                                      var["type"], var.get("unit") or "", start,
                                      var["description"]]
     assert len(rows) == len(interface.VARIABLES) + 1                 # + the header
     equations = {row[0]: row[1] for row in parsed.rows if len(row) == 2}
-    cited = set().union(*(build_fmus._cited_equations(v["description"])
+    cited = set().union(*(docs.cited_equations(v["description"])
                           for v in interface.VARIABLES))
     assert cited and {f"({n})" for n in cited} <= set(equations)
     assert equations == {f"({n})": text for n, text in interface.EQUATIONS}

@@ -240,7 +240,7 @@ def test_the_build_takes_the_kernel_from_the_cache_and_builds_without_one(tmp_pa
     """The FMU build copies the kernel from the cache (compiled there once: the entry a
     source checkout uses too); when the cache folder cannot be written it compiles into
     the FMU's package directly, with the same bytes."""
-    from spacerobot_build.build_fmus import _build_kernel
+    from spacerobot_build.stage import build_kernel
 
     pkg = REPO / "fmu_plant"
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
@@ -248,14 +248,14 @@ def test_the_build_takes_the_kernel_from_the_cache_and_builds_without_one(tmp_pa
     assert not entry.exists()
     for staged in "abc":
         (tmp_path / staged).mkdir()
-    first = _build_kernel(pkg, tmp_path / "a")
+    first = build_kernel(pkg, tmp_path / "a")
     assert entry.is_file() and first.read_bytes() == entry.read_bytes()
     stamp = entry.stat().st_mtime_ns
-    second = _build_kernel(pkg, tmp_path / "b")                 # a cache hit: no compile
+    second = build_kernel(pkg, tmp_path / "b")                 # a cache hit: no compile
     assert entry.stat().st_mtime_ns == stamp and second.read_bytes() == entry.read_bytes()
     (tmp_path / "not_a_folder").write_text("")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "not_a_folder"))
-    third = _build_kernel(pkg, tmp_path / "c")
+    third = build_kernel(pkg, tmp_path / "c")
     assert third.read_bytes() == entry.read_bytes()
 
 

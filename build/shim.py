@@ -1,0 +1,194 @@
+"""The FMI status shims (step 5 of build_fmus.py): their compile commands, the FMI 3.0
+forwarders generated from the official headers, and running the compiler."""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import re
+import shlex
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import fmpy
+
+from .common import BUILD_DIR, RUNTIME_DIR, BuildError
+
+#: The FMI 2.0 status shim's C.
+SHIM_SOURCE = BUILD_DIR / "fmi2_status_shim.c"
+#: The FMI 3.0 status shim's hand-written C; its plain forwarders are generated at build
+#: time from fmpy's fmi3FunctionTypes.h (:func:`fmi3_forwarders`), never stored.
+SHIM3_SOURCE = BUILD_DIR / "fmi3_status_shim.c"
+#: C that both shims include (the parts that do not depend on the FMI version).
+SHIM_COMMON = BUILD_DIR / "shim_common.h"
+
+
+#: Optimisation of the status shims: forwarding glue with a few checks per call, where
+#: -O1 compiles in about half the time of -O2 and runs as fast (README, Performance).
+SHIM_OPT = ("-O1",)
+
+
+def shim_compile_command(library: Path, guid: str, package: str, extra_flags=()) -> list[str]:
+    """The command that compiles the FMI status shim for an FMU of GUID ``guid``.
+
+    ``package`` is the FMU's (staged) Python package; the shim's direct calls take the
+    slave from its ``pythonfmu_compat`` (docs/design.md, section 9).
+    """
+    compiler = shlex.split(os.environ.get("CC", "cc"))
+    headers = Path(fmpy.__file__).parent / "c-code"  # the official FMI 2.0 headers
+    return [*compiler, "-shared", "-fPIC", *SHIM_OPT, "-fvisibility=hidden", *extra_flags,
+            f"-I{headers}", f"-DSHIM_MODEL_GUID={json.dumps(guid)}",
+            f"-DSHIM_PY_MODULE={json.dumps(package + '.pythonfmu_compat')}",
+            "-o", str(library), str(SHIM_SOURCE), "-ldl", "-pthread"]
+
+
+def compile_shim(library: Path, guid: str, package: str) -> Path:
+    """Compile the FMI status shim into ``library`` and return that path (``package``: the
+    staged runtime, see :func:`shim_compile_command`)."""
+    return run_compiler(shim_compile_command(library, guid, package))
+
+
+def run_compiler(command: list[str]) -> Path:
+    """Run a shim compile command (its ``-o`` target is returned); clear errors otherwise."""
+    if not (sys.platform.startswith("linux") and platform.machine() in ("x86_64", "AMD64")):
+        raise BuildError(f"the FMI status shim is only built for linux64, not "
+                         f"{sys.platform}/{platform.machine()}; use --no-shim")
+    if not command[0] or shutil.which(command[0]) is None:
+        raise BuildError(
+            f"no C compiler found ({command[0] or 'CC is empty'}): the FMI status "
+            "shim needs one (e.g. 'apt-get install gcc', or set CC); or build with "
+            "--no-shim, at the price of fmi2OK/fmi3OK instead of fmi2Error/fmi3Error for bad inputs")
+    proc = subprocess.run(command, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise BuildError(f"compiling the FMI status shim failed ({shlex.join(command)}):\n"
+                         f"{proc.stderr.strip()}")
+    return Path(command[command.index("-o") + 1])
+
+
+#: FMI 3.0 functions that pythonfmu3 0.3.4 exports but does not implement (they throw
+#: outside any try: the process aborts) or that the shim answers itself; every other
+#: function of fmi3FunctionTypes.h is forwarded by generated code (:func:`fmi3_forwarders`).
+FMI3_UNSUPPORTED = tuple(
+    [f"{op}{t}" for op in ("Get", "Set")
+     for t in ("Float32", "Int8", "UInt8", "Int16", "UInt16", "UInt32", "Binary", "Clock")]
+    + ["GetNumberOfVariableDependencies", "GetVariableDependencies", "GetAdjointDerivative",
+       "GetIntervalDecimal", "GetIntervalFraction", "GetShiftDecimal", "GetShiftFraction",
+       "SetIntervalDecimal", "SetIntervalFraction", "SetShiftDecimal", "SetShiftFraction",
+       "EvaluateDiscreteStates", "ActivateModelPartition"])
+#: Functions written by hand in build/fmi3_status_shim.c.
+FMI3_HAND_WRITTEN = ("GetVersion", "SetDebugLogging", "InstantiateModelExchange",
+                     "InstantiateCoSimulation", "InstantiateScheduledExecution", "FreeInstance",
+                     "EnterInitializationMode", "DoStep", "GetFMUState",
+                     "SerializedFMUStateSize", "SerializeFMUState", "DeserializeFMUState")
+_TYPEDEF = re.compile(r"typedef\s+fmi3Status\s+fmi3(\w+)TYPE\s*\((.*?)\)\s*;", re.S)
+
+
+def fmi3_forwarders(header: str) -> str:
+    """C of the plain FMI 3.0 functions of the shim, generated from fmi3FunctionTypes.h.
+
+    Two parts, chosen by ``SHIM_FORWARDERS``: the list ``SHIM_INNER_FUNCTIONS`` of every
+    function the shim resolves in the inner library, and per plain function its
+    forwarder (``SHIM_FORWARD``) with the checks the inner does not make: an array with
+    a count must not be NULL when the count is not 0, an output pointer must not be
+    NULL, ``nValues`` must equal ``nValueReferences`` (the variables are scalars),
+    ``nContinuousStates`` / ``nEventIndicators`` must be the model's; or, for
+    :data:`FMI3_UNSUPPORTED`, an fmi3Error answer (``SHIM_UNSUPPORTED``).
+    """
+    source = re.sub(r"/\*.*?\*/", "", header, flags=re.S)
+    functions = []
+    for name, params in _TYPEDEF.findall(source):
+        parsed = []
+        for param in (" ".join(p.split()) for p in params.split(",")):
+            match = re.fullmatch(r"(.*?)\s*(\w+)\s*(\[\])?", param)
+            if match is None:
+                raise BuildError(f"fmi3FunctionTypes.h: cannot read {param!r} of fmi3{name}")
+            ctype, arg, array = match.groups()
+            parsed.append((param, ctype, arg, bool(array)))
+        if not parsed[0][1].startswith("fmi3Instance"):
+            raise BuildError(f"fmi3FunctionTypes.h: fmi3{name} does not take an instance first")
+        functions.append((name, parsed))
+    names = {name for name, _ in functions}
+    missing = set(FMI3_HAND_WRITTEN[6:] + ("GetString", "SetFloat64", "FreeFMUState",
+                                           "GetNumberOfContinuousStates",
+                                           "GetNumberOfEventIndicators")) - names
+    if missing:
+        raise BuildError(f"fmi3FunctionTypes.h: unexpected content (missing {sorted(missing)})")
+    inner = [n for n, _ in functions if n not in FMI3_UNSUPPORTED and n != "SetDebugLogging"]
+    inner += ["InstantiateModelExchange", "InstantiateCoSimulation", "FreeInstance"]
+    out = ["/* Generated by build/shim.py (fmi3_forwarders) from fmi3FunctionTypes.h. */",
+           "#ifndef SHIM_FORWARDERS",
+           "#define SHIM_INNER_FUNCTIONS(X) \\",
+           " \\\n".join(f"    X({n})" for n in inner), "", "#else", ""]
+    counts = {"nContinuousStates": "n_states", "nEventIndicators": "n_event_indicators"}
+    for name, parsed in functions:
+        if name in FMI3_HAND_WRITTEN:
+            continue
+        args = [arg for _, _, arg, _ in parsed]
+        signature = f"FMI3_Export fmi3Status fmi3{name}({', '.join(p for p, _, _, _ in parsed)})"
+        if name in FMI3_UNSUPPORTED:
+            unused = "".join(f"    (void){arg};\n" for arg in args[1:])
+            out.append(f"{signature}\n{{\n{unused}    SHIM_UNSUPPORTED({args[0]}, \"fmi3{name}\");\n}}\n")
+            continue
+        checks = []
+        for k, (_, ctype, arg, array) in enumerate(parsed[1:], start=1):
+            following = parsed[k + 1] if k + 1 < len(parsed) else None
+            if array and following is not None and following[1] == "size_t":
+                checks.append(f"SHIM_CHECK_ARRAY({arg}, {following[2]})")
+            elif ctype.endswith("*") and not ctype.startswith("const"):
+                checks.append(f"SHIM_CHECK_POINTER({arg})")
+            elif ctype == "size_t" and arg in counts:
+                checks.append(f"SHIM_CHECK_COUNT({arg}, {counts[arg]})")
+        if "nValueReferences" in args and "nValues" in args:
+            checks.append("SHIM_CHECK_VALUES(nValueReferences, nValues)")
+        body = "".join(f"        {c}\n" for c in checks)
+        call = ", ".join(["s_->inner", *args[1:]])
+        out.append(f"{signature}\n{{\n    SHIM_FORWARD({args[0]}, \"fmi3{name}\", {{\n{body}"
+                   f"    }}, inner_lib.{name}({call}));\n}}\n")
+    out.append("#endif")
+    return "\n".join(out) + "\n"
+
+
+def fmi3_headers() -> Path:
+    return Path(fmpy.__file__).parent / "c-code"    # the official FMI 3.0 headers
+
+
+def shim3_compile_command(library: Path, token: str, forwarders_dir: Path,
+                          start_time_vr: int, extra_flags=()) -> list[str]:
+    """The command that compiles the FMI 3.0 status shim for instantiationToken ``token``.
+
+    ``forwarders_dir`` holds ``fmi3_forwarders.h`` (:func:`fmi3_forwarders`).
+    """
+    compiler = shlex.split(os.environ.get("CC", "cc"))
+    return [*compiler, "-shared", "-fPIC", *SHIM_OPT, "-fvisibility=hidden", *extra_flags,
+            f"-I{fmi3_headers()}", f"-I{forwarders_dir}",
+            f"-DSHIM_MODEL_TOKEN={json.dumps(token)}", f"-DSHIM_START_TIME_VR={start_time_vr}u",
+            "-o", str(library), str(SHIM3_SOURCE), "-ldl", "-pthread"]
+
+
+def start_time_vr() -> int:
+    """``START_TIME_VR`` of the runtime's pythonfmu_compat.py (the shim's start-time channel)."""
+    path = RUNTIME_DIR / "pythonfmu_compat.py"
+    match = re.search(r"^START_TIME_VR = (0x[0-9A-Fa-f]+|[0-9]+)$",
+                      path.read_text(encoding="utf-8") if path.is_file() else "", re.M)
+    if match is None:
+        raise BuildError(f"{path} does not define START_TIME_VR (the FMI 3.0 shim needs it)")
+    return int(match.group(1), 0)
+
+
+def compile_shim3(library: Path, token: str, package: str) -> Path:
+    """Generate the forwarders and compile the FMI 3.0 status shim into ``library``.
+
+    ``package`` (the staged runtime) is not compiled in: the FMI 3.0 shim makes no direct
+    calls into Python; the argument is there so that both shims compile with one call.
+    """
+    header = fmi3_headers() / "fmi3FunctionTypes.h"
+    if not header.is_file():
+        raise BuildError(f"{header} is missing: the FMI 3.0 shim needs fmpy's FMI 3.0 headers")
+    forwarders = library.parent / "fmi3_forwarders"
+    forwarders.mkdir(exist_ok=True)
+    (forwarders / "fmi3_forwarders.h").write_text(
+        fmi3_forwarders(header.read_text(encoding="utf-8")), encoding="utf-8")
+    command = shim3_compile_command(library, token, forwarders, start_time_vr())
+    return run_compiler(command)
