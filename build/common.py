@@ -18,8 +18,20 @@ PACKAGES = {"plant": "fmu_plant", "controller": "fmu_controller"}
 #: section 9): the life cycle, the pythonfmu work-arounds, the kernels' loading.
 RUNTIME_DIR = REPO_ROOT / "fmu_runtime"
 
-#: Attributes of the ``DefaultExperiment`` element of every FMU.
-DEFAULT_EXPERIMENT = {"startTime": 0.0, "stopTime": 20.0, "stepSize": 1e-3}
+
+def runtime_module(name: str, alias: str) -> ModuleType:
+    """The runtime's module ``fmu_runtime/<name>.py``, loaded by path as ``alias`` (the
+    runtime of this checkout, whichever ``fmu_runtime`` the interpreter has installed)."""
+    spec = importlib.util.spec_from_file_location(alias, RUNTIME_DIR / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_EXPERIMENT = runtime_module("experiment", "_experiment_of_the_build")
+#: Attributes of the ``DefaultExperiment`` element of every FMU (fmu_runtime/experiment.py).
+DEFAULT_EXPERIMENT = {"startTime": _EXPERIMENT.START_TIME, "stopTime": _EXPERIMENT.STOP_TIME,
+                      "stepSize": _EXPERIMENT.STEP_SIZE}
 
 
 class BuildError(RuntimeError):
@@ -39,15 +51,6 @@ def load_interface(package: str | os.PathLike) -> ModuleType:
     if not path.is_file():
         raise BuildError(f"{path} does not exist")
     spec = importlib.util.spec_from_file_location(f"_interface_of_{path.parent.name}", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def runtime_module(name: str, alias: str) -> ModuleType:
-    """The runtime's module ``fmu_runtime/<name>.py``, loaded by path as ``alias`` (the
-    runtime of this checkout, whichever ``fmu_runtime`` the interpreter has installed)."""
-    spec = importlib.util.spec_from_file_location(alias, RUNTIME_DIR / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module

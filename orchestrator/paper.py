@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fmu_runtime import experiment
 from orchestrator.analysis import metrics, stability
 from orchestrator.analysis.inprocess import parameters_of
 from orchestrator.cosim.master import INTERRUPT
@@ -35,8 +36,8 @@ TARGETS = [
 ]
 
 
-def run_cases(build_dir, out: Path, stop_time=20.0, step=1e-3, cases=CASES, fmus=None,
-              progress=None):
+def run_cases(build_dir, out: Path, stop_time=experiment.STOP_TIME, step=experiment.STEP_SIZE,
+              cases=CASES, fmus=None, progress=None):
     """Run the cases in order; stop after the one a Ctrl-C interrupted (its partial
     result is written and marked 'interrupted'; the cases after it are not run).
     ``fmus``: {'plant': path, 'controller': path} (default: the FMI 2.0 build in
@@ -181,8 +182,8 @@ def write_report(out: Path, results, table, verdicts, stab_text, build_dir, stop
     return path
 
 
-def run_paper(build_dir, out: Path, stop_time=20.0, step=1e-3, fmus=None,
-              progress=None) -> tuple[Path, str]:
+def run_paper(build_dir, out: Path, stop_time=experiment.STOP_TIME, step=experiment.STEP_SIZE,
+              fmus=None, progress=None) -> tuple[Path, str]:
     """Run every case, write the figures, summary.json and report.md.
 
     Returns (report path, status): 'ok' (every case ran; tau_f off is expected to

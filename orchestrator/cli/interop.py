@@ -4,6 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from fmu_runtime import experiment
 from orchestrator.checks import output_dir, result_name
 from orchestrator.cli.common import (
     RunProgress,
@@ -61,9 +62,10 @@ def _register_ssp(subparsers):
                     "paper's settings, overridable with --set) into one .ssp file, then "
                     "validate it against the SSP 1.0 schema.")
     p.add_argument("--out", default="SpaceRobotClosedLoop.ssp", help="archive path")
-    p.add_argument("--step", type=seconds("--step"), default=1e-3,
+    p.add_argument("--step", type=seconds("--step"), default=experiment.STEP_SIZE,
                    help="fixed base step written for libcosim (osp:FixedStepAlgorithm) [s]")
-    p.add_argument("--stop-time", type=seconds("--stop-time"), default=20.0, help="DefaultExperiment stop [s]")
+    p.add_argument("--stop-time", type=seconds("--stop-time"), default=experiment.STOP_TIME,
+                   help="DefaultExperiment stop [s]")
     p.add_argument("--tau-f", type=on_off("--tau-f"), default=None, metavar="on|off",
                    help="fast controller tau_f on or off (default on)")
     p.add_argument("--set", type=assignment(), action="append", metavar="NAME=VALUE",
@@ -134,9 +136,9 @@ def _register_hosts(subparsers):
                     "co-simulation tool and write the result like 'simulate' does.")
     p.add_argument("ssp", help=".ssp archive")
     p.add_argument("--tool", choices=TOOLS, default="libcosim")
-    p.add_argument("--stop-time", type=seconds("--stop-time"), default=20.0,
+    p.add_argument("--stop-time", type=seconds("--stop-time"), default=experiment.STOP_TIME,
                    help="[s]")
-    p.add_argument("--step", type=seconds("--step"), default=1e-3,
+    p.add_argument("--step", type=seconds("--step"), default=experiment.STEP_SIZE,
                    help="fixed step [s]")
     p.add_argument("--out", default="results", help="output folder")
     p.add_argument("--name", default=None, help="result file stem (default ssp_TOOL)")

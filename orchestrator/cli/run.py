@@ -9,6 +9,7 @@ import json
 import sys
 from pathlib import Path
 
+from fmu_runtime import experiment
 from orchestrator import values
 from orchestrator.checks import output_dir, result_name
 from orchestrator.cli.common import (
@@ -250,7 +251,7 @@ def register(sub) -> None:
                    help="fast controller tau_f (VDFC, eq 6) on or off (default on)")
     p.add_argument("--nn", type=on_off("--nn"), default=None, metavar="on|off",
                    help="RBF network + robust term on or off (off: Kv*s baseline)")
-    p.add_argument("--step", type=seconds("--step"), default=1e-3,
+    p.add_argument("--step", type=seconds("--step"), default=experiment.STEP_SIZE,
                    help="base communication step [s]")
     p.add_argument("--plant-step", type=seconds("--plant-step"), default=None,
                    help="plant communication step [s], a multiple of --step (default --step)")
@@ -258,7 +259,8 @@ def register(sub) -> None:
                    help="controller communication step [s], a multiple of --step")
     p.add_argument("--plant-substep", type=seconds("--plant-substep"), default=None,
                    help="largest internal RK4 step of the plant [s] (default 1e-3)")
-    p.add_argument("--stop-time", type=seconds("--stop-time"), default=20.0, help="[s]")
+    p.add_argument("--stop-time", type=seconds("--stop-time"), default=experiment.STOP_TIME,
+                   help="[s]")
     p.add_argument("--output-interval", type=seconds("--output-interval"), default=1e-2,
                    help="recording interval [s]")
     p.add_argument("--record", action="append", metavar="FMU.VAR[,...]",
@@ -312,9 +314,9 @@ def register(sub) -> None:
                    help="folder for the case results, figures and report.md (default: %(default)s)")
     p.add_argument("--build-dir", default=str(DEFAULT_BUILD),
                    help="folder of the FMUs, built there if missing or stale (default: %(default)s)")
-    p.add_argument("--stop-time", type=seconds("--stop-time"), default=20.0,
+    p.add_argument("--stop-time", type=seconds("--stop-time"), default=experiment.STOP_TIME,
                    help="simulated time per case, s (default: %(default)s, the paper's)")
-    p.add_argument("--step", type=seconds("--step"), default=1e-3,
+    p.add_argument("--step", type=seconds("--step"), default=experiment.STEP_SIZE,
                    help="communication step of plant and controller, s (default: %(default)s)")
     p.add_argument("--rebuild", action="store_true", help="rebuild the FMUs even if they are current")
     add_progress_argument(p, "a case")

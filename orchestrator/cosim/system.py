@@ -10,6 +10,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from fmu_runtime import experiment
 from orchestrator import values
 from orchestrator.errors import ConfigurationError
 
@@ -43,8 +44,8 @@ class RunSettings:
     ``base_step`` (default: both equal to it).
     """
 
-    stop_time: float = 20.0
-    base_step: float = 1e-3
+    stop_time: float = experiment.STOP_TIME
+    base_step: float = experiment.STEP_SIZE
     plant_step: float | None = None
     controller_step: float | None = None
     algorithm: str = "gauss-seidel"

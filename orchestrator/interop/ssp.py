@@ -49,6 +49,7 @@ import zipfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
+from fmu_runtime import experiment
 from orchestrator import values
 from orchestrator.cosim.master import Slave, default_connections
 from orchestrator.cosim.system import CONTROLLER, PLANT, fmu_paths, route_parameters, variable_catalogue
@@ -225,7 +226,8 @@ def ssd_document(slaves, connections, sources: dict, ssv_sources: dict, units: d
 
 
 # ---------------------------------------------------------------- export
-def export_ssp(out, build_dir, stop_time: float = 20.0, step: float = 1e-3,
+def export_ssp(out, build_dir, stop_time: float = experiment.STOP_TIME,
+               step: float = experiment.STEP_SIZE,
                parameters: dict | None = None, fmus: dict | None = None) -> Path:
     """Write the closed loop as an SSP 1.0 archive at ``out``; returns its path.
 
