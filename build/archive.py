@@ -5,13 +5,24 @@ put in its place only when complete."""
 from __future__ import annotations
 
 import os
+import secrets
 import zipfile
 from pathlib import Path
 
-from .common import BuildError, is_junk
+from .common import NATIVE, BuildError, is_junk
 from .targets import target
 
 _LIBRARY_SUFFIXES = (".so", ".dll", ".dylib")
+#: How native files begin: ELF, PE (Windows), Mach-O (32/64-bit, both byte orders, fat).
+NATIVE_MAGIC = (b"\x7fELF", b"MZ", b"\xfe\xed\xfa\xce", b"\xfe\xed\xfa\xcf", b"\xce\xfa\xed\xfe",
+                b"\xcf\xfa\xed\xfe", b"\xca\xfe\xba\xbe")
+#: The FMU's manifest of its native files (fmu_runtime/native.py reads it).
+MANIFEST = f"resources/{NATIVE.MANIFEST}"
+
+
+def is_native(name: str, data: bytes) -> bool:
+    """Whether an archive entry is a native file (by its name or its first bytes)."""
+    return name.endswith(_LIBRARY_SUFFIXES) or data.startswith(NATIVE_MAGIC)
 
 
 def _entry(name: str) -> zipfile.ZipInfo:
@@ -24,21 +35,31 @@ def _entry(name: str) -> zipfile.ZipInfo:
     return info
 
 
-def write_fmu(raw_fmu: Path, path: Path, model_name: str, model_description: bytes,
+def write_fmu(raw_fmu: Path, path, model_name: str, model_description: bytes,
               shim_library: Path | None, extra: dict[str, str], fmi_version: int = 2) -> None:
-    """Write the final FMU from pythonfmu's archive, the new XML, the shim and ``extra``."""
+    """Write the final FMU from pythonfmu's archive, the new XML, the shim and ``extra``,
+    and last the manifest :data:`MANIFEST`: the SHA-256 of every native file written (the
+    shim, the tool's libraries, the kernels), which the runtime checks before it loads a
+    kernel and ``spacerobot validate`` checks for every file."""
     fmi = target(fmi_version)
     inner_name = f"{fmi.platform}/{model_name}.so"
+    native = {}
+
+    def write(name: str, data: bytes) -> None:
+        fmu.writestr(_entry(name), data)
+        if is_native(name, data):
+            native[name] = NATIVE.sha256_hex(data)
+
     with zipfile.ZipFile(raw_fmu) as raw, \
             zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as fmu:
         members = raw.namelist()
         if shim_library is not None and inner_name not in members:
             raise BuildError(f"{fmi.tool} wrote no {inner_name} into the FMU")
-        clash = sorted(set(members) & set(extra))
+        clash = sorted(set(members) & (set(extra) | {MANIFEST}))
         if clash:
             raise BuildError(f"{model_name}: the package itself ships {clash}, which the "
                              f"build generates; remove them from the package")
-        fmu.writestr(_entry("modelDescription.xml"), model_description)
+        write("modelDescription.xml", model_description)
         for member in members:
             if member == "modelDescription.xml" or is_junk(member) or member.endswith("/"):
                 continue
@@ -47,22 +68,25 @@ def write_fmu(raw_fmu: Path, path: Path, model_name: str, model_description: byt
             arcname = member
             if shim_library is not None and member == inner_name:
                 arcname = f"{fmi.platform}/{model_name}_{fmi.tool}.so"
-            fmu.writestr(_entry(arcname), raw.read(member))
+            write(arcname, raw.read(member))
         if shim_library is not None:
-            fmu.writestr(_entry(inner_name), shim_library.read_bytes())
+            write(inner_name, shim_library.read_bytes())
         for name, text in extra.items():
-            fmu.writestr(_entry(name), text.encode("utf-8"))
+            write(name, text.encode("utf-8"))
+        fmu.writestr(_entry(MANIFEST), NATIVE.manifest_text(native).encode("ascii"))
 
 
 def install_fmu(raw_fmu: Path, out_dir: Path, model_name: str, model_description: bytes,
                 shim_library: Path | None, extra: dict[str, str], fmi_version: int = 2) -> Path:
-    """:func:`write_fmu` into ``out_dir/<model_name>.fmu``, which appears only complete
-    (written beside it, then renamed); return its path."""
+    """:func:`write_fmu` into ``out_dir/<model_name>.fmu``, which appears only complete:
+    written beside it under a name of its own (so that builds into one folder at once do
+    not share a file), then renamed over it in one step; return its path."""
     path = out_dir / f"{model_name}.fmu"
-    partial = out_dir / f".{model_name}.fmu.partial"
+    partial = out_dir / f".{model_name}.fmu.{os.getpid()}-{secrets.token_hex(6)}.partial"
     try:
-        write_fmu(raw_fmu, partial, model_name, model_description, shim_library, extra,
-                  fmi_version)
+        with open(partial, "xb") as f:          # created here, by this build only
+            write_fmu(raw_fmu, f, model_name, model_description, shim_library, extra,
+                      fmi_version)
         os.replace(partial, path)
     finally:
         partial.unlink(missing_ok=True)

@@ -28,6 +28,8 @@ def runtime_module(name: str, alias: str) -> ModuleType:
     return module
 
 
+#: The runtime's native module: the compile time limit, the checks of compiled files.
+NATIVE = runtime_module("native", "_native_of_the_build")
 _EXPERIMENT = runtime_module("experiment", "_experiment_of_the_build")
 #: Attributes of the ``DefaultExperiment`` element of every FMU (fmu_runtime/experiment.py).
 DEFAULT_EXPERIMENT = {"startTime": _EXPERIMENT.START_TIME, "stopTime": _EXPERIMENT.STOP_TIME,

@@ -3,7 +3,6 @@ forwarders generated from the official headers, and running the compiler."""
 from __future__ import annotations
 
 import json
-import os
 import platform
 import re
 import shlex
@@ -14,7 +13,7 @@ from pathlib import Path
 
 import fmpy
 
-from .common import BUILD_DIR, RUNTIME_DIR, BuildError
+from .common import BUILD_DIR, NATIVE, RUNTIME_DIR, BuildError
 
 #: The FMI 2.0 status shim's C.
 SHIM_SOURCE = BUILD_DIR / "fmi2_status_shim.c"
@@ -30,13 +29,22 @@ SHIM_COMMON = BUILD_DIR / "shim_common.h"
 SHIM_OPT = ("-O1",)
 
 
+def c_compiler() -> list[str]:
+    """``$CC`` as a command (the kernels' compiler, fmu_runtime/native.py: default cc);
+    a :class:`BuildError` naming the variable if it cannot be read as one."""
+    try:
+        return NATIVE.compiler()
+    except ValueError as exc:
+        raise BuildError(str(exc)) from None
+
+
 def shim_compile_command(library: Path, guid: str, package: str, extra_flags=()) -> list[str]:
     """The command that compiles the FMI status shim for an FMU of GUID ``guid``.
 
     ``package`` is the FMU's (staged) Python package; the shim's direct calls take the
     slave from its ``pythonfmu_compat`` (docs/design.md, section 9).
     """
-    compiler = shlex.split(os.environ.get("CC", "cc"))
+    compiler = c_compiler()
     headers = Path(fmpy.__file__).parent / "c-code"  # the official FMI 2.0 headers
     return [*compiler, "-shared", "-fPIC", *SHIM_OPT, "-fvisibility=hidden", *extra_flags,
             f"-I{headers}", f"-DSHIM_MODEL_GUID={json.dumps(guid)}",
@@ -47,11 +55,43 @@ def shim_compile_command(library: Path, guid: str, package: str, extra_flags=())
 def compile_shim(library: Path, guid: str, package: str) -> Path:
     """Compile the FMI status shim into ``library`` and return that path (``package``: the
     staged runtime, see :func:`shim_compile_command`)."""
-    return run_compiler(shim_compile_command(library, guid, package))
+    return run_compiler(shim_compile_command(library, guid, package), fmi2_functions())
 
 
-def run_compiler(command: list[str]) -> Path:
-    """Run a shim compile command (its ``-o`` target is returned); clear errors otherwise."""
+def _typedef_names(header: str, prefix: str) -> list[str]:
+    """The functions ``<prefix><Name>`` a header declares as ``<prefix><Name>TYPE``."""
+    source = re.sub(r"/\*.*?\*/", " ", header, flags=re.S)
+    return [prefix + name for name in re.findall(rf"\b{prefix}(\w+)TYPE\s*\(", source)]
+
+
+def fmi2_functions() -> list[str]:
+    """Every FMI 2.0 function a co-simulation FMU exports (fmpy's fmi2FunctionTypes.h: the
+    common and the co-simulation functions, not the model-exchange ones)."""
+    path = Path(fmpy.__file__).parent / "c-code" / "fmi2FunctionTypes.h"
+    try:
+        header = path.read_text(encoding="utf-8")
+        me, cs = header.index("for Model Exchange"), header.index("for Co-Simulation")
+    except (OSError, ValueError):
+        raise BuildError(f"{path}: cannot read the FMI 2.0 function types (fmpy's headers)") from None
+    return _typedef_names(header[:me] + header[cs:], "fmi2")
+
+
+def fmi3_functions() -> list[str]:
+    """Every FMI 3.0 function (fmpy's fmi3FunctionTypes.h): the FMI 3.0 shim exports all."""
+    path = fmi3_headers() / "fmi3FunctionTypes.h"
+    try:
+        return _typedef_names(path.read_text(encoding="utf-8"), "fmi3")
+    except OSError:
+        raise BuildError(f"{path}: cannot read the FMI 3.0 function types (fmpy's headers)") from None
+
+
+def run_compiler(command: list[str], exports=()) -> Path:
+    """Run a shim compile command (its ``-o`` target is returned); clear errors otherwise.
+
+    The compile has the time limit of the kernels' (``SPACEROBOT_CC_TIMEOUT``, see
+    fmu_runtime/native.py) and what it wrote must be a whole ELF shared object of this
+    machine that exports every function of ``exports`` and loads (in a child process):
+    a compiler that hangs, fails or writes anything else fails the build, naming why."""
     if not (sys.platform.startswith("linux") and platform.machine() in ("x86_64", "AMD64")):
         raise BuildError(f"the FMI status shim is only built for linux64, not "
                          f"{sys.platform}/{platform.machine()}; use --no-shim")
@@ -60,11 +100,28 @@ def run_compiler(command: list[str]) -> Path:
             f"no C compiler found ({command[0] or 'CC is empty'}): the FMI status "
             "shim needs one (e.g. 'apt-get install gcc', or set CC); or build with "
             "--no-shim, at the price of fmi2OK/fmi3OK instead of fmi2Error/fmi3Error for bad inputs")
-    proc = subprocess.run(command, capture_output=True, text=True)
+    try:
+        timeout = NATIVE.compile_timeout()
+    except ValueError as exc:
+        raise BuildError(str(exc)) from None
+    try:
+        proc = NATIVE.run_bounded(command, timeout)
+    except subprocess.TimeoutExpired:
+        raise BuildError(f"compiling the FMI status shim did not finish within {timeout:g} s "
+                         f"({shlex.join(command)}); the compiler was stopped (the limit is "
+                         f"{NATIVE.TIMEOUT_ENV})") from None
+    except OSError as exc:
+        raise BuildError(f"cannot run the C compiler for the FMI status shim "
+                         f"({shlex.join(command)}): {exc}") from None
     if proc.returncode != 0:
         raise BuildError(f"compiling the FMI status shim failed ({shlex.join(command)}):\n"
-                         f"{proc.stderr.strip()}")
-    return Path(command[command.index("-o") + 1])
+                         f"{(proc.stderr or proc.stdout).strip() or f'exit status {proc.returncode}'}")
+    library = Path(command[command.index("-o") + 1])
+    why = NATIVE.compiled_problem(library, exports, timeout)
+    if why is not None:
+        raise BuildError(f"compiling the FMI status shim ({shlex.join(command)}) exited 0, but "
+                         f"what it wrote, {library.name}, {why}")
+    return library
 
 
 #: FMI 3.0 functions that pythonfmu3 0.3.4 exports but does not implement (they throw
@@ -160,7 +217,7 @@ def shim3_compile_command(library: Path, token: str, forwarders_dir: Path,
 
     ``forwarders_dir`` holds ``fmi3_forwarders.h`` (:func:`fmi3_forwarders`).
     """
-    compiler = shlex.split(os.environ.get("CC", "cc"))
+    compiler = c_compiler()
     return [*compiler, "-shared", "-fPIC", *SHIM_OPT, "-fvisibility=hidden", *extra_flags,
             f"-I{fmi3_headers()}", f"-I{forwarders_dir}",
             f"-DSHIM_MODEL_TOKEN={json.dumps(token)}", f"-DSHIM_START_TIME_VR={start_time_vr}u",
@@ -191,4 +248,4 @@ def compile_shim3(library: Path, token: str, package: str) -> Path:
     (forwarders / "fmi3_forwarders.h").write_text(
         fmi3_forwarders(header.read_text(encoding="utf-8")), encoding="utf-8")
     command = shim3_compile_command(library, token, forwarders, start_time_vr())
-    return run_compiler(command)
+    return run_compiler(command, fmi3_functions())

@@ -14,7 +14,7 @@ import uuid
 import warnings
 from pathlib import Path
 
-from .common import BUILD_DIR, RUNTIME_DIR, BuildError, package_dir, package_files, runtime_module
+from .common import BUILD_DIR, NATIVE, RUNTIME_DIR, BuildError, package_dir, package_files
 from .targets import FMI_VERSIONS, slave_script, target
 
 #: Namespace of the UUID5 GUIDs (fixed: changing it changes every GUID).
@@ -138,20 +138,33 @@ def build_kernel(pkg_dir: Path, staged_pkg: Path) -> Path | None:
     With the runtime's ``native`` module (the one compile command of the kernels),
     as ``_kernel<EXT_SUFFIX>`` of this Python, copied from the kernel cache (compiled
     there on first use; the same entry a source checkout uses), or compiled straight into
-    the staged package when the cache cannot be written. A failure only warns: the FMU
+    the staged package when the cache cannot be written. Every compile and every cache
+    entry is verified (``native.build`` / ``native.build_cached``: a whole library that
+    exports ``PyInit__kernel`` and loads; a cache entry that does not match its SHA-256 is
+    compiled again, with a warning), and so is the copy. A failure only warns: the FMU
     then runs its pure-Python code, with the same results. Returns the library, or None.
     """
     source = pkg_dir / "_kernel.c"
     if not source.is_file():
         return None
-    native = runtime_module("native", f"_native_of_{pkg_dir.name}")
+    native = NATIVE
     library = staged_pkg / f"{native.KERNEL}{native.EXT_SUFFIX}"
+    exports = (f"PyInit_{native.KERNEL}",)
     try:
-        cached, why = native.build_cached(source, pkg_dir.name)
+        cached, why = native.build_cached(source, pkg_dir.name, exports)
     except OSError:                              # the cache folder cannot be written
-        cached, why = None, native.build(source, library)
+        cached, why = None, native.build(source, library, exports)
+    except ValueError as exc:                    # a $CC that is no command
+        cached, why = None, str(exc)
     if cached is not None:
+        if native.LAST_PROBLEM is not None:      # a damaged cache entry, compiled again
+            warnings.warn(f"{pkg_dir.name}: {native.LAST_PROBLEM}", stacklevel=3)
+        digest = native.sha256_hex(cached.read_bytes())
         shutil.copyfile(cached, library)
+        why = native.library_problem(library, digest, exports)
+        if why is not None:
+            why = f"its copy {library} {why}"
+            library.unlink()
     if why is not None:
         warnings.warn(f"{pkg_dir.name}: its compiled kernel was not built, the FMU will run "
                       f"the pure-Python code (same results, slower): {why}", stacklevel=3)

@@ -9,15 +9,19 @@ from __future__ import annotations
 
 import functools
 import os
-import struct
 import tempfile
 import zipfile
 from pathlib import Path
 
+from fmu_runtime import native
 from orchestrator.errors import ConfigurationError
 
-# ELF header fields needed to see whether a shared library is whole (64/32-bit, LE/BE)
-_ELF_MAGIC = b"\x7fELF"
+#: Where an FMU built by this project lists the SHA-256 of each of its native files.
+MANIFEST = f"resources/{native.MANIFEST}"
+#: How native files begin: ELF, PE (Windows), Mach-O (32/64-bit, both byte orders, fat).
+_NATIVE_MAGIC = (b"\x7fELF", b"MZ", b"\xfe\xed\xfa\xce", b"\xfe\xed\xfa\xcf",
+                 b"\xce\xfa\xed\xfe", b"\xcf\xfa\xed\xfe", b"\xca\xfe\xba\xbe")
+_NATIVE_SUFFIXES = (".so", ".dll", ".dylib")
 
 
 def output_dir(path, what: str = "--out") -> Path:
@@ -83,8 +87,11 @@ def fmu_archive(path, what: str = "FMU", shown=None, interface: str = "co-simula
     """Problems that keep an FMU archive from loading, found without loading it: not a
     readable zip, no modelDescription.xml, no ``interface`` ("co-simulation" or "model
     exchange"), no binary for this platform (FMI 2.0 or 3.0 folder), a binary that is not a
-    whole shared library (e.g. truncated), a pythonfmu FMU without its resources/.
-    Empty list: loadable as far as can be seen from outside.
+    whole shared library (e.g. truncated) or, in an FMU with a manifest
+    (:data:`MANIFEST`), that is not listed there or does not match its SHA-256, a
+    pythonfmu FMU without its resources/. Empty list: loadable as far as can be seen from
+    outside. (Its other native files, the kernels its Python code loads, are checked by
+    its runtime before they are loaded, and by :func:`native_problems`.)
 
     An archive found sound is not read again in this process while its
     :func:`file_identity` stays the same (the whole-archive CRC test takes 14 ms for one of
@@ -131,13 +138,17 @@ def fmu_archive(path, what: str = "FMU", shown=None, interface: str = "co-simula
             if lib not in names:
                 return [f"{what} {p}: {lib} is missing (no binary for this platform)"]
             problems = []
+            manifest = _manifest(z, names)
             if ext == ".so":     # the model's library and any it loads from the same folder
                 for member in sorted(n for n in names if n.startswith(f"{folder}/")
                                      and n.endswith(".so")):
-                    why = _elf_problem(z.read(member))
+                    data = z.read(member)
+                    why = native.elf_problem(data)
                     if why:
                         problems.append(f"{what} {p}: {member} is not a whole shared library "
                                         f"({why})")
+                    elif manifest is not None:
+                        problems += _against_manifest(what, p, member, data, manifest)
             tool = (md.generationTool or "").lower()
             if "pythonfmu" in tool and not any(n.startswith("resources/") for n in names):
                 problems.append(f"{what} {p}: resources/ is missing (a pythonfmu FMU keeps its "
@@ -149,33 +160,58 @@ def fmu_archive(path, what: str = "FMU", shown=None, interface: str = "co-simula
         return [f"{what} {p}: cannot read the archive: {exc}"]
 
 
-def _elf_problem(data: bytes) -> str | None:
-    """Why ``data`` is not a complete ELF file (None: header and tables fit in the file)."""
-    if len(data) < 64 or data[:4] != _ELF_MAGIC:
-        return "no ELF header"
-    is64 = data[4] == 2
-    end = "<" if data[5] == 1 else ">"
-    if is64:
-        phoff, shoff = struct.unpack_from(end + "QQ", data, 0x20)
-        phentsize, phnum, shentsize, shnum = struct.unpack_from(end + "HHHH", data, 0x36)
-    else:
-        phoff, shoff = struct.unpack_from(end + "II", data, 0x1C)
-        phentsize, phnum, shentsize, shnum = struct.unpack_from(end + "HHHH", data, 0x2A)
-    n = len(data)
-    if phoff + phentsize * phnum > n:
-        return f"{n} bytes, program headers end at {phoff + phentsize * phnum}"
-    if shoff + shentsize * shnum > n:
-        return f"{n} bytes, section headers end at {shoff + shentsize * shnum}"
-    # every loadable segment must be inside the file
-    for i in range(phnum):
-        off = phoff + i * phentsize
-        if is64:
-            ptype, _, p_offset, _, _, p_filesz = struct.unpack_from(end + "IIQQQQ", data, off)
-        else:
-            ptype, p_offset, _, _, p_filesz = struct.unpack_from(end + "IIIII", data, off)
-        if ptype == 1 and p_offset + p_filesz > n:
-            return f"{n} bytes, a loadable segment ends at {p_offset + p_filesz}"
-    return None
+def _manifest(z: zipfile.ZipFile, names) -> dict | None:
+    """``{member: sha256}`` of the archive's :data:`MANIFEST`, None if it has none."""
+    if MANIFEST not in names:
+        return None
+    return native.parse_manifest(z.read(MANIFEST).decode("utf-8", "replace"))
+
+
+def _against_manifest(what, p, member: str, data: bytes, manifest: dict) -> list[str]:
+    recorded = manifest.get(member)
+    if recorded is None:
+        return [f"{what} {p}: {member} is a native file that {MANIFEST} does not list"]
+    if native.sha256_hex(data) != recorded:
+        return [f"{what} {p}: {member} does not match its SHA-256 in {MANIFEST} "
+                f"({len(data)} bytes): damaged or replaced; rebuild the FMU"]
+    return []
+
+
+def native_problems(path, what: str = "FMU") -> list[str]:
+    """Problems of the native files of the FMU archive ``path`` (``spacerobot validate``):
+    with a manifest (:data:`MANIFEST`, written by the build), every native file (by its
+    name or its first bytes) must be listed there and match its SHA-256, and every file
+    listed must be in the archive; without one, a native file among the resources (a
+    compiled kernel, which this project's builds list) cannot be verified. An ELF file
+    among the resources must also be a whole shared library."""
+    p = Path(path)
+    try:
+        with zipfile.ZipFile(p) as z:
+            names = z.namelist()
+            manifest = _manifest(z, names)
+            problems = []
+            for member in names:
+                if member.endswith("/"):
+                    continue
+                data = z.read(member)
+                if not (member.endswith(_NATIVE_SUFFIXES) or data.startswith(_NATIVE_MAGIC)):
+                    continue
+                found = []
+                if manifest is not None:
+                    found = _against_manifest(what, p, member, data, manifest)
+                elif member.startswith("resources/"):
+                    found = [f"{what} {p}: {member} is a native file, but the FMU has no "
+                             f"{MANIFEST} to verify it against"]
+                if not found and member.startswith("resources/") and data.startswith(b"\x7fELF"):
+                    why = native.elf_problem(data)
+                    if why is not None:
+                        found = [f"{what} {p}: {member} is not a whole shared library ({why})"]
+                problems += found
+            problems += [f"{what} {p}: {MANIFEST} lists {member}, which the archive lacks"
+                         for member in sorted(set(manifest or ()) - set(names))]
+            return problems
+    except (OSError, zipfile.BadZipFile, EOFError) as exc:
+        return [f"{what} {p}: cannot read the archive: {exc}"]
 
 
 def require_fmu(path, what: str = "FMU", interface: str = "co-simulation"):

@@ -278,7 +278,8 @@ def test_archive_contents(probe_fmu, probe_dir):
     resources = {n.split("/")[1] for n in names if n.startswith("resources/")}
     tag = build_fmus.content_digest(probe_dir)[:12]
     assert resources == {f"ProbeModel_{tag}.py", "slavemodule.txt", "pythonfmu",
-                         f"fmu_probe_{tag}", f"fmu_runtime_{tag}", "requirements.txt"}
+                         f"fmu_probe_{tag}", f"fmu_runtime_{tag}", "requirements.txt",
+                         "native.sha256"}
     assert f"resources/fmu_probe_{tag}/interface.py" in names
     # the runtime is staged under the build's name, with its imports renamed
     assert f"resources/fmu_runtime_{tag}/pythonfmu_compat.py" in names
@@ -332,7 +333,7 @@ def test_project_fmu_hygiene(request, fmu_fixture, package):
     tag = build_fmus.content_digest(package)[:12]
     assert {n.split("/")[1] for n in names if n.startswith("resources/")} == {
         f"{model}_{tag}.py", "slavemodule.txt", "pythonfmu", f"{package}_{tag}",
-        f"fmu_runtime_{tag}", "requirements.txt"}
+        f"fmu_runtime_{tag}", "requirements.txt", "native.sha256"}
     assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
 
 

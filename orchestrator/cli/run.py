@@ -182,7 +182,7 @@ def cmd_report(args):
 def cmd_validate(args):
     from fmpy.validation import validate_fmu
 
-    from orchestrator.checks import fmu_archive
+    from orchestrator.checks import fmu_archive, native_problems
     from orchestrator.fmus import fmu_paths
 
     bad = 0
@@ -194,8 +194,9 @@ def cmd_validate(args):
         # an archive that cannot be loaded is reported, not handed to validate_fmu
         problems = fmu_archive(p, name)
         if not problems:
+            problems = native_problems(p, name)
             try:
-                problems = validate_fmu(str(p))
+                problems += validate_fmu(str(p))
             except Exception as exc:  # noqa: BLE001 - fmpy raises many types on bad input
                 problems = [f"fmpy.validation.validate_fmu failed: {type(exc).__name__}: {exc}"]
         print(f"{name}: {p.name}: {len(problems)} problem(s)")

@@ -24,6 +24,7 @@ the same order, so they give the same results (``tests/test_master.py`` compares
 from __future__ import annotations
 
 import ctypes
+import sys
 from pathlib import Path
 
 from fmu_runtime import native
@@ -80,19 +81,31 @@ class Library:
             f.restype, f.argtypes = ctypes.c_int, _ARGTYPES
 
 
+#: The cache's name of the compiled loop (``native.build_cached``).
+CACHE_NAME = "orchestrator_stepper"
+
+
 def library() -> Library | None:
     """The compiled loop, or None for the Python loop. Never raises: any problem means
-    None."""
+    None, with one warning line on stderr saying why (once per process), as does a
+    damaged cache entry that was compiled again (``native.build_cached`` verifies the
+    entry's SHA-256 and the library before it is opened)."""
     if _LIB:
         return _LIB[0]
     lib = None
     if not native.disabled():
+        problem = None
         try:
-            built, _ = native.build_cached(SOURCE, "orchestrator_stepper")
+            built, _ = native.build_cached(SOURCE, CACHE_NAME, ("sr_advance",))
+            problem = native.PROBLEMS.get(CACHE_NAME)
             if built is not None:
                 lib = Library(str(built))
-        except Exception:  # noqa: BLE001 - an unusable loop is the fallback, never an error
-            lib = None
+        except Exception as exc:  # noqa: BLE001 - an unusable loop is the fallback, never an error
+            lib, problem = None, f"{type(exc).__name__}: {exc}"
+        if problem is not None:
+            fallback = " (the master steps in Python, same results)" if lib is None else ""
+            print(f"spacerobot: warning: the compiled stepping loop: {problem}{fallback}",
+                  file=sys.stderr, flush=True)
     _LIB.append(lib)
     return lib
 
