@@ -332,8 +332,8 @@ def test_project_fmu_hygiene(request, fmu_fixture, package):
     assert {f"binaries/linux64/{model}.so", f"binaries/linux64/{model}_pythonfmu.so"} <= set(names)
     tag = build_fmus.content_digest(package)[:12]
     assert {n.split("/")[1] for n in names if n.startswith("resources/")} == {
-        f"{model}_{tag}.py", "slavemodule.txt", "pythonfmu", f"{package}_{tag}",
-        f"fmu_runtime_{tag}", "requirements.txt", "native.sha256"}
+        f"{model}_{tag}.py", "slavemodule.txt", "pythonfmu", f"{package}_{tag}", f"fmu_runtime_{tag}",
+        "requirements.txt", "native.sha256"}
     assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
 
 
