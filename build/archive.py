@@ -12,17 +12,9 @@ from pathlib import Path
 from .common import NATIVE, BuildError, is_junk
 from .targets import target
 
-_LIBRARY_SUFFIXES = (".so", ".dll", ".dylib")
-#: How native files begin: ELF, PE (Windows), Mach-O (32/64-bit, both byte orders, fat).
-NATIVE_MAGIC = (b"\x7fELF", b"MZ", b"\xfe\xed\xfa\xce", b"\xfe\xed\xfa\xcf", b"\xce\xfa\xed\xfe",
-                b"\xcf\xfa\xed\xfe", b"\xca\xfe\xba\xbe")
+_LIBRARY_SUFFIXES = NATIVE.NATIVE_SUFFIXES
 #: The FMU's manifest of its native files (fmu_runtime/native.py reads it).
 MANIFEST = f"resources/{NATIVE.MANIFEST}"
-
-
-def is_native(name: str, data: bytes) -> bool:
-    """Whether an archive entry is a native file (by its name or its first bytes)."""
-    return name.endswith(_LIBRARY_SUFFIXES) or data.startswith(NATIVE_MAGIC)
 
 
 def _entry(name: str) -> zipfile.ZipInfo:
@@ -47,7 +39,7 @@ def write_fmu(raw_fmu: Path, path, model_name: str, model_description: bytes,
 
     def write(name: str, data: bytes) -> None:
         fmu.writestr(_entry(name), data)
-        if is_native(name, data):
+        if NATIVE.is_native(name, data):
             native[name] = NATIVE.sha256_hex(data)
 
     with zipfile.ZipFile(raw_fmu) as raw, \

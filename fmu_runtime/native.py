@@ -258,6 +258,19 @@ def elf_exports(data: bytes) -> set:
         return set()
 
 
+#: How native files begin: ELF, PE (Windows), Mach-O (32/64-bit, both byte orders, fat).
+NATIVE_MAGIC = (b"\x7fELF", b"MZ", b"\xfe\xed\xfa\xce", b"\xfe\xed\xfa\xcf", b"\xce\xfa\xed\xfe",
+                b"\xcf\xfa\xed\xfe", b"\xca\xfe\xba\xbe")
+#: How the names of native libraries end.
+NATIVE_SUFFIXES = (".so", ".dll", ".dylib")
+
+
+def is_native(name: str, data: bytes) -> bool:
+    """Whether a file (an FMU's entry) is native code, by its name or its first bytes: what
+    a manifest (:data:`MANIFEST`) lists."""
+    return name.endswith(NATIVE_SUFFIXES) or data.startswith(NATIVE_MAGIC)
+
+
 def sha256_hex(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 

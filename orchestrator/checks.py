@@ -18,10 +18,6 @@ from orchestrator.errors import ConfigurationError
 
 #: Where an FMU built by this project lists the SHA-256 of each of its native files.
 MANIFEST = f"resources/{native.MANIFEST}"
-#: How native files begin: ELF, PE (Windows), Mach-O (32/64-bit, both byte orders, fat).
-_NATIVE_MAGIC = (b"\x7fELF", b"MZ", b"\xfe\xed\xfa\xce", b"\xfe\xed\xfa\xcf",
-                 b"\xce\xfa\xed\xfe", b"\xcf\xfa\xed\xfe", b"\xca\xfe\xba\xbe")
-_NATIVE_SUFFIXES = (".so", ".dll", ".dylib")
 
 
 def output_dir(path, what: str = "--out") -> Path:
@@ -194,7 +190,7 @@ def native_problems(path, what: str = "FMU") -> list[str]:
                 if member.endswith("/"):
                     continue
                 data = z.read(member)
-                if not (member.endswith(_NATIVE_SUFFIXES) or data.startswith(_NATIVE_MAGIC)):
+                if not native.is_native(member, data):
                     continue
                 found = []
                 if manifest is not None:

@@ -17,7 +17,8 @@ from orchestrator.cosim import system
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_BUILD = REPO / "build"
-BUILD_INPUTS = (("fmu_plant", "*.py"), ("fmu_controller", "*.py"), ("build", "*.py"),
+BUILD_INPUTS = (("fmu_plant", "*.py"), ("fmu_controller", "*.py"), ("fmu_runtime", "*.py"),
+                ("fmu_plant", "*.c"), ("fmu_controller", "*.c"), ("build", "*.py"),
                 ("build", "*.c"), ("build", "*.h"))
 
 

@@ -45,7 +45,7 @@ def test_every_build_input_makes_the_fmus_stale(tmp_path, monkeypatch):
     are newer than the FMUs (it used to watch the packages only). Run on a copy of the
     build inputs, so that touching one changes nothing in the checkout."""
     repo = tmp_path / "repo"
-    for folder in ("fmu_plant", "fmu_controller", "build"):
+    for folder in ("fmu_plant", "fmu_controller", "fmu_runtime", "build"):
         shutil.copytree(fmus.REPO / folder, repo / folder,
                         ignore=shutil.ignore_patterns("*.fmu", "__pycache__"))
     monkeypatch.setattr(fmus, "REPO", repo)
@@ -55,10 +55,12 @@ def test_every_build_input_makes_the_fmus_stale(tmp_path, monkeypatch):
     out = tmp_path / "fmus"
     out.mkdir()
     names = {p.relative_to(repo).as_posix() for p in fmus.build_inputs()}
-    assert {"build/build_fmus.py", "build/fmi2_status_shim.c",
-            "fmu_plant/dynamics.py", "fmu_controller/laws.py"} <= names
+    assert {"build/build_fmus.py", "build/stage.py", "build/fmi2_status_shim.c",
+            "fmu_plant/dynamics.py", "fmu_controller/laws.py", "fmu_runtime/native.py",
+            "fmu_plant/_kernel.c"} <= names
     newest = max(p.stat().st_mtime for p in fmus.build_inputs())
-    for touched in ("build/fmi2_status_shim.c", "build/build_fmus.py", "fmu_plant/interface.py"):
+    for touched in ("build/fmi2_status_shim.c", "build/build_fmus.py", "build/shim.py",
+                    "fmu_plant/interface.py", "fmu_runtime/native.py", "fmu_controller/_kernel.c"):
         for p in fmus.fmu_paths(out).values():          # FMUs newer than every input
             p.write_bytes(b"")
             os.utime(p, (newest + 10, newest + 10))
