@@ -56,3 +56,19 @@ class TimedOut(Stopped):
 class WorkersLost(RuntimeError):
     """The sweep's own LocalCluster has had no worker process for too long (they died and
     were not replaced): its cases would wait forever."""
+
+
+class StopSignal(KeyboardInterrupt):
+    """SIGTERM or SIGHUP outside a run: ends the command like a Ctrl-C there does
+    (orchestrator.cli.main; inside a run they only set the flag of
+    orchestrator.cosim.master.INTERRUPT). The exit code is 128 + ``signum``."""
+
+    def __init__(self, signum: int):
+        import signal
+
+        self.signum = int(signum)
+        try:
+            self.name = signal.Signals(signum).name
+        except ValueError:
+            self.name = f"signal {signum}"
+        super().__init__(self.name)

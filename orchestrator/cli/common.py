@@ -60,15 +60,46 @@ def assignment(what: str = "--set"):
     return convert
 
 
+def interrupted_exit(exc: BaseException | None = None) -> int:
+    """The exit code of a command stopped by a signal: 128 + its number (130 SIGINT,
+    143 SIGTERM, 129 SIGHUP; docs/errors.md): the signal ``exc`` (a StopSignal) carries,
+    else the first one the run's INTERRUPT flag saw, else SIGINT's."""
+    from orchestrator.errors import StopSignal
+
+    if isinstance(exc, StopSignal):
+        return 128 + exc.signum
+    master = sys.modules.get("orchestrator.cosim.master")
+    if master is not None and master.INTERRUPT.signum:
+        return master.INTERRUPT.exit_code()
+    return EXIT_INTERRUPTED
+
+
+def signal_requested() -> bool:
+    """True when a stop signal (SIGINT, SIGTERM, SIGHUP) came inside the command's last
+    ``with INTERRUPT:`` block, also after its run had ended (while writing the results)."""
+    import sys as _sys
+
+    master = _sys.modules.get("orchestrator.cosim.master")
+    return master is not None and master.INTERRUPT.requested
+
+
 def finish_run(res, name: str) -> int:
     """The exit code of a finished run, with its one-line status on stderr (shared by
     simulate and run-ssp): 0 ok, 3 failed or diverged (the FMU's or the check's message),
-    130 interrupted."""
-    if res.complete:
-        return EXIT_OK
+    128 + signal interrupted (130 for Ctrl-C; also when the signal came after the run's
+    last step, while its results were written: they are complete, the command was still
+    stopped)."""
     if res.status == "interrupted":
         print(f"INTERRUPTED: {name}: {res.error}", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return interrupted_exit()
+    if signal_requested():
+        from orchestrator.cosim.master import INTERRUPT
+
+        print(f"INTERRUPTED: {name}: {INTERRUPT.name} after the run's last step; its "
+              f"results are written in full (status {res.status})", file=sys.stderr)
+        return interrupted_exit()
+    if res.complete:
+        return EXIT_OK
     print(f"INCOMPLETE: {res.error}", file=sys.stderr)
     return EXIT_INCOMPLETE
 

@@ -7,12 +7,15 @@ only when they run, so ``spacerobot --help`` loads none of it.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import os
+import signal
 import sys
+import threading
 
-from orchestrator.cli.common import EXIT_CONFIG, EXIT_INTERNAL, EXIT_INTERRUPTED
-from orchestrator.errors import ConfigurationError
+from orchestrator.cli.common import EXIT_CONFIG, EXIT_INTERNAL, interrupted_exit
+from orchestrator.errors import ConfigurationError, StopSignal
 
 # the modules that add sub-commands, in the order of `spacerobot --help`
 COMMANDS = ("orchestrator.cli.run", "orchestrator.cli.sweep", "orchestrator.cli.interop")
@@ -40,10 +43,92 @@ def _build_errors() -> tuple:
     return (mod.BuildError,) if mod is not None else ()
 
 
+class _ClosedPipeSafe:
+    """A text stream (stdout, stderr) whose reader may go away (``spacerobot paper | head
+    -1``): the first write or flush that meets a closed pipe points the file descriptor at
+    /dev/null, and the command goes on to its normal end (its results are files; what it
+    would still have printed is dropped), with no 'Broken pipe' message and the exit code
+    it would have had (docs/errors.md)."""
+
+    def __init__(self, stream):
+        self._stream = stream
+        self.closed_pipe = False
+
+    def _drop(self):
+        self.closed_pipe = True
+        try:
+            fd = self._stream.fileno()
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, fd)
+            os.close(devnull)
+        except (OSError, ValueError, AttributeError):
+            pass
+
+    def write(self, text):
+        try:
+            return self._stream.write(text)
+        except BrokenPipeError:
+            self._drop()
+            return len(text)
+
+    def flush(self):
+        try:
+            self._stream.flush()
+        except BrokenPipeError:
+            self._drop()
+            with contextlib.suppress(OSError, ValueError):
+                self._stream.flush()         # the buffer now goes to /dev/null
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+def _raise_stop_signal(signum, frame):
+    raise StopSignal(signum)
+
+
+@contextlib.contextmanager
+def _process_guards():
+    """Outside a run (``orchestrator.cosim.master.INTERRUPT`` handles them inside one),
+    SIGTERM and SIGHUP end the command like a Ctrl-C does (KeyboardInterrupt, here as
+    :class:`StopSignal`, exit 128 + signal); stdout and stderr survive a closed pipe.
+    Restored on exit (``main`` also runs inside test processes)."""
+    old_streams = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = _ClosedPipeSafe(sys.stdout), _ClosedPipeSafe(sys.stderr)
+    old_handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        for name in ("SIGTERM", "SIGHUP"):
+            if hasattr(signal, name):
+                sig = getattr(signal, name)
+                old_handlers[sig] = signal.signal(sig, _raise_stop_signal)
+    master = sys.modules.get("orchestrator.cosim.master")
+    if master is not None and not master.INTERRUPT._depth:   # a fresh command
+        master.INTERRUPT.count, master.INTERRUPT.signum = 0, None
+    try:
+        yield
+    finally:
+        for sig, old in old_handlers.items():
+            signal.signal(sig, old if old is not None else signal.SIG_DFL)
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        sys.stdout, sys.stderr = old_streams
+
+
 def main(argv=None) -> int:
     """Run a command. Bad input ends with a one-line message and exit 2 (argparse's own
-    errors too); no traceback reaches the user unless SPACEROBOT_TRACEBACK=1."""
-    args = make_parser().parse_args(argv)
+    errors too); no traceback reaches the user unless SPACEROBOT_TRACEBACK=1. SIGINT,
+    SIGTERM and SIGHUP end it with 128 + signal (docs/errors.md)."""
+    with _process_guards():
+        try:
+            args = make_parser().parse_args(argv)
+        except KeyboardInterrupt as exc:
+            print("spacerobot: interrupted", file=sys.stderr)
+            return interrupted_exit(exc)
+        return _run(args)
+
+
+def _run(args) -> int:
     try:
         return args.fn(args)
     except (ConfigurationError, *_build_errors()) as exc:
@@ -52,9 +137,10 @@ def main(argv=None) -> int:
     except OSError as exc:         # a file or folder that cannot be read or written
         print(f"spacerobot {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_CONFIG
-    except KeyboardInterrupt:      # outside a run (runs stop between steps, see INTERRUPT)
-        print(f"spacerobot {args.command}: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:   # outside a run (runs stop between steps, INTERRUPT)
+        print(f"spacerobot {args.command}: interrupted"
+              + (f" ({exc.name})" if isinstance(exc, StopSignal) else ""), file=sys.stderr)
+        return interrupted_exit(exc)
     except Exception as exc:       # a bug: say so in one line (the traceback on request)
         if os.environ.get("SPACEROBOT_TRACEBACK"):
             raise

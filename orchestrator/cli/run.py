@@ -13,7 +13,6 @@ from orchestrator import values
 from orchestrator.checks import output_dir, result_name
 from orchestrator.cli.common import (
     EXIT_INCOMPLETE,
-    EXIT_INTERRUPTED,
     EXIT_OK,
     RunProgress,
     add_progress_argument,
@@ -21,6 +20,7 @@ from orchestrator.cli.common import (
     assignment,
     finish_run,
     integer,
+    interrupted_exit,
     on_off,
     seconds,
 )
@@ -224,7 +224,7 @@ def cmd_paper(args):
         print(f"INTERRUPTED: the finished cases and the interrupted one are in {out}; the "
               f"report lists which (run 'spacerobot paper' again for all of them)",
               file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return interrupted_exit()
     if status != "ok":
         print(f"INCOMPLETE: {status}", file=sys.stderr)
         return EXIT_INCOMPLETE

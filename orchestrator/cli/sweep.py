@@ -11,9 +11,9 @@ from pathlib import Path
 
 from orchestrator.cli.common import (
     EXIT_INCOMPLETE,
-    EXIT_INTERRUPTED,
     assignment,
     integer,
+    interrupted_exit,
     seconds,
 )
 from orchestrator.errors import ConfigurationError, WorkersLost
@@ -228,10 +228,10 @@ def cmd_sweep(args):
                         progress=not args.no_progress, plots=plots, plot_axes=axes,
                         parquet=bool(run.get("parquet")), run=not args.plot_only,
                         case_timeout=args.case_timeout)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         print(f"\nspacerobot sweep: interrupted; the finished cases are in {out / TABLE}: "
               f"run the same command again to resume", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return interrupted_exit(exc)
     except WorkersLost as exc:
         print(f"spacerobot sweep: error: {exc}", file=sys.stderr)
         return EXIT_INCOMPLETE
@@ -240,7 +240,7 @@ def cmd_sweep(args):
         print(f"spacerobot sweep: interrupted after {res.ran} case(s) of this run; "
               f"{sum(c.values())} of {res.total} are in {res.table} (the interrupted ones are "
               f"not recorded): run the same command again to resume", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return interrupted_exit()
     print(f"sweep: {res.total} cases ({res.skipped} from an earlier run, {res.ran} run): "
           + ", ".join(f"{c[s]} {s}" for s in STATUSES if c[s]) + f" in {res.wall_time:.1f} s")
     missing = res.total - sum(c.values())

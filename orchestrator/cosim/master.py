@@ -67,26 +67,34 @@ from orchestrator.errors import (
 
 
 class _InterruptFlag:
-    """SIGINT as a flag, checked between steps (re-entrant context manager).
+    """SIGINT, SIGTERM and SIGHUP as a flag, checked between steps (re-entrant context
+    manager).
 
-    Inside ``with INTERRUPT:`` (main thread only; elsewhere it is a no-op) the first
-    Ctrl-C sets :attr:`requested` and prints one line; work stops at the next check.
-    A third Ctrl-C raises KeyboardInterrupt wherever Python is (a forced stop, which
-    may hit an FMU call). The count is reset when the outermost block is entered.
+    Inside ``with INTERRUPT:`` (main thread only; elsewhere it is a no-op) the first of
+    these signals sets :attr:`requested`, remembers which one it was (:attr:`signum`) and
+    prints one line; work stops at the next check. SIGTERM (what batch systems, systemd
+    and Kubernetes send to stop a job) and SIGHUP (the terminal went away) are handled
+    exactly like the first Ctrl-C. A third signal raises KeyboardInterrupt wherever Python
+    is (a forced stop, which may hit an FMU call). The count is reset when the outermost
+    block is entered; :attr:`signum` and :attr:`count` keep their values after it is left,
+    so a command can still tell that a signal came while it was finishing its output.
     """
 
     FORCE_AFTER = 3
+    SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP")
+                    if hasattr(signal, n))
 
     def __init__(self):
         # the count lives in a C int: the compiled loop reads it between steps
         # (cosim/stepper.py), Python through :attr:`count`
         self.c_count = ctypes.c_int(0)
         self._depth = 0
-        self._prev = None
+        self._prev = {}
+        self.signum = None
 
     @property
     def count(self) -> int:
-        """The SIGINTs received inside the outermost ``with INTERRUPT:`` so far."""
+        """The signals received inside the outermost ``with INTERRUPT:`` so far."""
         return self.c_count.value
 
     @count.setter
@@ -97,19 +105,45 @@ class _InterruptFlag:
     def requested(self) -> bool:
         return self.count > 0
 
-    def _handler(self, signum, frame):
+    @property
+    def name(self) -> str:
+        """The first signal's name ('SIGINT' when none came: the default wording)."""
+        return signal_name(self.signum or signal.SIGINT)
+
+    def reason(self) -> str:
+        """Why a run stopped, for its error text: 'SIGINT (Ctrl-C)', 'SIGTERM', ..."""
+        return "SIGINT (Ctrl-C)" if self.name == "SIGINT" else self.name
+
+    def exit_code(self) -> int:
+        """128 + the first signal's number (130 for SIGINT, 143 SIGTERM, 129 SIGHUP)."""
+        return 128 + int(self.signum or signal.SIGINT)
+
+    def request(self, signum: int = signal.SIGINT):
+        """What a signal does inside the block (also for tests and callers that stop a
+        run from Python)."""
+        if self.signum is None or not self.count:
+            self.signum = int(signum)
         self.count += 1
         if self.count == 1:
-            os.write(2, b"\ninterrupted: stopping after the current step (Ctrl-C twice more "
-                        b"to force)\n")
+            what = ("Ctrl-C twice more to force" if signum == signal.SIGINT else
+                    f"{signal_name(signum)} twice more to force")
+            try:
+                os.write(2, f"\ninterrupted ({signal_name(signum)}): stopping after the "
+                            f"current step ({what})\n".encode())
+            except OSError:          # stderr closed (SIGHUP: the terminal went away)
+                pass
         elif self.count >= self.FORCE_AFTER:
             raise KeyboardInterrupt
+
+    def _handler(self, signum, frame):
+        self.request(signum)
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
             if self._depth == 0:
                 self.count = 0
-                self._prev = signal.signal(signal.SIGINT, self._handler)
+                self.signum = None
+                self._prev = {s: signal.signal(s, self._handler) for s in self.SIGNALS}
             self._depth += 1
         return self
 
@@ -117,15 +151,29 @@ class _InterruptFlag:
         if threading.current_thread() is threading.main_thread() and self._depth:
             self._depth -= 1
             if self._depth == 0:
-                signal.signal(signal.SIGINT, self._prev or signal.default_int_handler)
-                self._prev = None
+                for s, prev in self._prev.items():
+                    if prev is None:
+                        prev = signal.default_int_handler if s == signal.SIGINT else \
+                            signal.SIG_DFL
+                    signal.signal(s, prev)
+                self._prev = {}
         return False
+
+
+def signal_name(signum) -> str:
+    try:
+        return signal.Signals(signum).name
+    except (ValueError, TypeError):
+        return f"signal {signum}"
 
 
 INTERRUPT = _InterruptFlag()
 
-# why a run stopped at a SIGINT
-SIGINT_STOP = "SIGINT (Ctrl-C); the samples up to here are kept"
+
+def stop_text() -> str:
+    """Why a run stopped at a signal: 'SIGINT (Ctrl-C); the samples up to here are kept'."""
+    return f"{INTERRUPT.reason()}; the samples up to here are kept"
+
 
 # the recording buffer of one run is refused above this size (Master.run max_record_bytes)
 MAX_RECORD_BYTES = 2 ** 30
@@ -671,7 +719,7 @@ class Master:
         t = start_time
         try:
             if flag.requested:
-                raise Interrupted(t, "SIGINT before the run started")
+                raise Interrupted(t, f"{INTERRUPT.name} before the run started")
             for s in self.slaves:
                 s.instantiate(start_time, stop_time, logging_on)
             for s in self.slaves:
@@ -719,7 +767,7 @@ class Master:
                     break
                 # stop requests are honoured here, between steps, never inside an FMU call
                 if flag.count:
-                    raise Interrupted(t, SIGINT_STOP)
+                    raise Interrupted(t, stop_text())
                 if deadline is not None and not n & 63 and _time.perf_counter() > deadline:
                     raise TimedOut(t, "the wall-time limit was reached; the samples up to "
                                       "here are kept")
@@ -755,7 +803,7 @@ class Master:
     def _compiled_failure(self, f):
         """Raise what the Python loop raises for the failure the compiled loop reports."""
         if f.code == stepper.STOP:
-            raise Interrupted(f.t, SIGINT_STOP)
+            raise Interrupted(f.t, stop_text())
         s = self.order[f.slave]
         if f.code == stepper.SET:
             try:

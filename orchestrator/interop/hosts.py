@@ -247,7 +247,7 @@ def run_libcosim(ssp=None, fmus: dict | None = None, stop_time: float = 3.0,
     t_wall = _time.perf_counter()
     for n in range(1, N + 1):
         if INTERRUPT.requested:
-            error, stop_reason = f"interrupted at t = {(n - 1) * step:.6g} s: SIGINT", \
+            error, stop_reason = f"interrupted at t = {(n - 1) * step:.6g} s: {INTERRUPT.name}", \
                 "interrupted"
             break
         if not ex.step():
@@ -450,7 +450,7 @@ def run_ecos(ssp=None, fmus: dict | None = None, stop_time: float = 3.0, step: f
             raise HostError(f"ecos: init failed: {_ecos_error()}")
         for n in range(N + 1):
             if n and INTERRUPT.requested:
-                error, stop_reason = f"interrupted at t = {(n - 1) * step:.6g} s: SIGINT", \
+                error, stop_reason = f"interrupted at t = {(n - 1) * step:.6g} s: {INTERRUPT.name}", \
                     "interrupted"
                 break
             if n:
@@ -558,7 +558,7 @@ def run_ecos_cli(ssp, stop_time: float = 3.0, step: float = 1e-3, workdir=None,
             rows = np.column_stack([cols[r] for r in record]) if len(times) else []
             res = _result(times, rows, list(record), "ecos-cli",
                           dict(source="ssp", step=step, command=cmd),
-                          error=f"interrupted (SIGINT) after {len(times)} rows")
+                          error=f"interrupted ({INTERRUPT.name}) after {len(times)} rows")
             res.stop_reason, res.wall_time = "interrupted", wall
             return res
         if proc.returncode != 0:
@@ -625,24 +625,32 @@ def _run_interruptibly(cmd, cwd, env, timeout, raise_on_timeout=True, poll=None,
                                 stderr=subprocess.PIPE, text=True, start_new_session=True)
         t0 = _time.perf_counter()
         sent = None                     # when the stop signal was sent
-        while True:
-            try:
-                out, err = proc.communicate(timeout=0.2)
-                break
-            except subprocess.TimeoutExpired:
-                pass
-            if poll is not None:
-                poll()
-            now = _time.perf_counter()
-            if INTERRUPT.requested and sent is None:
-                proc.send_signal(signal.SIGINT if stop_signal is None else stop_signal)
-                sent = now
-            elif (sent is not None and now - sent > 5) or (
-                    timeout is not None and now - t0 > timeout):
+        try:
+            while True:
+                try:
+                    out, err = proc.communicate(timeout=0.2)
+                    break
+                except subprocess.TimeoutExpired:
+                    pass
+                if poll is not None:
+                    poll()
+                now = _time.perf_counter()
+                if INTERRUPT.requested and sent is None:
+                    proc.send_signal(signal.SIGINT if stop_signal is None else stop_signal)
+                    sent = now
+                elif (sent is not None and now - sent > 5) or (
+                        timeout is not None and now - t0 > timeout):
+                    proc.kill()
+                    if sent is None and raise_on_timeout:
+                        out, err = proc.communicate()
+                        raise HostError(f"{Path(cmd[0]).name} did not finish within "
+                                        f"{timeout:g} s")
+        finally:
+            # a forced stop (KeyboardInterrupt) or any other exception here: the child is in
+            # its own session, so nothing else would stop it
+            if proc.poll() is None:
                 proc.kill()
-                if sent is None and raise_on_timeout:
-                    out, err = proc.communicate()
-                    raise HostError(f"{Path(cmd[0]).name} did not finish within {timeout:g} s")
+                proc.wait()
     return subprocess.CompletedProcess(cmd, proc.returncode, out, err), sent is not None
 
 
@@ -744,7 +752,7 @@ def run_fmpy_ssp(ssp, stop_time: float = 3.0, step: float = 1e-3, apply_paramete
     except _FmpyStopped:
         res = _result(watch.times, watch.rows, list(record), "fmpy-ssp",
                       dict(source="ssp", step=step),
-                      error=f"interrupted at t = {watch.t:.6g} s: SIGINT")
+                      error=f"interrupted at t = {watch.t:.6g} s: {INTERRUPT.name}")
         res.stop_reason, res.wall_time = "interrupted", _time.perf_counter() - t_wall
         return res
     finally:
