@@ -44,7 +44,13 @@ typedef struct {
     const unsigned *ex_vr;    /* the outputs that are only recorded */
     size_t n_ex;
     double *ex_buf;
+    const volatile int *logged; /* the slave's count of messages logged as Error or Fatal:
+                                   non-zero after a call makes that call a failure, whatever
+                                   it returned (Slave.check_log) */
 } sr_slave;
+
+/* A call of s failed: its status is above Warning, or it logged an error. */
+#define FAILED(s, status) ((status) > (s)->warning || *(s)->logged)
 
 /* keep in step with stepper.RecordC */
 typedef struct {
@@ -109,7 +115,7 @@ static int sample(sr_slave *slaves, sr_record *r, double t, sr_fail *f)
     for (int e = 0; e < r->n_extra; e++) {
         sr_slave *s = &slaves[r->extra[e]];
         int status = get_extra(s);
-        if (status > s->warning)
+        if (FAILED(s, status))
             return fail(f, SR_GET, r->extra[e], status, t);
     }
     if (r->k >= r->n_rows)
@@ -151,10 +157,10 @@ int sr_advance(sr_slave *slaves, int n_slaves, double start, double h, long n, l
                 double last = 0.0;
                 status = ((fmi3_do_step_t)s->do_step)(s->instance, t, step, true, &event,
                                                       &terminate, &early, &last);
-                if (terminate && status <= s->warning)
+                if (terminate && !FAILED(s, status))
                     return fail(f, SR_TERMINATE, i, status, t);
             }
-            if (status > s->warning)
+            if (FAILED(s, status))
                 return fail(f, SR_STEP, i, status, t);
         }
         for (int i = 0; i < n_slaves; i++) {
@@ -162,7 +168,7 @@ int sr_advance(sr_slave *slaves, int n_slaves, double start, double h, long n, l
             if (m % s->multiple || !s->pull_after_step || !s->n_conn)
                 continue;
             int status = get_outputs(s);
-            if (status > s->warning)
+            if (FAILED(s, status))
                 return fail(f, SR_GET, i, status, t + (double)s->multiple * h);
         }
         long m1 = m + 1;
@@ -174,11 +180,11 @@ int sr_advance(sr_slave *slaves, int n_slaves, double start, double h, long n, l
             for (size_t k = 0; k < s->n_in; k++)
                 s->in_buf[k] = *s->feed[k];
             int status = set_inputs(s);
-            if (status > s->warning)
+            if (FAILED(s, status))
                 return fail(f, SR_SET, i, status, t1);
             if (s->refresh_pull && s->n_conn) {
                 status = get_outputs(s);
-                if (status > s->warning)
+                if (FAILED(s, status))
                     return fail(f, SR_GET, i, status, t1);
             }
         }

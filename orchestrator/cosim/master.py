@@ -277,6 +277,11 @@ class Slave:
             has_inputs if u.dependencies is None else
             any(d.causality == "input" for d in u.dependencies) for u in self.md.outputs)
         self.messages: deque = deque(maxlen=200)
+        # messages the FMU logged with status Error or Fatal: each makes the call during
+        # which it came a failure, whatever status that call returned (pythonfmu without the
+        # project's status shim logs an error and returns OK). A C int: the compiled loop
+        # reads it after each call (cosim/stepper.py)
+        self.logged_errors = ctypes.c_int(0)
         self.fmu = None
         self.fatal = False
         self.keep_instance = False     # True: reuse the instance with fmi2Reset (see above)
@@ -294,6 +299,7 @@ class Slave:
         if self.fmu is not None and self._logging_on == logging_on:
             # an instance kept from a completed run (keep_instance): back to its start values
             self.messages.clear()
+            self.logged_errors.value = 0
             try:
                 self.call("reset", self.fmu.reset)
             except SimulationFailure:       # not expected; a new instance then
@@ -308,12 +314,15 @@ class Slave:
         folder = self.unzip_dir or extract_once(self.path, self.sha256)
         self.fmu = self.api.open(self.md, folder, self.name)
         self._logging_on, self.fatal = logging_on, False
+        self.logged_errors.value = 0
         self.api.instantiate(self, logging_on)
 
     def log(self, status, message):
-        """The FMU's logger callback: keep (status, text)."""
+        """The FMU's logger callback: keep (status, text); count the errors."""
         text = message.decode("utf-8", "replace") if message else ""
         self.messages.append((int(status), text))
+        if int(status) >= self.api.ERROR:
+            self.logged_errors.value += 1
 
     def initialize(self, t: float):
         self.api.enter_initialization(self, t, self.stop_time)
@@ -380,13 +389,27 @@ class Slave:
 
     # ------------------------------------------------------------ calls
     def call(self, what, fn, *args, t: float = float("nan"), **kw):
-        """Call an fmpy wrapper; turn any failure into SimulationFailure naming this FMU."""
+        """Call an fmpy wrapper; turn any failure into SimulationFailure naming this FMU
+        (a message logged with status Error or Fatal during the call is one too)."""
         try:
-            return fn(*args, **kw)
+            out = fn(*args, **kw)
         except Exception as exc:
             if getattr(exc, "status", self.api.OK) >= self.api.FATAL:
                 self.fatal = True
+            self.logged_errors.value = 0
             raise SimulationFailure(self.name, t, what, self._detail(str(exc))) from None
+        self.check_log(what, t)
+        return out
+
+    def check_log(self, what: str, t: float, status: int | None = None):
+        """SimulationFailure when the FMU logged an Error or Fatal message during the call
+        ``what`` (which returned ``status``, or raised nothing)."""
+        if self.logged_errors.value:
+            self.logged_errors.value = 0
+            said = "" if status is None else f"returned {self.api.status_name(status)} but "
+            raise SimulationFailure(self.name, t, what, self._detail(
+                f"{said}logged a message with status Error (a failed call, whatever it "
+                f"returned)"))
 
     def _detail(self, base: str) -> str:
         errs = ([m for s, m in self.messages if s >= self.api.ERROR]
@@ -397,8 +420,10 @@ class Slave:
         if status > self.api.WARNING:
             if status >= self.api.FATAL:
                 self.fatal = True
+            self.logged_errors.value = 0
             raise SimulationFailure(self.name, t, what, self._detail(
                 f"returned {self.api.status_name(status)}"))
+        self.check_log(what, t, status)
 
     # ------------------------------------------------------------ hot path
     def raw_ok(self) -> bool:
@@ -459,6 +484,7 @@ class Slave:
         try:
             status = self._do_step(t, h)
         except Exception as exc:
+            self.logged_errors.value = 0
             raise SimulationFailure(self.name, t, "doStep", self._detail(str(exc))) from None
         self.check(status, "doStep", t)
 

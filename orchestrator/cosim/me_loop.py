@@ -192,6 +192,7 @@ class ModelExchangeSlave(Slave):
                 self.fatal = True
             raise SimulationFailure(self.name, t, "CVode step", self._detail(
                 f"{why} (integrating {t:.9g} .. {t + h:.9g} s)")) from None
+        self.check_log("CVode step", t)     # a right-hand side that logged an error
         self.call("setTime", self.fmu.setTime, t_end, t=t)
         _, terminate = self.call("completedIntegratorStep", self.fmu.completedIntegratorStep,
                                  t=t)

@@ -45,7 +45,7 @@ class SlaveC(ctypes.Structure):
                 ("n_conn", ctypes.c_size_t), ("out_buf", ctypes.c_void_p),
                 ("feed", ctypes.c_void_p), ("warning", ctypes.c_int),
                 ("ex_vr", ctypes.c_void_p), ("n_ex", ctypes.c_size_t),
-                ("ex_buf", ctypes.c_void_p)]
+                ("ex_buf", ctypes.c_void_p), ("logged", ctypes.c_void_p)]
 
 
 class RecordC(ctypes.Structure):
@@ -131,6 +131,7 @@ class Plan:
             c.warning = s.api.WARNING
             c.ex_vr, c.n_ex = ctypes.cast(s._extra[0], ctypes.c_void_p), s.n_out - s.n_conn
             c.ex_buf = ctypes.cast(s._extra[1], ctypes.c_void_p)
+            c.logged = ctypes.addressof(s.logged_errors)
         self.order = list(order)
         self.n_slaves = len(order)
         self.start_time, self.h = start_time, h

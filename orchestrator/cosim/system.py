@@ -33,6 +33,52 @@ DEFAULT_BOUNDS = {"controller.e1": E_BOUND, "controller.e2": E_BOUND,
                   "controller.tau1": TAU_BOUND, "controller.tau2": TAU_BOUND}
 
 
+# the inputs of each role that the loop drives from the other FMU (equal names); the
+# outputs each role must have are those the metrics and the divergence check read
+# (orchestrator.analysis.metrics.REQUIRED, DEFAULT_BOUNDS) and those that feed these inputs
+DRIVEN_INPUTS = {"plant": ("tau1", "tau2"),
+                 "controller": ("q1", "q2", "dq1", "dq2", "dtheta1", "dtheta2")}
+
+
+def role_variables() -> dict[str, dict[str, list[str]]]:
+    """{role: {"input": [...], "output": [...]}}: what an FMU needs to play ``role`` in the
+    closed loop (:data:`DRIVEN_INPUTS`; outputs from the metrics, the bounds and the
+    other role's driven inputs)."""
+    from orchestrator.analysis.metrics import REQUIRED
+
+    out = {}
+    for role, inputs in DRIVEN_INPUTS.items():
+        other = next(r for r in DRIVEN_INPUTS if r != role)
+        outputs = [n.split(".", 1)[1] for n in (*REQUIRED, *DEFAULT_BOUNDS)
+                   if n.startswith(role + ".")] + list(DRIVEN_INPUTS[other])
+        out[role] = {"input": list(inputs), "output": list(dict.fromkeys(outputs))}
+    return out
+
+
+def check_roles(slaves) -> None:
+    """ConfigurationError naming the FMU, its file and what it lacks when an FMU does not
+    have the variables of its role (instance name 'plant' or 'controller'), e.g. the
+    controller FMU given as the plant: checked before anything runs."""
+    problems = []
+    for s in slaves:
+        need = role_variables().get(s.name)
+        if need is None:
+            continue
+        missing = []
+        for causality in ("input", "output"):
+            gone = [n for n in need[causality]
+                    if n not in s.vars or s.vars[n].causality != causality]
+            if gone:
+                missing.append(f"no {causality}(s) {', '.join(gone)}")
+        if missing:
+            model = getattr(s.md, "modelName", "") or "?"
+            problems.append(f"{s.path} (model {model}) cannot be the {s.name} FMU: "
+                            + "; ".join(missing))
+    if problems:
+        raise ConfigurationError("; ".join(problems) + " (is the plant given as the "
+                                 "controller or the other way round?)")
+
+
 @dataclass
 class RunSettings:
     """How a closed-loop run is stepped and recorded: the one settings type of a run.
@@ -161,6 +207,7 @@ def build_master(scenario: Scenario, build_dir=None, fmus: dict | None = None,
     ctrl = Slave(CONTROLLER, paths[CONTROLLER],
                  step_multiple=scenario.multiple(scenario.controller_step, "controller"))
     slaves = [plant, ctrl]
+    check_roles(slaves)
     routed = route_parameters(scenario.parameters, variable_catalogue(slaves))
     for s in slaves:
         s.parameters.update(routed[s.name])

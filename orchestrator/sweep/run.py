@@ -184,7 +184,10 @@ def prepare(design: Design, fmus: dict):
     missing = [r for r in ROLES if r not in fmus]
     if missing:
         raise ConfigurationError(f"FMU path(s) missing for {', '.join(missing)}")
+    from orchestrator.cosim.system import check_roles
+
     slaves = [Slave(r, fmus[r]) for r in ROLES]
+    check_roles(slaves)
     rd = resolve(design, slaves)
     check_settings(rd.settings)
     cs, dup = design_cases(rd)
