@@ -15,9 +15,11 @@ from orchestrator.cli.common import (
     integer,
     interrupted_exit,
     seconds,
+    signal_requested,
 )
 from orchestrator.errors import ConfigurationError, WorkersLost
 from orchestrator.sweep.design import (
+    DEFAULT_MAX_CASES,
     DEFAULT_PLOTS,
     METHODS,
     Axis,
@@ -36,11 +38,9 @@ def _kv(text: str, what: str):
 
 
 def _grid_arg(text):
-    name, spec = _kv(text, "--grid")
-    try:
-        return Axis(name, grid_values(name, spec))
-    except ConfigurationError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+    """NAME=SPEC of a grid axis; its values are made later (design_from_args), once the
+    limit on the design's size (--max-cases) is known."""
+    return _kv(text, "--grid")
 
 
 def _random_arg(text):
@@ -92,6 +92,9 @@ def register(subparsers):
                    help="mc: independent draws (default); lhs: Latin hypercube")
     g.add_argument("--set", type=assignment("--set"), action="append", default=[], metavar="NAME=VALUE",
                    help="a parameter held fixed for every case")
+    g.add_argument("--max-cases", type=integer("--max-cases", 1), default=None, metavar="N",
+                   help=f"refuse a design of more than N cases, before any is made (default "
+                        f"{DEFAULT_MAX_CASES:,}; max_cases in [sweep])")
     s = p.add_argument_group("simulation of each case")
     s.add_argument("--stop-time", type=seconds("--stop-time"), default=None,
                    help="[s] (default 20)")
@@ -142,29 +145,43 @@ def register(subparsers):
     return p
 
 
+def _read_toml(path: Path) -> dict:
+    if not path.is_file():
+        raise ConfigurationError(f"sweep file not found: {path}")
+    try:
+        import tomllib
+    except ImportError:  # Python 3.10
+        try:
+            import tomli as tomllib
+        except ImportError:
+            raise ConfigurationError("reading TOML on Python 3.10 needs tomli "
+                                     "(pip install tomli)") from None
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigurationError(f"{path}: not a TOML file (not UTF-8 text: byte "
+                                 f"{exc.start})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigurationError(f"{path}: invalid TOML: {exc}") from None
+
+
 def design_from_args(args) -> tuple[Design, dict]:
+    max_cases = args.max_cases
     if args.config:
-        path = Path(args.config)
-        if not path.is_file():
-            raise ConfigurationError(f"sweep file not found: {path}")
-        try:
-            import tomllib
-        except ImportError:  # Python 3.10
-            try:
-                import tomli as tomllib
-            except ImportError:
-                raise ConfigurationError("reading TOML on Python 3.10 needs tomli "
-                                         "(pip install tomli)") from None
-        try:
-            data = tomllib.loads(path.read_text())
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigurationError(f"{path}: invalid TOML: {exc}") from None
-        design, run = design_from_toml(data)
+        data = _read_toml(Path(args.config))
+        design, run = design_from_toml(data, max_cases)
+        if max_cases is None:
+            max_cases = design.max_cases
     else:
         design, run = Design(), {}
+    if max_cases is None:
+        max_cases = DEFAULT_MAX_CASES
+    design.max_cases = max_cases
     grid = {ax.name: ax for ax in design.grid}
-    for ax in args.grid:
-        grid[ax.name] = ax
+    for name, spec in args.grid:
+        grid[name] = Axis(name, grid_values(name, spec, max_cases))
     rnd = {d.name: d for d in design.random}
     for d in args.random:
         rnd[d.name] = d
@@ -189,14 +206,26 @@ def design_from_args(args) -> tuple[Design, dict]:
         run["plot"] = args.plot
     if args.parquet:
         run["parquet"] = True
+    design.check_size()         # before the FMUs are built or read (a --dry-run too)
     return design, run
 
 
 def cmd_sweep(args):
     from orchestrator.fmus import DEFAULT_BUILD, ensure_built
-    from orchestrator.sweep.run import ROLES, STATUSES, TABLE, run_sweep
+    from orchestrator.sweep.run import (
+        ROLES,
+        STATUSES,
+        TABLE,
+        check_workers,
+        run_sweep,
+        scheduler_address,
+    )
 
     design, run = design_from_args(args)
+    if run.get("scheduler") is not None:
+        run["scheduler"] = scheduler_address(run["scheduler"])
+    elif not args.dry_run:
+        check_workers(run.get("workers"))
     if not design.grid and not design.random:
         raise ConfigurationError("nothing to sweep: give --grid NAME=SPEC and/or --random "
                                  "NAME=SPEC, or a TOML file with [grid] / [random] "
@@ -236,7 +265,7 @@ def cmd_sweep(args):
         print(f"spacerobot sweep: error: {exc}", file=sys.stderr)
         return EXIT_INCOMPLETE
     c = res.counts
-    if res.interrupted:
+    if res.interrupted or signal_requested():
         print(f"spacerobot sweep: interrupted after {res.ran} case(s) of this run; "
               f"{sum(c.values())} of {res.total} are in {res.table} (the interrupted ones are "
               f"not recorded): run the same command again to resume", file=sys.stderr)
@@ -250,6 +279,14 @@ def cmd_sweep(args):
           (f" and {res.parquet}" if res.parquet else ""))
     for pth in res.plots:
         print(f"wrote {pth}")
+    recorded = sum(c.values())
+    if recorded and not (c["ok"] or c["diverged"]):
+        # a study of which no case gave a result (an FMU or kernel that fails every case)
+        print("INCOMPLETE: every case of the sweep failed ("
+              + ", ".join(f"{c[s]} {s}" for s in STATUSES if c[s]) + ")"
+              + (f"; the first error: {res.first_error}" if res.first_error else ""),
+              file=sys.stderr)
+        return EXIT_INCOMPLETE
     return 0
 
 

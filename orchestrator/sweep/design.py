@@ -37,6 +37,11 @@ from orchestrator.errors import ConfigurationError
 
 CASE_ID_VERSION = 1
 METHODS = ("mc", "lhs")
+# the most cases a design may have unless raised (--max-cases, max_cases in [sweep]): each
+# case is a Python object of about 1 kB while the sweep runs, and 100,000 cases of the
+# default 20 s take about a week of one core. A grid axis may not have more points either:
+# the check comes before any value or case is made (a --dry-run of 10^8 points fails at once)
+DEFAULT_MAX_CASES = 100_000
 # metric columns plotted when the sweep is given none
 DEFAULT_PLOTS = ("joints.1.rms_e", "joints.2.rms_e")
 DISTRIBUTIONS = ("uniform", "loguniform", "normal", "choice")
@@ -148,9 +153,32 @@ class Design:
     fixed: dict = field(default_factory=dict)
     settings: Settings = field(default_factory=Settings)
     types: dict = field(default_factory=dict)       # resolved name -> FMI type (by resolve)
+    max_cases: int = DEFAULT_MAX_CASES              # the cap of size() (not part of a case)
+
+    def size(self) -> int:
+        """Design points (before duplicates are dropped): the grid's product times the
+        samples, computed without making them."""
+        n = math.prod(len(ax.values) for ax in self.grid)
+        k = self.samples
+        ok = isinstance(k, int) and not isinstance(k, bool) and k > 0   # else check() says
+        return n * (k if self.random and ok else 1)
+
+    def check_size(self):
+        """ConfigurationError when the design has more points than ``max_cases``."""
+        check_max_cases(self.max_cases)
+        n = self.size()
+        if n > self.max_cases:
+            dims = " x ".join([f"{len(ax.values)} ({ax.name})" for ax in self.grid] +
+                              ([f"{self.samples:,} samples"] if self.random else []))
+            raise ConfigurationError(
+                f"the design has {n:,} cases ({dims}), more than the limit of "
+                f"{self.max_cases:,}: use fewer points, or raise the limit with --max-cases "
+                f"(max_cases in [sweep])")
+        return self
 
     def check(self):
         self.settings.check()
+        self.check_size()
         if self.method not in METHODS:
             raise ConfigurationError(f"method must be one of {METHODS}, got {self.method!r}")
         if not isinstance(self.samples, int) or self.samples < 0:
@@ -187,6 +215,12 @@ class Design:
                     fixed=dict(self.fixed), settings=asdict(self.settings))
 
 
+def check_max_cases(n) -> int:
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ConfigurationError(f"max_cases must be an integer >= 1, got {n!r}")
+    return n
+
+
 @dataclass
 class Case:
     index: int
@@ -195,22 +229,31 @@ class Case:
 
 
 # ---------------------------------------------------------------- values and text specs
-def grid_values(name: str, spec) -> list:
+def grid_values(name: str, spec, max_points: int = DEFAULT_MAX_CASES) -> list:
     """Values of a grid axis from a list, a {start, stop, num[, log]} table or a text spec.
 
     Text: 'v1,v2,...' (a list), 'lo:hi:n' (n points, linear), 'lo:hi:n:log' (geometric),
-    or one value.
+    or one value. More than ``max_points`` points is a ConfigurationError, raised before
+    any value is made.
     """
+    vals = _grid_values(name, spec, max_points)
+    if len(vals) > max_points:
+        raise ConfigurationError(f"grid axis {name}: {len(vals):,} points, more than the "
+                                 f"limit of {max_points:,} cases (--max-cases)")
+    return vals
+
+
+def _grid_values(name, spec, max_points):
     if isinstance(spec, dict):
         unknown = set(spec) - {"start", "stop", "num", "log", "values"}
         if unknown:
             raise ConfigurationError(f"grid axis {name}: unknown key(s) {sorted(unknown)} "
                                      f"(use values = [...] or start, stop, num, log)")
         if "values" in spec:
-            return grid_values(name, spec["values"])
+            return _grid_values(name, spec["values"], max_points)
         try:
             return _spaced(name, float(spec["start"]), float(spec["stop"]), spec["num"],
-                           bool(spec.get("log", False)))
+                           bool(spec.get("log", False)), max_points)
         except KeyError as exc:
             raise ConfigurationError(f"grid axis {name}: missing {exc.args[0]} "
                                      f"(need start, stop, num)") from None
@@ -235,16 +278,25 @@ def grid_values(name: str, spec) -> list:
             except ValueError:
                 raise ConfigurationError(f"grid axis {name}: expected numbers in {spec!r}") \
                     from None
-            return _spaced(name, lo, hi, num, log)
+            return _spaced(name, lo, hi, num, log, max_points)
         return [values.parse_text(s)]
     return [spec]
 
 
-def _spaced(name, lo, hi, num, log):
-    if isinstance(num, bool) or float(num) != int(float(num)) or int(float(num)) < 1:
+def _spaced(name, lo, hi, num, log, max_points=DEFAULT_MAX_CASES):
+    try:
+        whole = not isinstance(num, bool) and math.isfinite(float(num)) and \
+            float(num) == int(float(num)) and int(float(num)) >= 1
+    except (TypeError, ValueError):
+        whole = False
+    if not whole:
         raise ConfigurationError(f"grid axis {name}: the number of points must be an integer "
                                  f">= 1, got {num!r}")
     num = int(float(num))
+    if num > max_points:
+        raise ConfigurationError(f"grid axis {name}: {num:,} points, more than the limit of "
+                                 f"{max_points:,} cases: use fewer points, or raise the "
+                                 f"limit with --max-cases (max_cases in [sweep])")
     if not (math.isfinite(lo) and math.isfinite(hi)):
         raise ConfigurationError(f"grid axis {name}: non-finite bound")
     import numpy as np  # here, not at module level: the command line's parser needs none
@@ -305,10 +357,11 @@ def random_dist(name: str, spec) -> Dist:
 # ---------------------------------------------------------------- TOML
 _SWEEP_KEYS = {"samples", "seed", "method", "stop_time", "step", "base_step", "plant_step",
                "controller_step", "algorithm", "output_interval", "t_from"}
-RUN_KEYS = {"out", "workers", "scheduler", "plot", "plot_axes", "parquet", "build_dir"}
+RUN_KEYS = {"out", "workers", "scheduler", "plot", "plot_axes", "parquet", "build_dir",
+            "max_cases"}
 
 
-def design_from_toml(data: dict) -> tuple[Design, dict]:
+def design_from_toml(data: dict, max_cases: int | None = None) -> tuple[Design, dict]:
     """(Design, run options) from a parsed TOML document.
 
     Tables: [sweep] (design and simulation settings, and run options out, workers,
@@ -324,6 +377,11 @@ def design_from_toml(data: dict) -> tuple[Design, dict]:
         raise ConfigurationError(f"sweep file: unknown key(s) in [sweep]: {sorted(bad)}; known: "
                                  f"{sorted(_SWEEP_KEYS | RUN_KEYS)}")
     run = {k: sw.pop(k) for k in list(sw) if k in RUN_KEYS}
+    if max_cases is None:
+        max_cases = check_max_cases(run.get("max_cases", DEFAULT_MAX_CASES))
+    for table in ("grid", "random", "fixed"):
+        if not isinstance(data.get(table, {}), dict):
+            raise ConfigurationError(f"sweep file: [{table}] must be a table of NAME = ...")
     st = Settings()
     if "step" in sw and "base_step" in sw:
         raise ConfigurationError("sweep file: give step or base_step, not both")
@@ -333,10 +391,12 @@ def design_from_toml(data: dict) -> tuple[Design, dict]:
                       ("output_interval", "output_interval"), ("t_from", "t_from")):
         if key in sw:
             setattr(st, attr, sw[key])
-    d = Design(grid=[Axis(n, grid_values(n, v)) for n, v in data.get("grid", {}).items()],
+    d = Design(grid=[Axis(n, grid_values(n, v, max_cases))
+                     for n, v in data.get("grid", {}).items()],
                random=[random_dist(n, v) for n, v in data.get("random", {}).items()],
                samples=sw.get("samples", 0), seed=sw.get("seed", 0),
-               method=sw.get("method", "mc"), fixed=dict(data.get("fixed", {})), settings=st)
+               method=sw.get("method", "mc"), fixed=dict(data.get("fixed", {})), settings=st,
+               max_cases=max_cases)
     return d, run
 
 
@@ -371,8 +431,9 @@ def resolve(design: Design, slaves) -> Design:
     def first(r):
         return r.split(",")[0]
 
+    design.check_size()             # before anything is made of an oversized design
     out = Design(samples=design.samples, seed=design.seed, method=design.method,
-                 settings=design.settings, types=types)
+                 settings=design.settings, types=types, max_cases=design.max_cases)
     for ax in design.grid:
         r = full(ax.name)
         out.grid.append(Axis(r, [canonical(r, x, types[first(r)]) for x in ax.values]))
@@ -445,6 +506,7 @@ def case_id(parameters: dict, settings: Settings) -> str:
 
 def cases(design: Design) -> tuple[list[Case], int]:
     """(unique cases in design order, number of duplicates dropped)."""
+    design.check_size()
     rnd = draws(design)
     out, seen, dup = [], set(), 0
     grid_names = [ax.names for ax in design.grid]

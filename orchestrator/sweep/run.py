@@ -102,6 +102,7 @@ class SweepResult:
     warnings: list = field(default_factory=list)
     interrupted: bool = False       # a SIGINT stopped it; the unfinished cases run on resume
     case_timeout: float | None = None
+    first_error: str | None = None  # the error of the first case (design order) not ok
 
 
 def _stderr(msg: str):
@@ -271,6 +272,10 @@ def run_sweep(design: Design, fmus: dict, out, *, scheduler: str | None = None,
     """
     t_start = time.perf_counter()
     out = Path(out)
+    if client is None and scheduler:
+        scheduler = scheduler_address(scheduler)
+    elif client is None:
+        check_workers(workers)
     rd, cs, dup, shas = prepare(design, fmus)
     if case_timeout is None:
         case_timeout = default_case_timeout(rd.settings.stop_time)
@@ -309,6 +314,8 @@ def run_sweep(design: Design, fmus: dict, out, *, scheduler: str | None = None,
             f"{table_path} has other columns than this sweep (it holds another design: "
             f"{_diff(header, cols)}); use another --out, or --overwrite to start it afresh "
             f"(the old table is kept as {TABLE}.bak)")
+    if rows:
+        check_resume(table_path, meta_path, rd, fmus, rows)
     other = {(r.get("plant_sha256"), r.get("controller_sha256")) for r in rows} - \
         {(shas["plant"][:16], shas["controller"][:16])}
     if other:
@@ -360,7 +367,10 @@ def run_sweep(design: Design, fmus: dict, out, *, scheduler: str | None = None,
     res = SweepResult(table=table_path, meta=meta_path, total=len(cs), duplicates=dup,
                       skipped=skipped, ran=ran, counts=counts,
                       wall_time=time.perf_counter() - t_start, extra_rows=len(extra),
-                      warnings=warnings, interrupted=interrupted, case_timeout=limit)
+                      warnings=warnings, interrupted=interrupted, case_timeout=limit,
+                      first_error=next((r.get("error") for r in mine
+                                        if r["status"] not in ("ok", "diverged")
+                                        and r.get("error")), None))
     if extra:
         warn(f"{len(extra)} row(s) of {table_path} are not cases of this design (kept)")
     if parquet:
@@ -378,6 +388,82 @@ def run_sweep(design: Design, fmus: dict, out, *, scheduler: str | None = None,
                                          axes=plot_axes, labels=labels))
     _write_meta(meta_path, rd, fmus, shas, cols, len(cs), dup, res)
     return res
+
+
+# a setting of the sweep -> the command-line option that sets it (for messages)
+SETTING_OPTIONS = {"stop_time": "--stop-time", "base_step": "--step",
+                   "plant_step": "--plant-step", "controller_step": "--controller-step",
+                   "algorithm": "--algorithm", "output_interval": "--output-interval",
+                   "t_from": "--t-from"}
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, bool) or isinstance(b, bool):
+        return a is b or a == b and type(a) is type(b)
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+        return float(a) == float(b)
+    return a == b
+
+
+def check_resume(table_path: Path, meta_path: Path, rd: Design, fmus: dict, rows: list):
+    """Refuse to resume into a table made with other settings (ConfigurationError naming
+    the setting): every setting that changes a case's result must be what the table was
+    made with, as recorded in sweep.json (stop time, steps, algorithm, output interval,
+    metrics window, each fixed parameter's value, each FMU's FMI version), and the fixed
+    parameters' values in the table's own rows. A larger or smaller design with the same
+    settings resumes (its case ids tell the cases apart)."""
+    from orchestrator.sweep.table import fmt
+
+    fix = (f"use another --out, or --overwrite to start afresh (the old table is kept as "
+           f"{TABLE}.bak)")
+
+    def refuse(what, had, now):
+        raise ConfigurationError(f"{table_path} was made with {what} = {had!r}, this sweep has "
+                                 f"{now!r}: resuming would mix two designs in one table; {fix}")
+
+    for name in rd.fixed:             # the table's own record
+        want = fmt(rd.fixed[name])
+        had = {r.get(name) for r in rows} - {want}
+        if had:
+            refuse(f"the fixed parameter {name} (--set)", sorted(had)[0], want)
+    try:
+        meta = json.loads(meta_path.read_bytes().decode("utf-8"))
+        old = meta["design"]
+        old_settings, old_fixed = dict(old["settings"]), dict(old["fixed"])
+    except FileNotFoundError:
+        raise ConfigurationError(f"{table_path} has rows but {meta_path} is missing: the "
+                                 f"settings they were made with are unknown; {fix}") from None
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise ConfigurationError(f"{meta_path} cannot be read ({type(exc).__name__}: {exc}): "
+                                 f"the settings of the rows of {table_path} are unknown; "
+                                 f"{fix}") from None
+    now = asdict(rd.settings)
+    now.pop("t_from")                 # the window the rows hold, default or given:
+    window, had = metrics_window(rd.settings)[0], meta.get("metrics_t_from", None)
+    if had is not None and not _same(had, window):
+        refuse("the metrics window start t_from (--t-from)", had, window)
+    for key, value in now.items():
+        if key in old_settings and not _same(old_settings[key], value):
+            opt = SETTING_OPTIONS.get(key)
+            refuse(f"{key}" + (f" ({opt})" if opt else ""), old_settings[key], value)
+    for key in sorted(set(old_fixed) | set(rd.fixed)):
+        a, b = old_fixed.get(key, "(not fixed)"), rd.fixed.get(key, "(not fixed)")
+        if not _same(a, b):
+            refuse(f"the fixed parameter {key} (--set)", a, b)
+    old_fmus = meta.get("fmus") if isinstance(meta.get("fmus"), dict) else {}
+    for role in ROLES:
+        had = (old_fmus.get(role) or {}).get("fmi") if isinstance(old_fmus.get(role),
+                                                                    dict) else None
+        version = fmi_version(fmus[role])
+        if had is not None and had != version:
+            refuse(f"the {role} FMU's FMI version", had, version)
+
+
+def fmi_version(path) -> str:
+    """The fmiVersion of an FMU's modelDescription ('2.0', '3.0')."""
+    from orchestrator.checks import model_description
+
+    return str(model_description(path).fmiVersion)
 
 
 def _resolved_name(a, rd):
@@ -406,7 +492,8 @@ def _write_meta(path, rd: Design, fmus, shas, cols, n, dup, res: SweepResult | N
 
     meta = dict(design=rd.to_dict(), types=rd.types, columns=cols, cases=n, duplicates=dup,
                 metrics_t_from=metrics_window(rd.settings)[0],
-                fmus={r: dict(path=str(fmus[r]), sha256=shas[r]) for r in ROLES},
+                fmus={r: dict(path=str(fmus[r]), sha256=shas[r], fmi=fmi_version(fmus[r]))
+                      for r in ROLES},
                 nondeterministic_columns=list(NONDETERMINISTIC), versions=package_versions())
     try:        # from the package metadata: importing Dask costs seconds a serial sweep saves
         meta["versions"]["distributed"] = metadata.version("distributed")
@@ -608,11 +695,9 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
     try:
         if client is None:
             if scheduler:
-                try:
-                    client = Client(scheduler, timeout="20s")
-                except OSError as exc:
-                    raise ConfigurationError(f"cannot connect to the Dask scheduler at "
-                                             f"{scheduler}: {exc}") from None
+                client = connect(scheduler)
+                if client is None:          # a stop signal while connecting
+                    return
             else:
                 cluster = own.enter_context(
                     local_cluster(workers if workers else (os.cpu_count() or 1)))
@@ -754,6 +839,133 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
                 own.close()
             except Exception:
                 pass
+
+
+# connecting to a scheduler (--scheduler) gives up after this long [s]
+CONNECT_TIMEOUT = 20.0
+SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
+
+
+def scheduler_address(text) -> str:
+    """A Dask scheduler address checked for its form: SCHEME://HOST:PORT (SCHEME one of
+    :data:`SCHEDULER_SCHEMES`) or HOST:PORT (tcp); ConfigurationError otherwise."""
+    example = "e.g. tcp://10.0.0.5:8786 or 10.0.0.5:8786"
+    if not isinstance(text, str) or not text.strip():
+        raise ConfigurationError(f"--scheduler: expected a Dask scheduler address ({example}), "
+                                 f"got {text!r}")
+    addr = text.strip()
+    scheme, sep, rest = addr.partition("://")
+    if not sep:
+        scheme, rest = "tcp", addr
+    if scheme not in SCHEDULER_SCHEMES:
+        raise ConfigurationError(f"--scheduler {text!r}: unknown protocol {scheme!r} (one of "
+                                 f"{', '.join(SCHEDULER_SCHEMES)}; {example})")
+    host, colon, port = rest.rpartition(":")
+    if host.startswith("[") and host.endswith("]"):
+        host = host[1:-1]
+    ok_host = bool(host) and all(ch.isalnum() or ch in ".-_:" for ch in host)
+    if not colon or not ok_host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigurationError(f"--scheduler {text!r}: expected HOST:PORT with a port "
+                                 f"1-65535 ({example})")
+    return f"{scheme}://{rest}"
+
+
+def connect(scheduler: str, timeout: float | None = None):
+    """A distributed.Client of the scheduler at ``scheduler`` (checked by
+    :func:`scheduler_address`), or None when a stop signal (:data:`INTERRUPT`) came while
+    connecting. ConfigurationError when nothing answers as a Dask scheduler within
+    ``timeout`` (default :data:`CONNECT_TIMEOUT`) s: no server, a server of another kind
+    (an HTTP server's answer read as a Dask message), or one that accepts and never
+    answers. The connection is made on a thread of its own, so this thread keeps checking
+    the clock and the stop flag (a hung connect is left to its daemon thread)."""
+    import threading
+
+    from distributed import Client
+
+    address = scheduler_address(scheduler)
+    timeout = CONNECT_TIMEOUT if timeout is None else float(timeout)
+    box = {}
+
+    def attempt():
+        try:
+            box["client"] = Client(address, timeout=f"{timeout}s", set_as_default=False)
+        except BaseException as exc:  # noqa: BLE001 - reported below, whatever it is
+            box["error"] = exc
+
+    th = threading.Thread(target=attempt, name="spacerobot-connect", daemon=True)
+    t0 = time.monotonic()
+    th.start()
+    while th.is_alive():
+        th.join(POLL_INTERVAL)
+        if INTERRUPT.requested:
+            return None
+        if th.is_alive() and time.monotonic() - t0 > timeout + 2.0:
+            raise ConfigurationError(f"the Dask scheduler at {address} did not answer within "
+                                     f"{timeout:g} s (is it a Dask scheduler, and reachable?)")
+    if "error" in box:
+        exc = box["error"]
+        try:
+            text = str(exc)
+        except Exception:  # noqa: BLE001
+            text = repr(exc.args)
+        raise ConfigurationError(f"cannot connect to the Dask scheduler at {address} "
+                                 f"({type(exc).__name__}: {_short(text)}; is it a Dask "
+                                 f"scheduler, and reachable?)")
+    return box["client"]
+
+
+def _short(text: str, n: int = 300) -> str:
+    text = " | ".join(ln.strip() for ln in text.splitlines() if ln.strip())
+    return text if len(text) <= n else text[:n] + " ..."
+
+
+# a local worker process needs about this much memory (Python, numpy, Dask, two FMUs),
+# and more than a few per core only make them wait for each other: the sweep's own
+# cluster is refused past max_local_workers()
+WORKER_MEMORY = 256 * 2 ** 20      # bytes
+WORKERS_PER_CORE = 4
+
+
+def _available_memory() -> int | None:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def max_local_workers() -> int:
+    """The most worker processes the sweep's own cluster may start here: WORKERS_PER_CORE per
+    core, and no more than the available memory holds at WORKER_MEMORY each (at least 1)."""
+    cores = os.cpu_count() or 1
+    n = WORKERS_PER_CORE * cores
+    mem = _available_memory()
+    if mem:
+        n = min(n, mem // WORKER_MEMORY)
+    return max(1, int(n))
+
+
+def check_workers(workers) -> int | None:
+    """``workers`` (None: one per core) if this machine can start them, else
+    ConfigurationError saying how many it can."""
+    if workers is None:
+        return None
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
+        raise ConfigurationError(f"workers must be an integer >= 0, got {workers!r}")
+    top = max_local_workers()
+    if workers > top:
+        raise ConfigurationError(
+            f"--workers {workers}: this machine can start at most {top} local worker processes "
+            f"({WORKERS_PER_CORE} per core of {os.cpu_count() or 1}, about "
+            f"{WORKER_MEMORY // 2 ** 20} MiB each of the memory available); give fewer, or "
+            f"run on a Dask cluster with --scheduler")
+    return workers
 
 
 def _wait_for_ready(ac, timeout):

@@ -13,6 +13,8 @@ import math
 import os
 from pathlib import Path
 
+from orchestrator.errors import ConfigurationError
+
 
 def fmt(v) -> str:
     if v is None:
@@ -46,15 +48,25 @@ def read(path) -> tuple[list[str], list[dict]]:
     path = Path(path)
     if not path.exists():
         return [], []
-    with open(path, newline="") as f:
-        text = f.read()
+    if path.is_dir():
+        raise ConfigurationError(f"{path} is a folder, not a sweep table")
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigurationError(f"{path} is not a sweep table (not UTF-8 text: byte "
+                                 f"{exc.start}); use another --out, or --overwrite to start "
+                                 f"afresh (the old file is kept as {path.name}.bak)") from None
     if not text:
         return [], []
     if not text.endswith("\n"):
         text = text[: text.rfind("\n") + 1]
-    r = csv.reader(io.StringIO(text, newline=""))
-    header = next(r, [])
-    rows = [dict(zip(header, line)) for line in r if len(line) == len(header)]
+    try:
+        r = csv.reader(io.StringIO(text, newline=""))
+        header = next(r, [])
+        rows = [dict(zip(header, line)) for line in r if len(line) == len(header)]
+    except csv.Error as exc:
+        raise ConfigurationError(f"{path} is not a sweep table ({exc}); use another --out, "
+                                 f"or --overwrite to start afresh") from None
     return header, rows
 
 
