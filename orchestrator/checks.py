@@ -52,6 +52,119 @@ def result_name(name, what: str = "--name") -> str:
     return text
 
 
+# archives from strangers (FMUs, SSPs) are refused past these before anything is extracted
+# or decompressed: the sum of the members' uncompressed sizes and the number of members.
+# Raised with the environment variables SPACEROBOT_MAX_ARCHIVE_BYTES (bytes, or with a
+# suffix K, M, G: "4G") and SPACEROBOT_MAX_ARCHIVE_ENTRIES (docs/errors.md).
+DEFAULT_MAX_ARCHIVE_BYTES = 2 ** 30          # 1 GiB (the project's FMUs: about 1 MB each)
+DEFAULT_MAX_ARCHIVE_ENTRIES = 10_000         # (the project's FMUs: about 30 members)
+_UNITS = {"": 1, "K": 2 ** 10, "M": 2 ** 20, "G": 2 ** 30, "T": 2 ** 40}
+
+
+def _limit(env: str, default: int, sizes: bool) -> int:
+    text = os.environ.get(env, "").strip()
+    if not text:
+        return default
+    body, unit = text.upper().rstrip("IB"), ""
+    if sizes and body and body[-1] in _UNITS:
+        body, unit = body[:-1], body[-1]
+    try:
+        n = int(float(body) * _UNITS[unit])
+    except (ValueError, OverflowError):
+        n = 0
+    if n < 1:
+        raise ConfigurationError(f"{env}={text!r}: expected a positive "
+                                 + ("size in bytes (e.g. 4G)" if sizes else "integer"))
+    return n
+
+
+def archive_limits() -> tuple[int, int]:
+    """(most uncompressed bytes, most members) an FMU or SSP archive may have."""
+    return (_limit("SPACEROBOT_MAX_ARCHIVE_BYTES", DEFAULT_MAX_ARCHIVE_BYTES, True),
+            _limit("SPACEROBOT_MAX_ARCHIVE_ENTRIES", DEFAULT_MAX_ARCHIVE_ENTRIES, False))
+
+
+def _member_problem(info: zipfile.ZipInfo) -> str | None:
+    """Why one member may not be extracted (None: a plain file or folder inside)."""
+    import stat
+
+    name = info.filename
+    parts = name.replace("\\", "/").split("/")
+    if "\0" in name:
+        return f"member {name!r} has a NUL in its name"
+    if name.startswith(("/", "\\")) or (len(name) > 1 and name[1] == ":") or ".." in parts:
+        return f"member {name!r} lies outside the archive's folder"
+    if "\\" in name:
+        return f"member {name!r} has a backslash in its name"
+    mode = info.external_attr >> 16
+    if info.create_system == 3 and mode:          # made on Unix: the file type counts
+        kind = stat.S_IFMT(mode)
+        if stat.S_ISLNK(mode):
+            return f"member {name!r} is a symbolic link"
+        if kind and not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+            return f"member {name!r} is a device, FIFO or socket, not a file"
+    return None
+
+
+def archive_problems(z: zipfile.ZipFile, path, what: str = "archive",
+                     nested: bool = True) -> list[str]:
+    """What makes an archive unsafe to extract, read from its directory alone (nothing is
+    decompressed): more members or more uncompressed bytes than :func:`archive_limits`,
+    a member outside the archive's folder (an absolute name, a drive, ``..``), a link, a
+    device. ``nested``: the FMUs inside (an SSP's) are checked the same way, within the
+    same budget. Each problem names the archive."""
+    max_bytes, max_entries = archive_limits()
+    infos = z.infolist()
+    env = ("raise the limit with SPACEROBOT_MAX_ARCHIVE_ENTRIES" if len(infos) > max_entries
+           else "")
+    if len(infos) > max_entries:
+        return [f"{what} {path} has {len(infos):,} members, more than the limit of "
+                f"{max_entries:,} ({env} if the archive is trusted)"]
+    total = sum(i.file_size for i in infos)
+    if total > max_bytes:
+        return [f"{what} {path} unpacks to {total:,} bytes, more than the limit of "
+                f"{max_bytes:,} (an archive bomb? raise the limit with "
+                f"SPACEROBOT_MAX_ARCHIVE_BYTES if the archive is trusted); nothing was "
+                f"extracted"]
+    problems = [f"{what} {path}: {why}; nothing was extracted"
+                for why in map(_member_problem, infos) if why]
+    if problems or not nested:
+        return problems
+    for info in infos:
+        if info.filename.lower().endswith(".fmu") and not info.is_dir():
+            import io
+
+            try:
+                with zipfile.ZipFile(io.BytesIO(z.read(info))) as inner:
+                    problems += archive_problems(inner, f"{path}:{info.filename}", what,
+                                                 nested=False)
+            except (zipfile.BadZipFile, OSError, EOFError, ValueError):
+                continue          # not a zip: the FMU checks say so
+    return problems
+
+
+def check_archive(path, what: str = "archive") -> Path:
+    """ConfigurationError listing :func:`archive_problems` of the archive ``path``."""
+    p = Path(path)
+    try:
+        with zipfile.ZipFile(p) as z:
+            problems = archive_problems(z, p, what)
+    except (zipfile.BadZipFile, EOFError) as exc:
+        raise ConfigurationError(f"{what} {p} is not a readable zip archive: {exc}") from None
+    if problems:
+        raise ConfigurationError("; ".join(problems))
+    return p
+
+
+def safe_extract(path, folder, what: str = "FMU") -> str:
+    """Extract the archive ``path`` into ``folder`` after :func:`check_archive` (fmpy's
+    ``extract`` checks names only). Returns the folder."""
+    check_archive(path, what)
+    with zipfile.ZipFile(path) as z:
+        z.extractall(folder)
+    return str(folder)
+
+
 def file_identity(path) -> tuple:
     """What identifies one version of a file: its resolved path, device, inode, size and
     modification and change times in ns. Any write, replacement or rename onto the path
@@ -110,6 +223,9 @@ def fmu_archive(path, what: str = "FMU", shown=None, interface: str = "co-simula
         return [f"{what} {p} is not an FMU (not a zip archive)"]
     try:
         with zipfile.ZipFile(p) as z:
+            unsafe = archive_problems(z, p, what)    # before anything is decompressed
+            if unsafe:
+                return unsafe
             names = set(z.namelist())
             bad = z.testzip()
             if bad is not None:

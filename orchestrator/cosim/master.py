@@ -50,7 +50,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from fmpy import extract
 
 from orchestrator import values
 from orchestrator.cosim import stepper
@@ -218,8 +217,14 @@ def extract_once(path, digest: str) -> str:
     with _EXTRACT_LOCK:
         folder = _EXTRACTED.get(digest)
         if folder is None or not Path(folder).is_dir():
+            from orchestrator.checks import safe_extract
+
             folder = tempfile.mkdtemp(prefix="spacerobot_fmu_")
-            extract(str(path), folder)
+            try:
+                safe_extract(path, folder)
+            except BaseException:
+                shutil.rmtree(folder, ignore_errors=True)
+                raise
             _EXTRACTED[digest] = folder
         return folder
 

@@ -118,7 +118,9 @@ def _check_file(path, what="SSP archive"):
         raise ConfigurationError(f"{what} not found: {p}")
     if not zipfile.is_zipfile(p):
         raise ConfigurationError(f"{p} is not an {what} (not a zip archive)")
-    return p
+    from orchestrator.checks import check_archive
+
+    return check_archive(p, what)       # sizes, members, names: before any tool extracts
 
 
 def _split(name: str) -> tuple[str, str]:

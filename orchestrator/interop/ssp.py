@@ -327,7 +327,7 @@ def validate_ssp(path) -> list[str]:
     from fmpy.ssp import ssd as fssd
     from lxml import etree
 
-    from orchestrator.checks import fmu_archive
+    from orchestrator.checks import archive_problems, fmu_archive
 
     path = Path(path)
     problems = []
@@ -335,6 +335,9 @@ def validate_ssp(path) -> list[str]:
         return [f"{path} is not a zip archive"]
     schema_dir = Path(fssd.__file__).parent / "schema"
     with zipfile.ZipFile(path) as z:
+        unsafe = archive_problems(z, path, "SSP archive")   # before anything is read out
+        if unsafe:
+            return unsafe
         names = set(z.namelist())
         if SSD_NAME not in names:
             return [f"{SSD_NAME} is missing"]
