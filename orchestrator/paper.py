@@ -104,8 +104,9 @@ def _target_rows(m):
         for i in (1, 2):
             v = m["joints"][i][key]
             if v is None and key in WINDOWED and window:
-                end = m["window"]["to"]
-                why = "no samples" if end is None else f"the run ends at {end:g} s"
+                end, start = m["window"]["to"], m["window"]["from"]
+                why = ("no samples" if end is None else f"the run ends at {end:g} s"
+                       if end < start - 1e-12 else f"one sample in [{start:g} s, {end:g} s]")
                 rows.append(f"| {label}, joint {i} | <= {limit:g} {unit} | not measured "
                             f"({why}) | n/a |")
                 continue

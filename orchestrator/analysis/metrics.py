@@ -16,9 +16,10 @@ when an FMU failed; ``error`` says why), ``stop_time`` [s] reached, ``window``: 
 interval the RMS/max values cover (``{"from": t_from, "to": T, "fits": bool}``).
 
 A run that ends before ``t_from`` (a short run, or one stopped early) has no samples in
-[t_from, T]: its RMS/max values are None and ``window.fits`` is False, never values over
-another interval. A run with no samples at all (an FMU failed at initialisation) gives
-None for every per-joint value.
+[t_from, T], one that ends at ``t_from`` a single one: its RMS/max values are None (n/a)
+and ``window.fits`` is False, never values over another interval or of fewer than
+``MIN_WINDOW_SAMPLES`` samples. A run with no samples at all (an FMU failed at
+initialisation) gives None for every per-joint value.
 """
 from __future__ import annotations
 
@@ -27,6 +28,8 @@ import math
 import numpy as np
 
 T_FROM = 2.0
+# an RMS or maximum over fewer samples than this is no statistic of the window: None (n/a)
+MIN_WINDOW_SAMPLES = 2
 # the recorded signals compute() needs (always recorded by `spacerobot simulate --record`)
 REQUIRED = ("plant.q1", "plant.q2", "plant.theta1", "plant.theta2", "plant.q0",
             "controller.qd1", "controller.qd2", "controller.tau1", "controller.tau2")
@@ -56,7 +59,7 @@ def joint_metrics(t, e, defl, tau, t_from=T_FROM) -> dict:
         return dict.fromkeys(("settle_005", "settle_001", "overshoot", "rms_e", "max_e",
                               "rms_defl", "settle_defl", "max_tau"))
     w = t >= t_from - 1e-12
-    fits = bool(w.any())
+    fits = int(w.sum()) >= MIN_WINDOW_SAMPLES
     return dict(
         settle_005=settling_time(t, e, 0.05),
         settle_001=settling_time(t, e, 0.01),
@@ -88,8 +91,9 @@ def compute(result, t_from=T_FROM) -> dict:
     out["error"] = result.error
     out["status"] = result.status
     end = float(t[-1]) if t.size else None
+    n_window = int(np.sum(t >= t_from - 1e-12)) if t.size else 0
     out["window"] = {"from": float(t_from), "to": end,
-                     "fits": end is not None and end >= t_from - 1e-12}
+                     "fits": n_window >= MIN_WINDOW_SAMPLES}
     return out
 
 
@@ -100,5 +104,8 @@ def window_note(m: dict) -> str | None:
         return None
     if w.get("to") is None:
         return "no metrics: no samples were recorded"
-    return (f"RMS/max over [{w['from']:g} s, T] not computed: the run ends at {w['to']:g} s, "
-            f"before the window starts")
+    if w["to"] < w["from"] - 1e-12:
+        return (f"RMS/max over [{w['from']:g} s, T] not computed: the run ends at "
+                f"{w['to']:g} s, before the window starts")
+    return (f"RMS/max over [{w['from']:g} s, {w['to']:g} s] not computed: one sample in "
+            f"the window, at least {MIN_WINDOW_SAMPLES} needed")

@@ -864,6 +864,14 @@ class Master:
         for s, var in rec:
             if s.vars[var].causality == "output" and var not in outs[s.name]:
                 outs[s.name].append(var)
+        if self.algorithm == "jacobi":
+            # one consistent instant per recorded row: a feedthrough FMU's outputs change
+            # when its inputs are set, and Jacobi sets them before the sample is taken, so
+            # its recorded-only outputs are read with the connected ones, after its step
+            # (the values it sent), not after the next feed (docs/design.md, section 5)
+            for s in self.slaves:
+                if s.feedthrough:
+                    n_conn[s.name] = len(outs[s.name])
         for s in self.slaves:
             s.bind([c.dst_var for c in ins[s.name]], outs[s.name], n_conn[s.name])
         # per destination: (source buffer, source index) per input, in input order

@@ -207,10 +207,11 @@ def metrics_window(st: Settings) -> tuple[float, str | None]:
 
     if st.t_from is not None:
         return float(st.t_from), None
-    if T_FROM < st.stop_time + 1e-12:
+    if T_FROM <= st.stop_time - st.output_interval + 1e-12:     # two samples at least
         return T_FROM, None
-    return 0.0, (f"metrics window [0 s, T]: the default start {T_FROM:g} s is not before the "
-                 f"stop time {st.stop_time:g} s (give --t-from to choose)")
+    return 0.0, (f"metrics window [0 s, T]: the default start {T_FROM:g} s leaves fewer than "
+                 f"two samples before the stop time {st.stop_time:g} s (give --t-from to "
+                 f"choose)")
 
 
 def check_settings(st: Settings):
@@ -237,8 +238,9 @@ def check_settings(st: Settings):
     if st.t_from is not None and not (isinstance(st.t_from, (int, float)) and
                                       math.isfinite(st.t_from) and st.t_from >= 0):
         raise ConfigurationError(f"t_from must be a number >= 0, got {st.t_from!r}")
-    if st.t_from is not None and st.t_from >= st.stop_time:
-        raise ConfigurationError(f"the metrics window starts at t_from = {st.t_from:g} s, not "
+    if st.t_from is not None and st.t_from > st.stop_time - st.output_interval + 1e-12:
+        raise ConfigurationError(f"the metrics window starts at t_from = {st.t_from:g} s, "
+                                 f"less than one output interval ({st.output_interval:g} s) "
                                  f"before the stop time {st.stop_time:g} s: no RMS/max could "
                                  f"be computed (give --t-from below the stop time)")
     from orchestrator.cosim.master import check_record_size
