@@ -7,6 +7,7 @@ checked by :mod:`orchestrator.values`.
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import struct
@@ -163,6 +164,19 @@ def safe_extract(path, folder, what: str = "FMU") -> str:
     with zipfile.ZipFile(path) as z:
         z.extractall(folder)
     return str(folder)
+
+
+@contextlib.contextmanager
+def writing(path):
+    """Around writing the file ``path``: an OSError without a file name (a full disk,
+    ENOSPC, raised by a write or a flush) gets ``path`` as its file name, so the command's
+    one-line message names what could not be written (exit 2, docs/errors.md)."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.filename is None and exc.errno is not None:
+            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from None
+        raise
 
 
 def file_identity(path) -> tuple:

@@ -45,7 +45,8 @@ def _build_errors() -> tuple:
 
 class _ClosedPipeSafe:
     """A text stream (stdout, stderr) whose reader may go away (``spacerobot paper | head
-    -1``): the first write or flush that meets a closed pipe points the file descriptor at
+    -1``, a terminal that hung up): the first write or flush that meets a closed pipe (or
+    EIO) points the file descriptor at
     /dev/null, and the command goes on to its normal end (its results are files; what it
     would still have printed is dropped), with no 'Broken pipe' message and the exit code
     it would have had (docs/errors.md)."""
@@ -67,20 +68,31 @@ class _ClosedPipeSafe:
     def write(self, text):
         try:
             return self._stream.write(text)
-        except BrokenPipeError:
+        except OSError as exc:
+            if not _gone(exc):
+                raise
             self._drop()
             return len(text)
 
     def flush(self):
         try:
             self._stream.flush()
-        except BrokenPipeError:
+        except OSError as exc:
+            if not _gone(exc):
+                raise
             self._drop()
             with contextlib.suppress(OSError, ValueError):
                 self._stream.flush()         # the buffer now goes to /dev/null
 
     def __getattr__(self, name):
         return getattr(self._stream, name)
+
+
+def _gone(exc: OSError) -> bool:
+    """The reader went away: a closed pipe, or a terminal that hung up (EIO after SIGHUP)."""
+    import errno
+
+    return isinstance(exc, BrokenPipeError) or exc.errno in (errno.EPIPE, errno.EIO)
 
 
 def _raise_stop_signal(signum, frame):

@@ -117,6 +117,9 @@ def register(subparsers):
                         "0: run in this process without Dask)")
     r.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="use an existing Dask cluster, e.g. tcp://host:8786")
+    r.add_argument("--connect-timeout", type=seconds("--connect-timeout"), default=None,
+                   metavar="SECONDS",
+                   help="give up connecting to --scheduler after this long (default 20 s)")
     r.add_argument("--restart-workers", action="store_true",
                    help="restart the cluster's workers if one has run another build of the "
                         "FMUs (a worker process keeps the first build's Python code)")
@@ -256,7 +259,8 @@ def cmd_sweep(args):
                         restart_workers=args.restart_workers,
                         progress=not args.no_progress, plots=plots, plot_axes=axes,
                         parquet=bool(run.get("parquet")), run=not args.plot_only,
-                        case_timeout=args.case_timeout)
+                        case_timeout=args.case_timeout,
+                        connect_timeout=args.connect_timeout)
     except KeyboardInterrupt as exc:
         print(f"\nspacerobot sweep: interrupted; the finished cases are in {out / TABLE}: "
               f"run the same command again to resume", file=sys.stderr)

@@ -107,7 +107,10 @@ class _Fmi2(FmiApi):
         cb.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(_calloc)
         cb.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(_free)
         slave.keep_alive = cb
-        slave.call("instantiate", slave.fmu.instantiate, callbacks=cb, loggingOn=logging_on)
+        # loggingOn always: pythonfmu 0.7.0 forwards no message with it off, not even an
+        # error it logged while returning fmi2OK (without the project's status shim), and such
+        # an error must fail the call (Slave.check_log). The master keeps what is logged.
+        slave.call("instantiate", slave.fmu.instantiate, callbacks=cb, loggingOn=True)
 
     def setup_experiment(self, slave, start_time, stop_time):
         """fmi2SetupExperiment (after instantiate, and again after a reset)."""

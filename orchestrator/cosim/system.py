@@ -33,47 +33,43 @@ DEFAULT_BOUNDS = {"controller.e1": E_BOUND, "controller.e2": E_BOUND,
                   "controller.tau1": TAU_BOUND, "controller.tau2": TAU_BOUND}
 
 
-# the inputs of each role that the loop drives from the other FMU (equal names); the
-# outputs each role must have are those the metrics and the divergence check read
-# (orchestrator.analysis.metrics.REQUIRED, DEFAULT_BOUNDS) and those that feed these inputs
+# the inputs of each role that the loop drives from the other FMU (equal names): the other
+# role must have them as outputs
 DRIVEN_INPUTS = {"plant": ("tau1", "tau2"),
                  "controller": ("q1", "q2", "dq1", "dq2", "dtheta1", "dtheta2")}
 
 
-def role_variables() -> dict[str, dict[str, list[str]]]:
-    """{role: {"input": [...], "output": [...]}}: what an FMU needs to play ``role`` in the
-    closed loop (:data:`DRIVEN_INPUTS`; outputs from the metrics, the bounds and the
-    other role's driven inputs)."""
+def role_outputs() -> dict[str, list[str]]:
+    """{role: [output, ...]}: what an FMU must output to play ``role`` in the closed loop:
+    what the metrics and the divergence check read of it
+    (:data:`orchestrator.analysis.metrics.REQUIRED`, :data:`DEFAULT_BOUNDS`) and what
+    drives the other role's inputs (:data:`DRIVEN_INPUTS`)."""
     from orchestrator.analysis.metrics import REQUIRED
 
     out = {}
-    for role, inputs in DRIVEN_INPUTS.items():
+    for role in DRIVEN_INPUTS:
         other = next(r for r in DRIVEN_INPUTS if r != role)
-        outputs = [n.split(".", 1)[1] for n in (*REQUIRED, *DEFAULT_BOUNDS)
-                   if n.startswith(role + ".")] + list(DRIVEN_INPUTS[other])
-        out[role] = {"input": list(inputs), "output": list(dict.fromkeys(outputs))}
+        names = [n.split(".", 1)[1] for n in (*REQUIRED, *DEFAULT_BOUNDS)
+                 if n.startswith(role + ".")] + list(DRIVEN_INPUTS[other])
+        out[role] = list(dict.fromkeys(names))
     return out
 
 
 def check_roles(slaves) -> None:
-    """ConfigurationError naming the FMU, its file and what it lacks when an FMU does not
-    have the variables of its role (instance name 'plant' or 'controller'), e.g. the
-    controller FMU given as the plant: checked before anything runs."""
+    """ConfigurationError naming the FMU, its file and the outputs it lacks when an FMU does
+    not have the outputs of its role (instance name 'plant' or 'controller',
+    :func:`role_outputs`), e.g. the controller FMU given as the plant: checked before
+    anything runs."""
     problems = []
+    need = role_outputs()
     for s in slaves:
-        need = role_variables().get(s.name)
-        if need is None:
+        if s.name not in need:
             continue
-        missing = []
-        for causality in ("input", "output"):
-            gone = [n for n in need[causality]
-                    if n not in s.vars or s.vars[n].causality != causality]
-            if gone:
-                missing.append(f"no {causality}(s) {', '.join(gone)}")
-        if missing:
+        gone = [n for n in need[s.name] if n not in s.vars or s.vars[n].causality != "output"]
+        if gone:
             model = getattr(s.md, "modelName", "") or "?"
-            problems.append(f"{s.path} (model {model}) cannot be the {s.name} FMU: "
-                            + "; ".join(missing))
+            problems.append(f"{s.path} (model {model}) cannot be the {s.name} FMU: it has no "
+                            f"output(s) {', '.join(gone)}")
     if problems:
         raise ConfigurationError("; ".join(problems) + " (is the plant given as the "
                                  "controller or the other way round?)")

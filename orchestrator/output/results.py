@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from orchestrator.checks import writing
 from orchestrator.cosim.result import Result
 from orchestrator.errors import ConfigurationError
 
@@ -33,7 +34,7 @@ def write_result(result: Result, out_dir, name: str = "result", extra: dict | No
     out.mkdir(parents=True, exist_ok=True)
     csv_path, json_path = out / f"{name}.csv", out / f"{name}.json"
     cols = list(result.data)
-    with open(csv_path, "w", newline="") as f:
+    with writing(csv_path), open(csv_path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["time [s]"] + [f"{c} [{result.units.get(c, '')}]" for c in cols])
         arr = np.column_stack([result.time] + [result.data[c] for c in cols])
@@ -46,7 +47,8 @@ def write_result(result: Result, out_dir, name: str = "result", extra: dict | No
                 versions=package_versions(), csv=csv_path.name)
     if extra:
         meta.update(extra)
-    json_path.write_text(json.dumps(meta, indent=2, default=_jsonable))
+    with writing(json_path):
+        json_path.write_text(json.dumps(meta, indent=2, default=_jsonable))
     return {"csv": csv_path, "json": json_path}
 
 

@@ -254,7 +254,8 @@ def run_sweep(design: Design, fmus: dict, out, *, scheduler: str | None = None,
               overwrite: bool = False, progress=True, on_result=None, plots=DEFAULT_PLOTS,
               plot_axes=None, parquet: bool = False, run: bool = True,
               restart_workers: bool = False, log=_stderr,
-              case_timeout: float | None = None) -> SweepResult:
+              case_timeout: float | None = None,
+              connect_timeout: float | None = None) -> SweepResult:
     """Run (or resume) a sweep; return its summary.
 
     ``fmus``: {'plant': path, 'controller': path}. Execution: ``client`` (a
@@ -269,7 +270,9 @@ def run_sweep(design: Design, fmus: dict, out, *, scheduler: str | None = None,
     past it is a 'timeout' row (its run stops at the next step; a worker stuck in one FMU
     call is restarted). SIGINT (inside :data:`orchestrator.cosim.master.INTERRUPT`, which the
     command line uses) stops the sweep: the finished rows are kept, the interrupted cases
-    are not recorded and run on resume (``SweepResult.interrupted``). Raises
+    are not recorded and run on resume (``SweepResult.interrupted``); so do SIGTERM and
+    SIGHUP. ``connect_timeout`` [s]: how long connecting to ``scheduler`` may take (default
+    :data:`CONNECT_TIMEOUT`). Raises
     ConfigurationError for a bad design, FMU, table or cluster.
     """
     t_start = time.perf_counter()
@@ -348,7 +351,8 @@ def run_sweep(design: Design, fmus: dict, out, *, scheduler: str | None = None,
         ran, interrupted = _execute(rd, todo, shas, fmus, table_path, cols, client=client,
                                     scheduler=scheduler, workers=workers, progress=progress,
                                     on_result=on_result, warn=warn,
-                                    restart_workers=restart_workers, limit=limit)
+                                    restart_workers=restart_workers, limit=limit,
+                                    connect_timeout=connect_timeout)
     else:
         interrupted = False
     # final table: rows in design order, then any rows of other designs
@@ -537,7 +541,8 @@ def _lost(exc: BaseException) -> dict:
 
 
 def _execute(rd, todo, shas, fmus, table_path, cols, *, client, scheduler, workers, progress,
-             on_result, warn, restart_workers=False, limit=None) -> tuple[int, bool]:
+             on_result, warn, restart_workers=False, limit=None,
+             connect_timeout=None) -> tuple[int, bool]:
     """Run the cases; returns (rows recorded, interrupted)."""
     settings = asdict(rd.settings)
     settings["t_from"] = metrics_window(rd.settings)[0]   # the window the rows hold
@@ -573,7 +578,7 @@ def _execute(rd, todo, shas, fmus, table_path, cols, *, client, scheduler, worke
             _execute_dask(rd, todo, shas, fmus, settings, record, client=client,
                           scheduler=scheduler, workers=workers, warn=warn,
                           restart_workers=restart_workers, started=bar.start if bar else None,
-                          limit=limit)
+                          limit=limit, connect_timeout=connect_timeout)
         if bar:
             bar.draw(final=True)
         interrupted = INTERRUPT.requested
@@ -684,7 +689,7 @@ def _timeout_outcome(limit, elapsed, worker) -> dict:
 
 
 def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, workers, warn,
-                  restart_workers=False, started=None, limit=None):
+                  restart_workers=False, started=None, limit=None, connect_timeout=None):
     try:
         from distributed import Client, as_completed
     except ImportError:
@@ -697,7 +702,7 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
     try:
         if client is None:
             if scheduler:
-                client = connect(scheduler)
+                client = connect(scheduler, connect_timeout)
                 if client is None:          # a stop signal while connecting
                     return
             else:
@@ -863,9 +868,11 @@ def scheduler_address(text) -> str:
         raise ConfigurationError(f"--scheduler {text!r}: unknown protocol {scheme!r} (one of "
                                  f"{', '.join(SCHEDULER_SCHEMES)}; {example})")
     host, colon, port = rest.rpartition(":")
-    if host.startswith("[") and host.endswith("]"):
+    if host.startswith("[") and host.endswith("]"):        # IPv6: [::1]:8786
         host = host[1:-1]
-    ok_host = bool(host) and all(ch.isalnum() or ch in ".-_:" for ch in host)
+        ok_host = bool(host) and all(ch in "0123456789abcdefABCDEF:." for ch in host)
+    else:
+        ok_host = bool(host) and all(ch.isalnum() or ch in ".-_" for ch in host)
     if not colon or not ok_host or not port.isdigit() or not 0 < int(port) < 65536:
         raise ConfigurationError(f"--scheduler {text!r}: expected HOST:PORT with a port "
                                  f"1-65535 ({example})")
@@ -894,6 +901,7 @@ def connect(scheduler: str, timeout: float | None = None):
         except BaseException as exc:  # noqa: BLE001 - reported below, whatever it is
             box["error"] = exc
 
+    _quiet_failed_clients()
     th = threading.Thread(target=attempt, name="spacerobot-connect", daemon=True)
     t0 = time.monotonic()
     th.start()
@@ -906,6 +914,11 @@ def connect(scheduler: str, timeout: float | None = None):
                                      f"{timeout:g} s (is it a Dask scheduler, and reachable?)")
     if "error" in box:
         exc = box["error"]
+        if not isinstance(exc, OSError):    # a MemoryError of a frame length read from an
+            # HTTP answer, a decoding error, ...: the bytes that came back are not Dask's
+            raise ConfigurationError(f"the server at {address} is not a Dask scheduler: what "
+                                     f"it answered is not the Dask protocol (another service, "
+                                     f"e.g. a web server, listens there?)")
         try:
             text = str(exc)
         except Exception:  # noqa: BLE001
@@ -914,6 +927,26 @@ def connect(scheduler: str, timeout: float | None = None):
                                  f"({type(exc).__name__}: {_short(text)}; is it a Dask "
                                  f"scheduler, and reachable?)")
     return box["client"]
+
+
+def _quiet_failed_clients():
+    """A Client whose connection failed half-way closes itself when it is collected and,
+    its scheduler being no scheduler, times out there: Python prints that as 'Exception
+    ignored in Client.__del__' with a traceback, after the command's own message. Those
+    (and only those) are dropped."""
+    if getattr(sys.unraisablehook, "_spacerobot", False):
+        return
+    previous = sys.unraisablehook
+
+    def hook(unraisable, _previous=previous):
+        where = getattr(unraisable, "object", None)
+        if "Client.__del__" in repr(where) or "Client.__del__" in str(
+                getattr(unraisable, "err_msg", "")):
+            return
+        _previous(unraisable)
+
+    hook._spacerobot = True
+    sys.unraisablehook = hook
 
 
 def _short(text: str, n: int = 300) -> str:

@@ -95,8 +95,11 @@ class Table:
         return self
 
     def append(self, row: dict):
-        self._w.writerow([fmt(row.get(c)) for c in self.columns])
-        self._sync()
+        from orchestrator.checks import writing
+
+        with writing(self.path):
+            self._w.writerow([fmt(row.get(c)) for c in self.columns])
+            self._sync()
 
     def _sync(self):
         self._f.flush()
@@ -118,7 +121,9 @@ def rewrite(path, header: list[str], rows: list[dict]):
     """Replace the table by ``rows`` (dicts of strings) atomically."""
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as f:
+    from orchestrator.checks import writing
+
+    with writing(tmp), open(tmp, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(header)
         for r in rows:
