@@ -150,7 +150,7 @@ def check_archive(path, what: str = "archive") -> Path:
     try:
         with zipfile.ZipFile(p) as z:
             problems = archive_problems(z, p, what)
-    except (zipfile.BadZipFile, EOFError) as exc:
+    except (zipfile.BadZipFile, EOFError, RuntimeError, NotImplementedError, ValueError) as exc:
         raise ConfigurationError(f"{what} {p} is not a readable zip archive: {exc}") from None
     if problems:
         raise ConfigurationError("; ".join(problems))
@@ -161,8 +161,11 @@ def safe_extract(path, folder, what: str = "FMU") -> str:
     """Extract the archive ``path`` into ``folder`` after :func:`check_archive` (fmpy's
     ``extract`` checks names only). Returns the folder."""
     check_archive(path, what)
-    with zipfile.ZipFile(path) as z:
-        z.extractall(folder)
+    try:
+        with zipfile.ZipFile(path) as z:
+            z.extractall(folder)
+    except (zipfile.BadZipFile, EOFError, RuntimeError, NotImplementedError) as exc:
+        raise ConfigurationError(f"{what} {path} cannot be extracted: {exc}") from None
     return str(folder)
 
 
@@ -275,7 +278,8 @@ def fmu_archive(path, what: str = "FMU", shown=None, interface: str = "co-simula
             if not problems:
                 _SOUND.add(key)
             return problems
-    except (OSError, zipfile.BadZipFile, EOFError) as exc:
+    except (OSError, zipfile.BadZipFile, EOFError, RuntimeError, NotImplementedError,
+            ValueError) as exc:     # also an encrypted member, an unknown compression method
         return [f"{what} {p}: cannot read the archive: {exc}"]
 
 

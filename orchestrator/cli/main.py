@@ -106,7 +106,7 @@ def _process_guards():
     :class:`StopSignal`, exit 128 + signal); stdout and stderr survive a closed pipe.
     Restored on exit (``main`` also runs inside test processes)."""
     old_streams = sys.stdout, sys.stderr
-    sys.stdout, sys.stderr = _ClosedPipeSafe(sys.stdout), _ClosedPipeSafe(sys.stderr)
+    sys.stdout, sys.stderr = (None if s is None else _ClosedPipeSafe(s) for s in old_streams)
     old_handlers = {}
     if threading.current_thread() is threading.main_thread():
         for name in ("SIGTERM", "SIGHUP"):
