@@ -284,8 +284,9 @@ def cmd_sweep(args):
     for pth in res.plots:
         print(f"wrote {pth}")
     recorded = sum(c.values())
-    if recorded and not (c["ok"] or c["diverged"]):
-        # a study of which no case gave a result (an FMU or kernel that fails every case)
+    if recorded and c["failed"] + c["error"] == recorded:
+        # a study of which no case gave a result (an FMU or kernel that fails every case);
+        # a case past --case-timeout is the user's own limit: its row is a result
         print("INCOMPLETE: every case of the sweep failed ("
               + ", ".join(f"{c[s]} {s}" for s in STATUSES if c[s]) + ")"
               + (f"; the first error: {res.first_error}" if res.first_error else ""),

@@ -375,7 +375,7 @@ def run_sweep(design: Design, fmus: dict, out, *, scheduler: str | None = None,
                       wall_time=time.perf_counter() - t_start, extra_rows=len(extra),
                       warnings=warnings, interrupted=interrupted, case_timeout=limit,
                       first_error=next((r.get("error") for r in mine
-                                        if r["status"] not in ("ok", "diverged")
+                                        if r["status"] in ("failed", "error")
                                         and r.get("error")), None))
     if extra:
         warn(f"{len(extra)} row(s) of {table_path} are not cases of this design (kept)")
@@ -666,6 +666,11 @@ class _BatchSizer:
             self._n += 1
             self._total += wall_time
 
+    @property
+    def known(self) -> bool:
+        """True once an outcome's wall time is known (batches are sized from then on)."""
+        return self._n > 0
+
     def size(self, left: int, next_case_id: str) -> int:
         if not self._n or next_case_id in self.suspects:
             return 1
@@ -750,7 +755,9 @@ def _execute_dask(rd, todo, shas, fmus, settings, record, *, client, scheduler, 
         def suspect_in_flight():
             return any(by_key[k][0].case_id in suspects for k in pending if k in by_key)
 
-        def refill(limit_cases=window):
+        def refill(limit_cases=None):
+            if limit_cases is None:     # two single cases per thread until an outcome is seen
+                limit_cases = window if sizer.known else min(window, 2 * threads)
             while in_flight() < limit_cases:
                 f = submit_next()
                 if f is None:
