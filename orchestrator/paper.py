@@ -35,31 +35,78 @@ TARGETS = [
 ]
 
 
+class CaseRunner:
+    """One case -- its run through the FMUs, metrics, ``<case>.csv`` and ``<case>.json`` --
+    in this process or in a worker's (:class:`orchestrator.processes.Pool`).
+    ``progress(key, stop_time)``, if given, makes the ``progress`` callback of a case's run
+    (see :meth:`orchestrator.cosim.master.Master.run`)."""
+
+    def __init__(self, build_dir, out: Path, stop_time=20.0, step=1e-3, fmus=None,
+                 progress=None):
+        self.build_dir, self.out, self.fmus, self.progress = build_dir, Path(out), fmus, progress
+        self.stop_time, self.step = stop_time, step
+
+    def __call__(self, case) -> tuple:
+        """(key, Result, metrics) of ``case`` = (key, title, parameters)."""
+        key, title, params = case
+        sc = Scenario(name=key, stop_time=self.stop_time, base_step=self.step,
+                      parameters=dict(params))
+        res = run_scenario(sc, self.build_dir, fmus=self.fmus, progress=None
+                           if self.progress is None else self.progress(key, self.stop_time))
+        m = metrics.compute(res)
+        write_result(res, self.out / key, key, extra={"title": title, "scenario": sc.__dict__,
+                                                      "metrics": m})
+        return key, res, m
+
+    def prepare(self):
+        """Read, check and extract both FMUs in this process (once per process, see
+        :func:`orchestrator.cosim.master.extract_once`), so that worker processes forked
+        from it find them ready."""
+        from orchestrator.cosim.master import extract_once
+        from orchestrator.cosim.system import build_master
+
+        for s in build_master(Scenario(), self.build_dir, self.fmus).slaves:
+            extract_once(s.path, s.sha256)
+
+
+def _case_line(key, res) -> str:
+    state = "complete" if res.complete else f"STOPPED: {res.error}"
+    return f"  {key:15s} {res.wall_time:6.2f} s wall  {state}"
+
+
 def run_cases(build_dir, out: Path, stop_time=20.0, step=1e-3, cases=CASES, fmus=None,
-              progress=None):
-    """Run the cases in order; stop after the one a Ctrl-C interrupted (its partial
-    result is written and marked 'interrupted'; the cases after it are not run).
-    ``fmus``: {'plant': path, 'controller': path} (default: the FMI 2.0 build in
-    ``build_dir``; FMI 3.0 FMUs run the same way, docs/design.md, section 12).
-    ``progress(key, stop_time)``, if given, makes the ``progress`` callback of a case's
-    run (see :meth:`orchestrator.cosim.master.Master.run`)."""
-    results, table = {}, {}
-    with INTERRUPT:
-        for key, title, params in cases:
-            if INTERRUPT.requested:
-                break
-            sc = Scenario(name=key, stop_time=stop_time, base_step=step,
-                          parameters=dict(params))
-            res = run_scenario(sc, build_dir, fmus=fmus,
-                               progress=None if progress is None else progress(key, stop_time))
-            m = metrics.compute(res)
-            write_result(res, out / key, key, extra={"title": title, "scenario": sc.__dict__,
-                                                     "metrics": m})
-            results[key], table[key] = res, m
-            state = "complete" if res.complete else f"STOPPED: {res.error}"
-            print(f"  {key:15s} {res.wall_time:6.2f} s wall  {state}")
-            if res.status == "interrupted":
-                break
+              progress=None, pool=None, idle=None):
+    """Run the cases; return ({key: Result}, {key: metrics}) in the order of ``cases``.
+
+    In this process (``pool`` None) they run in order and a Ctrl-C stops the one running
+    (its partial result is written and marked 'interrupted'; the cases after it are not
+    run). With a :class:`orchestrator.processes.Pool` (its 'case' handler a
+    :class:`CaseRunner`) they run in its workers, as many at a time as it has: a Ctrl-C
+    stops every running case the same way and starts no other. ``fmus``: {'plant': path,
+    'controller': path} (default: the FMI 2.0 build in ``build_dir``; FMI 3.0 FMUs run the
+    same way, docs/design.md, section 12). ``progress``: see :class:`CaseRunner`; ``idle``:
+    a job of ``pool`` for a worker that finds no case left (:meth:`Pool.map`)."""
+    done = {}
+
+    def finished(key, res, m):
+        done[key] = (res, m)
+        print(_case_line(key, res), flush=True)
+
+    if pool is None:
+        runner = CaseRunner(build_dir, out, stop_time, step, fmus, progress)
+        with INTERRUPT:
+            for case in cases:
+                if INTERRUPT.requested:
+                    break
+                key, res, m = runner(case)
+                finished(key, res, m)
+                if res.status == "interrupted":
+                    break
+    else:
+        pool.map("case", list(cases), done=lambda i, value: finished(*value),
+                 idle=idle)
+    results = {k: done[k][0] for k, _, _ in cases if k in done}
+    table = {k: done[k][1] for k, _, _ in cases if k in done}
     return results, table
 
 
@@ -181,55 +228,113 @@ def write_report(out: Path, results, table, verdicts, stab_text, build_dir, stop
     return path
 
 
-def run_paper(build_dir, out: Path, stop_time=20.0, step=1e-3, fmus=None,
-              progress=None) -> tuple[Path, str]:
-    """Run every case, write the figures, summary.json and report.md.
-
-    Returns (report path, status): 'ok' (every case ran; tau_f off is expected to
-    diverge), 'interrupted' (Ctrl-C: the cases run so far, the interrupted one marked so,
-    and a short report listing them; no figures), or a line naming the failed case(s).
-    ``progress``: see :func:`run_cases`."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    print(f"running {len(CASES)} cases through the FMUs ...")
-    results, table = run_cases(build_dir, out, stop_time, step, fmus=fmus, progress=progress)
-    if len(results) < len(CASES) or any(r.status == "interrupted" for r in results.values()):
-        return _write_interrupted(out, results, table), "interrupted"
-    from orchestrator.output import plots  # matplotlib: only once every case has run
-
-    failed = [k for k, r in results.items() if r.status not in ("ok", "diverged")]
+def figure_jobs(results: dict, out: Path) -> list[tuple]:
+    """The figures of a paper run as (function of :mod:`orchestrator.output.plots`,
+    arguments), each drawn once; the cross-case ones first (they take longest)."""
     titles = {k: t for k, t, _ in CASES}
+    stable = {titles[k]: r for k, r in results.items() if k != "tauf_off"}
+    jobs = [("plot_comparison", (stable, out / "compare_error.png", "e",
+                                 "Tracking error e = qd - q (tau_f off with B = 0 left out: "
+                                 "diverges)")),
+            ("plot_comparison", (stable, out / "compare_deflection.png", "defl",
+                                 "Joint deflection theta - q")),
+            ("paper_figure", (results["tauf_on"], results["tauf_off_B5"],
+                              out / "paper_summary.png"))]
     for key, fig, label in (("tauf_on", "3", "tau_f on"),
                             ("tauf_off", "5", "tau_f off (B = 0)"),
                             ("tauf_off_B5", "5b", "tau_f off, B = 5 N m s/rad")):
         rot = fig.replace("5", "6").replace("3", "4")
-        plots.plot_joint_tracking(results[key], out / f"fig{fig}_joints_{key}.png",
-                                  f"Fig {fig}: joint angles, {label}")
-        plots.plot_rotor_tracking(results[key], out / f"fig{rot}_rotors_{key}.png",
-                                  f"Fig {rot}: rotor vs joint angles, {label}")
-    stable = {titles[k]: r for k, r in results.items() if k != "tauf_off"}
-    plots.plot_comparison(stable, out / "compare_error.png", "e",
-                          "Tracking error e = qd - q (tau_f off with B = 0 left out: diverges)")
-    plots.plot_comparison(stable, out / "compare_deflection.png", "defl",
-                          "Joint deflection theta - q")
-    plots.paper_figure(results["tauf_on"], results["tauf_off_B5"], out / "paper_summary.png")
+        jobs += [("plot_joint_tracking", (results[key], out / f"fig{fig}_joints_{key}.png",
+                                          f"Fig {fig}: joint angles, {label}")),
+                 ("plot_rotor_tracking", (results[key], out / f"fig{rot}_rotors_{key}.png",
+                                          f"Fig {rot}: rotor vs joint angles, {label}"))]
+    return jobs
+
+
+def draw_figure(job):
+    """Draw one of :func:`figure_jobs` (matplotlib is imported on the first)."""
+    from orchestrator.output import plots
+
+    name, args = job
+    return getattr(plots, name)(*args)
+
+
+def _prepare_figures(_=None):
+    """What a worker does while it waits for the figures: import matplotlib."""
+    from orchestrator.output import plots  # noqa: F401
+
+
+def run_paper(build_dir, out: Path, stop_time=20.0, step=1e-3, fmus=None,
+              progress=None, jobs: int = 1) -> tuple[Path, str]:
+    """Run every case, write the figures, summary.json and report.md.
+
+    Returns (report path, status): 'ok' (every case ran; tau_f off is expected to
+    diverge), 'interrupted' (Ctrl-C: the cases run so far, the interrupted ones marked so,
+    and a short report listing them; also when the Ctrl-C comes while the figures are
+    drawn or the report is written: then every case ran, and the figures and report are
+    not complete), or a line naming the failed case(s).
+    ``jobs``: worker processes for the cases and the figures (1: all in this process; the
+    files are the same). ``progress``: see :class:`CaseRunner`."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    runner = CaseRunner(build_dir, out, stop_time, step, fmus, progress)
+    jobs = max(1, min(int(jobs), len(CASES)))
+    print(f"running {len(CASES)} cases through the FMUs"
+          + (f" in {jobs} processes" if jobs > 1 else "") + " ...", flush=True)
+    with INTERRUPT:
+        if jobs == 1:
+            return _paper(runner, None)
+        from orchestrator.processes import Pool
+
+        runner.prepare()
+        with Pool(jobs, {"case": runner, "figure": draw_figure,
+                         "prepare figures": _prepare_figures}) as pool:
+            return _paper(runner, pool)
+
+
+def _paper(runner: CaseRunner, pool) -> tuple[Path, str]:
+    out = runner.out
+    results, table = run_cases(runner.build_dir, out, runner.stop_time, runner.step,
+                               fmus=runner.fmus, progress=runner.progress, pool=pool,
+                               idle=("prepare figures", None))
+    if len(results) < len(CASES) or any(r.status == "interrupted" for r in results.values()):
+        return _write_interrupted(out, results, table), "interrupted"
+    failed = [k for k, r in results.items() if r.status not in ("ok", "diverged")]
+    figures = figure_jobs(results, out)
+    if pool is None:
+        for job in figures:
+            if INTERRUPT.requested:
+                break
+            draw_figure(job)
+    else:
+        pool.map("figure", figures)
+    if INTERRUPT.requested:
+        return _write_interrupted(out, results, table, "drawing the figures"), "interrupted"
     stab_text, verdicts = stability_section()
     (out / "summary.json").write_text(json.dumps(
         {"metrics": table, "stable": verdicts}, indent=2, default=_jsonable))
-    report = write_report(out, results, table, verdicts, stab_text, build_dir, stop_time,
-                          _fmi_versions(results["tauf_on"]))
+    report = write_report(out, results, table, verdicts, stab_text, runner.build_dir,
+                          runner.stop_time, _fmi_versions(results["tauf_on"]))
+    if INTERRUPT.requested:     # the last moment a Ctrl-C can make the report incomplete
+        return _write_interrupted(out, results, table, "writing the report"), "interrupted"
     if failed:
         return report, "case(s) failed: " + "; ".join(f"{k}: {results[k].error}"
                                                       for k in failed)
     return report, "ok"
 
 
-def _write_interrupted(out: Path, results, table) -> Path:
+def _write_interrupted(out: Path, results, table, during: str | None = None) -> Path:
+    """summary.json and report.md of an interrupted paper run: which cases ran and how
+    far; ``during``: the phase after the cases that the Ctrl-C stopped (every case ran)."""
     status = {k: results[k].status if k in results else "not run" for k, _, _ in CASES}
     (out / "summary.json").write_text(json.dumps(
-        {"interrupted": True, "cases": status, "metrics": table}, indent=2, default=_jsonable))
+        {"interrupted": True, "during": during or "the cases", "cases": status,
+         "metrics": table}, indent=2, default=_jsonable))
+    why = ("no figures or targets were written" if during is None else
+           f"every case ran, but it stopped while {during}: the figures and targets are "
+           f"not complete")
     lines = ["# spacerobot: paper reproduction report (INTERRUPTED)", "",
-             "The run was interrupted (Ctrl-C); no figures or targets were written. Cases:", ""]
+             f"The run was interrupted (Ctrl-C); {why}. Cases:", ""]
     lines += [f"- `{k}`: {v}" + (f" (until t = {table[k]['stop_time']:g} s)"
                                  if v == "interrupted" else "") for k, v in status.items()]
     lines += ["", metrics_table(table) if table else "", ""]

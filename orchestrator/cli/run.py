@@ -27,6 +27,7 @@ from orchestrator.cli.common import (
 from orchestrator.cosim.system import PLANT_INTERFACES
 from orchestrator.errors import ConfigurationError
 from orchestrator.fmus import DEFAULT_BUILD, ensure_built
+from orchestrator.processes import default_jobs
 
 
 def _geometry(res) -> dict:
@@ -218,7 +219,8 @@ def cmd_paper(args):
     with INTERRUPT:
         report, status = run_paper(build_dir, out, stop_time=args.stop_time, step=args.step,
                                    fmus=fmus, progress=(lambda key, stop: RunProgress(
-                                       f"paper {key}", stop)) if args.progress else None)
+                                       f"paper {key}", stop)) if args.progress else None,
+                                   jobs=args.jobs)
     print(f"wrote {report}")
     if status == "interrupted":
         print(f"INTERRUPTED: the finished cases and the interrupted one are in {out}; the "
@@ -317,6 +319,9 @@ def register(sub) -> None:
     p.add_argument("--step", type=seconds("--step"), default=1e-3,
                    help="communication step of plant and controller, s (default: %(default)s)")
     p.add_argument("--rebuild", action="store_true", help="rebuild the FMUs even if they are current")
+    p.add_argument("--jobs", type=integer("--jobs", 1), default=default_jobs(),
+                   help="worker processes for the cases and figures, 1: all in this process "
+                        "(default: %(default)s, the processors available; same files)")
     add_progress_argument(p, "a case")
     _fmu_arguments(p, mixed=False)
     p.set_defaults(fn=cmd_paper)
