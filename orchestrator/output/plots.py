@@ -10,30 +10,107 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+DPI = 110      # of every PNG
 
-def save_figure(fig, path):
-    """tight_layout, save as PNG (creating the folder), close; returns the path."""
+
+def save_figure(fig, path, reused: bool = False):
+    """tight_layout, lines thinned to what the pixels show (:func:`thin_lines`), save as PNG
+    (creating the folder), close (unless ``reused``: a figure set-up kept for the next
+    figure of its kind); returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    thin_lines(fig, DPI)
+    fig.savefig(path, dpi=DPI)
+    if not reused:
+        plt.close(fig)
     return path
 
 
+def m4_indices(col: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The points a line needs in each pixel column (M4: the first, last, lowest and
+    highest point of each run of equal ``col``), sorted: a line through them rasterises
+    like the line through every point, since within a pixel column a line only reaches
+    from its lowest to its highest point and enters and leaves at the first and last."""
+    n = len(col)
+    starts = np.flatnonzero(np.r_[True, col[1:] != col[:-1]])
+    ends = np.r_[starts[1:], n] - 1
+    seg = np.repeat(np.arange(len(starts)), np.diff(np.r_[starts, n]))
+    order = np.lexsort((y, seg))                 # by column, then by value
+    return np.unique(np.concatenate([starts, ends, order[starts], order[ends]]))
+
+
+def thin_lines(fig, dpi: float, per_column: int = 16, bins: int = 2):
+    """Replace the data of each line with more than ``per_column`` points per pixel column
+    of its axes (linear x, x increasing, finite values) by the points of
+    :func:`m4_indices` of ``bins`` columns a pixel at ``dpi`` (two: half a pixel wide, so
+    the antialiased edges stay closer to those of every point): at most 8 a pixel, so a
+    line is thinned only where that at least halves it (the paper's 2,001 samples over
+    20 s are drawn as they are; a 1 ms recording's 20,001 are not). Call after the
+    layout: the axes' limits (kept: the thinned line has the same extremes) and pixel
+    width are then final. What it changes in the picture is antialiasing at the edges of
+    the lines (tests/test_plots.py)."""
+    width_px = fig.get_figwidth() * dpi
+    for ax in fig.axes:
+        if ax.get_xscale() != "linear":
+            continue
+        x0, x1 = ax.get_xlim()                   # resolves a pending autoscale first
+        pos = ax.get_position()
+        columns = pos.width * width_px * bins
+        if x1 <= x0 or columns < 1:
+            continue
+        for line in ax.get_lines():
+            x, y = (np.asarray(v, dtype=float) for v in line.get_data(orig=True))
+            if x.ndim != 1 or len(x) <= per_column * columns / bins or x.shape != y.shape \
+                    or not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))) \
+                    or np.any(np.diff(x) < 0):
+                continue
+            col = np.floor(pos.x0 * width_px * bins + (x - x0) / (x1 - x0) * columns)
+            keep = m4_indices(col, y)
+            line.set_data(x[keep], y[keep])
+
+
+# the per-joint figures' set-up (figure, two stacked axes, two lines in each), made on
+# first use and reused by every per-joint figure of the process (see _per_joint)
+_PER_JOINT: dict = {}
+
+
+def _per_joint_setup():
+    fig = _PER_JOINT.get("fig")
+    if fig is None or not plt.fignum_exists(fig.number):
+        fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+        lines = []
+        for ax in axes:
+            ref, = ax.plot([], [], "k--", lw=1.2)
+            sig, = ax.plot([], [], lw=1.1)
+            ax.grid(alpha=0.3)
+            lines.append((ref, sig))
+        _PER_JOINT.update(fig=fig, axes=axes, lines=lines)
+    fig = _PER_JOINT["fig"]
+    # the layout of a new figure: tight_layout then starts where it starts there
+    fig.subplots_adjust(**{k: matplotlib.rcParams[f"figure.subplot.{k}"]
+                           for k in ("left", "right", "bottom", "top", "wspace", "hspace")})
+    return fig, _PER_JOINT["axes"], _PER_JOINT["lines"]
+
+
 def _per_joint(result, path, title, ref, sig, ref_label, sig_label, ylabel, color):
-    """Two stacked axes (joint 1, joint 2): signal ``sig{i}`` against reference ``ref{i}``."""
+    """Two stacked axes (joint 1, joint 2): signal ``sig{i}`` against reference ``ref{i}``,
+    drawn on the reused set-up: the same picture as a new figure (tests/test_plots.py)."""
     t, d = result.time, result.data
-    fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
-    for i, ax in zip((1, 2), axes):
-        ax.plot(t, d[f"{ref}{i}"], "k--", lw=1.2, label=ref_label.format(i=i))
-        ax.plot(t, d[f"{sig}{i}"], color, lw=1.1, label=sig_label.format(i=i))
+    fig, axes, lines = _per_joint_setup()
+    for i, ax, (ref_line, sig_line) in zip((1, 2), axes, lines):
+        ref_line.set_data(t, d[f"{ref}{i}"])
+        ref_line.set_label(ref_label.format(i=i))
+        sig_line.set_data(t, d[f"{sig}{i}"])
+        sig_line.set_color(color)
+        sig_line.set_label(sig_label.format(i=i))
         ax.set_ylabel(ylabel.format(i=i))
-        ax.grid(alpha=0.3)
+        ax.relim()
+        ax.autoscale_view()
         ax.legend(loc="best", fontsize=8)
     axes[-1].set_xlabel("time [s]")
     axes[0].set_title(title + ("" if result.complete else "  (run stopped: incomplete)"))
-    return save_figure(fig, path)
+    return save_figure(fig, path, reused=True)
 
 
 def plot_joint_tracking(result, path, title="Joint angle tracking"):
