@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import platform
@@ -17,14 +18,22 @@ from orchestrator.errors import ConfigurationError
 PACKAGES = ("spacerobot", "fmpy", "pythonfmu", "numpy", "matplotlib")
 
 
-def package_versions() -> dict:
+@functools.lru_cache(maxsize=1)
+def _versions() -> tuple:
+    """(name, version) of this Python, the platform and :data:`PACKAGES`: read once per
+    process (each case of a paper run records them)."""
     out = {"python": sys.version.split()[0], "platform": platform.platform()}
     for p in PACKAGES:
         try:
             out[p] = metadata.version(p)
         except metadata.PackageNotFoundError:
             out[p] = None
-    return out
+    return tuple(out.items())
+
+
+def package_versions() -> dict:
+    """{"python", "platform", and each of :data:`PACKAGES`: its version or None}."""
+    return dict(_versions())
 
 
 def write_result(result: Result, out_dir, name: str = "result", extra: dict | None = None) -> dict:
@@ -37,8 +46,8 @@ def write_result(result: Result, out_dir, name: str = "result", extra: dict | No
         w = csv.writer(f)
         w.writerow(["time [s]"] + [f"{c} [{result.units.get(c, '')}]" for c in cols])
         arr = np.column_stack([result.time] + [result.data[c] for c in cols])
-        for row in arr:
-            w.writerow([repr(float(x)) for x in row])
+        # the rows as csv.writer writes them (a float's repr never needs quoting), in one go
+        f.writelines(",".join(map(repr, row)) + "\r\n" for row in arr.tolist())
     meta = dict(result.meta)
     meta.update(complete=result.complete, status=result.status, error=result.error,
                 diverged=result.diverged,
