@@ -19,7 +19,6 @@ workers the same way and kills those that have not ended within :data:`GRACE` se
 from __future__ import annotations
 
 import os
-import pickle
 import signal
 import sys
 from dataclasses import dataclass
@@ -82,6 +81,8 @@ def _serve(conn, handlers: dict):
 def _portable(exc: BaseException) -> BaseException:
     """``exc`` if it survives pickling (the parent re-raises it), else a RuntimeError
     with its text (exceptions whose ``__init__`` takes other arguments than ``args``)."""
+    import pickle
+
     try:
         pickle.loads(pickle.dumps(exc))
         return exc

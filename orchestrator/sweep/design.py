@@ -28,7 +28,6 @@ import hashlib
 import itertools
 import json
 import math
-import statistics
 from dataclasses import asdict, dataclass, field
 
 from orchestrator import values
@@ -134,6 +133,8 @@ class Dist:
             return math.exp(math.log(a[0]) + (math.log(a[1]) - math.log(a[0])) * u)
         if k == "normal":
             u = min(max(u, 1e-12), 1.0 - 1e-12)
+            import statistics  # with its random, decimal, fractions: only here
+
             return statistics.NormalDist(a[0], a[1]).inv_cdf(u)
         return a[min(int(u * len(a)), len(a) - 1)]
 
