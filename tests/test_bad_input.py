@@ -459,8 +459,10 @@ def test_simulate_ctrl_c_keeps_the_samples_and_exits_130(build_dir, tmp_path):
 
 
 def test_paper_ctrl_c_stops_and_exits_130(build_dir, tmp_path):
+    # the cases one after another in this process (--jobs 1); the workers' Ctrl-C with
+    # --jobs 2: tests/test_paper_jobs.py
     p = start_with_progress(tmp_path / "stderr.txt", "paper", "--stop-time", "10",
-                            "--build-dir", build_dir, "--out", tmp_path)
+                            "--jobs", "1", "--build-dir", build_dir, "--out", tmp_path)
     # the third case, tauf_off_B5, is stepping (tauf_off diverges at about 3 s)
     rc, out, err, took, t_seen = interrupt_when_stepping(p, tmp_path / "stderr.txt",
                                                          "paper tauf_off_B5")
