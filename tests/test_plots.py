@@ -119,3 +119,21 @@ def test_reused_set_up_draws_what_a_new_figure_draws(dense_runs, tmp_path, monke
     monkeypatch.setattr(plots, "_PER_JOINT", {})
     new = plots.plot_joint_tracking(on, tmp_path / "new.png")
     assert np.array_equal(pixels(reused), pixels(new))
+
+
+def test_each_figure_is_drawn_once(dense_runs, tmp_path, monkeypatch):
+    """tight_layout measures the figure, then savefig draws it once (matplotlib would draw
+    it a second time, with drawing disabled, for the layout engine tight_layout leaves)."""
+    from matplotlib.figure import Figure
+
+    draws = []
+    real_draw = Figure.draw
+
+    def counting(self, renderer):
+        draws.append(self)
+        return real_draw(self, renderer)
+
+    monkeypatch.setattr(Figure, "draw", counting)
+    for png in _draw_all(dense_runs, tmp_path):
+        assert png.stat().st_size > 0
+    assert len(draws) == 4, len(draws)

@@ -15,11 +15,15 @@ DPI = 110      # of every PNG
 
 def save_figure(fig, path, reused: bool = False):
     """tight_layout, lines thinned to what the pixels show (:func:`thin_lines`), save as PNG
-    (creating the folder), close (unless ``reused``: a figure set-up kept for the next
-    figure of its kind); returns the path."""
+    (creating the folder) drawing the figure once, close (unless ``reused``: a figure
+    set-up kept for the next figure of its kind); returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
+    # tight_layout leaves a placeholder layout engine behind, and savefig draws a figure
+    # that has one twice (the first time with drawing disabled, for the layout): the
+    # layout is done, so the figure goes without one and is drawn once
+    fig.set_layout_engine(None)
     thin_lines(fig, DPI)
     fig.savefig(path, dpi=DPI)
     if not reused:
