@@ -79,8 +79,9 @@ def bench_laws(steps, h):
 
 def bench_in_process(steps, h):
     from fmu_controller.FlexJointController import FlexJointController
+    from fmu_controller.slave_core import TABLE
     slave = FlexJointController(instance_name="bench")
-    vr = {v.name: v.value_reference for v in slave.vars.values()}
+    vr = TABLE.vr    # the slaves register their variables only for to_xml (docs/design.md, 6)
     ins = [vr[n] for n in INPUTS]
     outs = [vr["tau1"], vr["tau2"]]
     slave.setup_experiment(0.0)
