@@ -3,6 +3,7 @@
 Usage: python benchmarks/bench_commands.py [--baseline ed0fbbc] [--repeats 5]
                                            [--commands paper,simulate] [--check DIR]
                                            [--workdir DIR] [--keep] [--json FILE]
+                                           [--stop-time T]  (simulate only)
 
 What it does, all in one invocation on one machine:
 
@@ -98,17 +99,17 @@ class Side:
                        f"assert orchestrator.__file__.startswith({str(checkout)!r}); "
                        f"sys.exit(m())"]
 
-    def argv(self, command: str) -> list[str]:
-        return self.launch + COMMANDS[command] + ["--out", str(self.out / command),
-                                                  "--build-dir", str(self.build)]
+    def argv(self, command: str, extra: tuple = ()) -> list[str]:
+        return self.launch + COMMANDS[command] + list(extra) + [
+            "--out", str(self.out / command), "--build-dir", str(self.build)]
 
-    def run(self, command: str) -> tuple[float, float]:
+    def run(self, command: str, extra: tuple = ()) -> tuple[float, float]:
         """(wall s, CPU s of the process and its children) of one run."""
         env = dict(os.environ, PYTHONPATH=self.path)
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         # from the work folder: ``python -c`` puts the current folder first on sys.path
-        r = subprocess.run(self.argv(command), env=env, capture_output=True, text=True,
+        r = subprocess.run(self.argv(command, extra), env=env, capture_output=True, text=True,
                            cwd=self.work)
         wall = time.perf_counter() - t0
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -145,6 +146,8 @@ def main(argv=None):
     ap.add_argument("--workdir", default=None, help="folder for the worktree, FMUs and results")
     ap.add_argument("--keep", action="store_true", help="keep the baseline worktree")
     ap.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    ap.add_argument("--stop-time", type=float, default=None, metavar="T",
+                    help="simulate only: its --stop-time (default: its own, the 20 s paper case)")
     a = ap.parse_args(argv)
     commands = [c.strip() for c in a.commands.split(",") if c.strip()]
     unknown = [c for c in commands if c not in COMMANDS]
@@ -164,12 +167,14 @@ def main(argv=None):
             subprocess.run([sys.executable, "-m", "compileall", "-q", str(side.checkout)],
                            check=True, capture_output=True)
         for command in commands:
+            extra = (("--stop-time", repr(a.stop_time))
+                     if command == "simulate" and a.stop_time is not None else ())
             for side in sides:
-                side.run(command)                    # builds its FMUs; not counted
+                side.run(command, extra)             # builds its FMUs; not counted
             t = times[command] = {s.name: {"wall": [], "cpu": []} for s in sides}
             for _ in range(a.repeats):
                 for side in sides:
-                    wall, cpu = side.run(command)
+                    wall, cpu = side.run(command, extra)
                     t[side.name]["wall"].append(wall)
                     t[side.name]["cpu"].append(cpu)
         problems = (check_csvs(sides[1].out / "paper", Path(a.check))

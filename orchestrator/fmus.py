@@ -11,12 +11,15 @@ version (2, default, or 3).
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from orchestrator.cosim import system
 
 REPO = Path(__file__).resolve().parent.parent
-DEFAULT_BUILD = REPO / "build"
+#: the build folder when none is given: $SPACEROBOT_BUILD_DIR if set (the docs' test points it
+#: at the session's FMUs), else the repository's build/
+DEFAULT_BUILD = Path(os.environ.get("SPACEROBOT_BUILD_DIR") or REPO / "build")
 BUILD_INPUTS = (("fmu_plant", "*.py"), ("fmu_controller", "*.py"), ("fmu_runtime", "*.py"),
                 ("fmu_plant", "*.c"), ("fmu_controller", "*.c"), ("build", "*.py"),
                 ("build", "*.c"), ("build", "*.h"))

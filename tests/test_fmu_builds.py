@@ -259,11 +259,11 @@ def test_shim_needs_at_most_glibc_2_17(built_fmus, key, tmp_path):
     assert _max_versions(shim, "GLIBC") <= (2, 17)
     assert "GLIBCXX" not in subprocess.run(["objdump", "-T", str(shim)], capture_output=True,
                                            text=True).stdout
-    # What the README and externalDependencies.txt state about pythonfmu's own library
+    # What docs/other-tools.md and externalDependencies.txt state about pythonfmu's own library
     needs = build_fmus.PYTHONFMU_LIBRARY_NEEDS
     for prefix in ("GLIBC", "GLIBCXX"):
         assert ".".join(map(str, _max_versions(inner, prefix))) == needs[prefix]
-    readme = (REPO / "README.md").read_text()
+    readme = (REPO / "docs" / "other-tools.md").read_text()
     assert f"glibc {needs['GLIBC']}" in readme and f"GLIBCXX_{needs['GLIBCXX']}" in readme
 
 

@@ -1,4 +1,6 @@
-"""fmpy-based co-simulation master for FMI 2.0 co-simulation FMUs.
+"""fmpy-based co-simulation master for FMI 2.0 and FMI 3.0 co-simulation FMUs, mixed freely
+(the version is read from each modelDescription: cosim/fmi.py; the FMI 3.0 Model Exchange
+plant steps through cosim/me_loop.py, docs/design.md, section 12).
 
 Knows FMI and connections, not physics. Semantics (docs/design.md, section 5):
 
