@@ -422,6 +422,9 @@ def test_run_ssp_good_archive_still_ok(cli, archives, tmp_path, tool):
             tmp_path, "--name", "ok")
     assert r.returncode == 0, r.stderr
     assert json.loads((tmp_path / "ok.json").read_text())["status"] == "ok"
+    # the header carries each signal's unit, as simulate's does (they were empty)
+    header = (tmp_path / "ok.csv").read_text().splitlines()[0].split(",")
+    assert "plant.q1 [rad]" in header and "controller.tau1 [N.m]" in header, header
 
 
 def test_judge_matches_the_master_on_the_same_values(built_fmus):

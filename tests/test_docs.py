@@ -5,7 +5,8 @@ For README.md and every page under docs/:
 * every ```sh / ```bash / ```console and ```python block runs, in the page's order, in one
   temporary working folder per page (so a block may use what an earlier one wrote), with the
   venv's bin first on PATH and the session's FMUs as the default build folder
-  (``SPACEROBOT_BUILD_DIR``), under a time limit. A block fails the test when it exits
+  (``SPACEROBOT_BUILD_DIR``; ``build/`` in the folder is a link to them, ``benchmarks/`` one to
+  the repository's scripts), under a time limit. A block fails the test when it exits
   non-zero. A console block runs its ``$ `` lines.
 * HTML comments right before a block steer it (several may stack):
   - ``<!-- docs-test: skip (REASON) -->``: not run; the reason is printed and must be given.
@@ -29,6 +30,7 @@ import re
 import shlex
 import subprocess
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -145,6 +147,7 @@ def test_page_blocks_run(page, build_dir_both, tmp_path):
     work.mkdir()
     build = work / "build"
     build.symlink_to(build_dir_both, target_is_directory=True)
+    (work / "benchmarks").symlink_to(REPO / "benchmarks", target_is_directory=True)
     env = _env(work, build)
     ran, skipped = [], []
     for block in blocks(page):
@@ -161,8 +164,10 @@ def test_page_blocks_run(page, build_dir_both, tmp_path):
             argv = [sys.executable, "-c", script]
         else:
             argv = ["bash", "-e", "-o", "pipefail", "-c", script]
+        t0 = time.monotonic()
         r = subprocess.run(argv, cwd=work, env=env, capture_output=True, text=True,
                            timeout=TIMEOUT)
+        print(f"{block.where}: {time.monotonic() - t0:.1f} s")
         assert r.returncode == 0, (f"{block.where} exited {r.returncode}:\n{script}\n"
                                    f"--- stdout\n{r.stdout[-2000:]}\n--- stderr\n{r.stderr[-3000:]}")
         ran.append(block.where)

@@ -104,11 +104,24 @@ def _steps(stop_time: float, step: float) -> int:
     return N
 
 
+def _units(record) -> dict:
+    """{"plant.q1": "rad", ...} of the recorded signals, from the interface tables the FMUs'
+    modelDescriptions are written from (the other tools' outputs carry no units), so a result
+    CSV of ``run-ssp`` has the units in its header as one of ``simulate`` does."""
+    from fmu_controller import interface as ctrl_itf
+    from fmu_plant import interface as plant_itf
+
+    table = {f"{fmu}.{v['name']}": v.get("unit") or ""
+             for fmu, itf in (("plant", plant_itf), ("controller", ctrl_itf))
+             for v in itf.VARIABLES}
+    return {r: table.get(r, "") for r in record}
+
+
 def _result(times, rows, record, tool, meta=None, error=None) -> Result:
     a = np.array(rows, dtype=float).reshape(len(rows), len(record))
     return Result(time=np.asarray(times, dtype=float), data={r: a[:, j].copy()
                                                              for j, r in enumerate(record)},
-                  units={}, complete=error is None, error=error,
+                  units=_units(record), complete=error is None, error=error,
                   meta=dict(tool=tool, **(meta or {})))
 
 
