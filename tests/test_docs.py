@@ -89,7 +89,8 @@ def _shorten(text: str, command: str, options: list[str]) -> str:
     pairs = list(zip(options[0::2], options[1::2]))
     out = []
     for line in text.splitlines():
-        words = line.split()
+        code, hash_, comment = line.partition(" #")
+        words = code.split()
         if words and ((words[0] == "spacerobot" and words[1:2] == [command])
                       or command in [Path(w).name for w in words[:2]]):
             for opt, value in pairs:
@@ -97,7 +98,7 @@ def _shorten(text: str, command: str, options: list[str]) -> str:
                     words[words.index(opt) + 1] = value
                 else:
                     words += [opt, value]
-            line = " ".join(words)
+            line = " ".join(words) + hash_ + comment
         out.append(line)
     return "\n".join(out) + "\n"
 
