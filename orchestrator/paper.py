@@ -218,7 +218,8 @@ def write_report(out: Path, results, table, verdicts, stab_text, build_dir, stop
         "- `fig5_joints_tauf_off.png`, `fig6_rotors_tauf_off.png`: like Figs 5-6 (until the "
         "run was stopped)",
         "- `fig5b_joints_tauf_off_B5.png`, `fig6b_rotors_tauf_off_B5.png`: tau_f off with B = 5",
-        "- `compare_error.png`, `compare_deflection.png`: every case overlaid",
+        "- `compare_error.png`, `compare_deflection.png`: every case but tau_f off (B = 0), "
+        "one panel per case and joint, each on its own scale",
         "- `paper_summary.png`: the README figure", "",
         "Each case folder holds `<case>.csv` (units in the header) and `<case>.json` "
         "(everything needed to rerun it: FMU hashes, parameters, steps, algorithm, versions).",

@@ -137,3 +137,24 @@ def test_each_figure_is_drawn_once(dense_runs, tmp_path, monkeypatch):
     for png in _draw_all(dense_runs, tmp_path):
         assert png.stat().st_size > 0
     assert len(draws) == 4, len(draws)
+
+
+def test_compare_figures_give_each_case_its_own_scale(dense_runs, tmp_path, monkeypatch):
+    """Issue 26: one panel per case and joint, scaled to what the case does after the
+    metrics' window start (2 s), not one fixed scale that flattens them all."""
+    figs = []
+    real_save = plots.save_figure
+    monkeypatch.setattr(plots, "save_figure",
+                        lambda fig, path, reused=False: figs.append(fig) or
+                        real_save(fig, path, reused=True))
+    on, damped = dense_runs
+    plots.plot_comparison({"on": on, "B5": damped}, tmp_path / "e.png", "e")
+    (fig,) = figs
+    axes = fig.axes
+    assert len(axes) == 4                                   # 2 cases x 2 joints
+    for ax, (r, i) in zip(axes, [(on, 1), (on, 2), (damped, 1), (damped, 2)]):
+        e = r.data[f"controller.qd{i}"] - r.data[f"plant.q{i}"]
+        late = abs(e[r.time >= 2.0]).max()
+        lo, hi = ax.get_ylim()
+        assert hi == -lo == pytest.approx(1.25 * late)      # the late error fills the panel
+        assert hi < 0.1                                     # not the old fixed 0.6 rad

@@ -129,22 +129,46 @@ def plot_rotor_tracking(result, path, title="Rotor angle tracking"):
                       "theta{i} (rotor)", "angle {i} [rad]", "C3")
 
 
+def _panel_scale(t, y, t_from: float) -> tuple[float, float, float]:
+    """(half-height of a panel's y scale, the peak |y|, its time): 1.25 x the largest |y|
+    from ``t_from`` on (the metrics' window, after the initial transient), or over the whole
+    run when it ends before; at least 1e-9."""
+    a = np.abs(np.asarray(y, dtype=float))
+    late = a[np.asarray(t) >= t_from - 1e-12]
+    ref = late if late.size else a
+    k = int(np.argmax(a)) if a.size else 0
+    return (max(1.25 * float(ref.max()) if ref.size else 0.0, 1e-9),
+            float(a[k]) if a.size else 0.0, float(t[k]) if a.size else 0.0)
+
+
 def plot_comparison(results: dict, path, signal="e", title="Tracking error e = qd - q"):
-    """Overlay of several runs: tracking error (signal='e') or deflection ('defl') per joint."""
-    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    """Tracking error (signal='e') or deflection ('defl') of several runs: one row of
+    panels per run, joint 1 and joint 2, each on its own scale (1.25 x its largest value
+    after the metrics' window start, so the runs' differences show; a larger initial
+    transient runs off the panel, its peak is written in it)."""
+    from orchestrator.analysis.metrics import T_FROM
+
+    n = len(results)
+    fig, axes = plt.subplots(n, 2, figsize=(9, 1.45 * n + 1.1), sharex=True, squeeze=False)
+    name = "e" if signal == "e" else "theta-q"
     for k, (label, r) in enumerate(results.items()):
-        for i, ax in zip((1, 2), axes):
-            d = r.data
+        d = r.data
+        for i, ax in zip((1, 2), axes[k]):
             y = (d[f"controller.qd{i}"] - d[f"plant.q{i}"]) if signal == "e" else \
                 (d[f"plant.theta{i}"] - d[f"plant.q{i}"])
-            ax.plot(r.time, y, color=f"C{k}", lw=1.0, label=label)
-    for i, ax in zip((1, 2), axes):
-        ax.set_ylabel(("e" if signal == "e" else "theta-q") + f"{i} [rad]")
-        ax.grid(alpha=0.3)
-        ax.set_ylim(-0.6, 0.6)
-    axes[0].legend(fontsize=7, ncol=2, loc="upper right")
-    axes[-1].set_xlabel("time [s]")
-    axes[0].set_title(title)
+            ax.plot(r.time, y, color=f"C{k}", lw=1.0)
+            lim, peak, t_peak = _panel_scale(r.time, y, T_FROM)
+            ax.set_ylim(-lim, lim)
+            if peak > lim:
+                ax.text(0.99, 0.93, f"peak {peak:.3g} rad at t = {t_peak:.3g} s (off scale)",
+                        transform=ax.transAxes, ha="right", va="top", fontsize=7)
+            ax.set_title(f"{label}: joint {i}", fontsize=8, loc="left")
+            ax.set_ylabel(f"{name}{i} [rad]", fontsize=8)
+            ax.tick_params(labelsize=7)
+            ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    fig.suptitle(title, fontsize=10)
     return save_figure(fig, path)
 
 
