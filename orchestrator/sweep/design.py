@@ -124,6 +124,11 @@ class Dist:
     def continuous(self) -> bool:
         return self.kind != "choice"
 
+    def axis_scale(self) -> str:
+        """The scale a plot axis of this parameter takes: 'log' for a log-uniform one
+        (its draws are even in the logarithm), else 'linear'."""
+        return "log" if self.kind == "loguniform" else "linear"
+
     def ppf(self, u: float):
         """The value at probability u in [0, 1) (inverse CDF); MC and LHS both use it."""
         k, a = self.kind, self.args

@@ -5,7 +5,9 @@
   where a case did not finish ok are marked with x, cells without a value are grey;
 * one axis: mean line with the min-max band over the other dimensions, and the points;
 * no grid axis (a pure random design): scatter of the metric against each random
-  parameter; cases not ok are drawn as red x at the bottom.
+  parameter, each x axis scaled as its parameter is drawn (``scales``: log for a
+  log-uniform parameter, linear for a uniform, normal or choice one); cases not ok are
+  drawn as red x at the bottom.
 """
 from __future__ import annotations
 
@@ -48,8 +50,12 @@ def default_axes(rows, grid: list[str]) -> list[str]:
 
 
 def plot_metric(rows: list[dict], metric: str, grid: list[str], random: list[str], path,
-                axes: list[str] | None = None, labels: dict | None = None) -> Path:
-    """Plot one metric column of the table rows; ``labels``: axis name -> axis label."""
+                axes: list[str] | None = None, labels: dict | None = None,
+                scales: dict | None = None) -> Path:
+    """Plot one metric column of the table rows; ``labels``: axis name -> axis label;
+    ``scales``: random parameter -> 'log' or 'linear', the x scale of its scatter
+    (:meth:`orchestrator.sweep.design.Dist.axis_scale`; a parameter without one: log when
+    its values are positive and span 20x or more)."""
     if rows and metric not in rows[0]:
         raise KeyError(metric)
     axes = list(axes) if axes else default_axes(rows, grid)
@@ -61,7 +67,7 @@ def plot_metric(rows: list[dict], metric: str, grid: list[str], random: list[str
     elif len(axes) == 1:
         fig = _line(rows, metric, axes[0], title, lab)
     else:
-        fig = _scatter(rows, metric, random or [], title, lab)
+        fig = _scatter(rows, metric, random or [], title, lab, scales or {})
     return save_figure(fig, path)
 
 
@@ -147,7 +153,7 @@ def _line(rows, metric, xa, title, lab):
     return fig
 
 
-def _scatter(rows, metric, names, title, lab):
+def _scatter(rows, metric, names, title, lab, scales=None):
     names = names or ["case"]
     n = len(names)
     cols = min(n, 3)
@@ -163,7 +169,10 @@ def _scatter(rows, metric, names, title, lab):
         if (~ok).any():
             ax.plot(x[~ok], np.full((~ok).sum(), floor), "x", color="red", ms=5, label="not ok")
             ax.legend(fontsize=7)
-        _logscale(ax, x)
+        if name in (scales or {}):
+            ax.set_xscale(scales[name])
+        else:
+            _logscale(ax, x)
         ax.set_xlabel(lab.get(name, name))
         ax.set_ylabel(metric)
         ax.grid(alpha=0.3)

@@ -370,9 +370,10 @@ def run_sweep(design: Design, fmus: dict, out, *, scheduler: str | None = None,
         grid = [ax.names[0] for ax in rd.grid]        # tied parameters: the first one
         rnd = [d.names[0] for d in rd.random]
         labels = {x.names[0]: " = ".join(x.names) for x in rd.grid + rd.random}
+        scales = {d.names[0]: d.axis_scale() for d in rd.random}
         for m in plots:
             res.plots.append(plot_metric(mine, m, grid, rnd, out / f"plot_{_safe(m)}.png",
-                                         axes=plot_axes, labels=labels))
+                                         axes=plot_axes, labels=labels, scales=scales))
     _write_meta(meta_path, rd, fmus, shas, cols, len(cs), dup, res)
     return res
 
