@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fmu_runtime import experiment
 from orchestrator.analysis import metrics, stability
 from orchestrator.analysis.inprocess import parameters_of
 from orchestrator.cosim.master import INTERRUPT
@@ -41,7 +42,7 @@ class CaseRunner:
     ``progress(key, stop_time)``, if given, makes the ``progress`` callback of a case's run
     (see :meth:`orchestrator.cosim.master.Master.run`)."""
 
-    def __init__(self, build_dir, out: Path, stop_time=20.0, step=1e-3, fmus=None,
+    def __init__(self, build_dir, out: Path, stop_time=experiment.STOP_TIME, step=experiment.STEP_SIZE, fmus=None,
                  progress=None):
         self.build_dir, self.out, self.fmus, self.progress = build_dir, Path(out), fmus, progress
         self.stop_time, self.step = stop_time, step
@@ -74,7 +75,7 @@ def _case_line(key, res) -> str:
     return f"  {key:15s} {res.wall_time:6.2f} s wall  {state}"
 
 
-def run_cases(build_dir, out: Path, stop_time=20.0, step=1e-3, cases=CASES, fmus=None,
+def run_cases(build_dir, out: Path, stop_time=experiment.STOP_TIME, step=experiment.STEP_SIZE, cases=CASES, fmus=None,
               progress=None, pool=None, idle=None):
     """Run the cases; return ({key: Result}, {key: metrics}) in the order of ``cases``.
 
@@ -151,8 +152,9 @@ def _target_rows(m):
         for i in (1, 2):
             v = m["joints"][i][key]
             if v is None and key in WINDOWED and window:
-                end = m["window"]["to"]
-                why = "no samples" if end is None else f"the run ends at {end:g} s"
+                end, start = m["window"]["to"], m["window"]["from"]
+                why = ("no samples" if end is None else f"the run ends at {end:g} s"
+                       if end < start - 1e-12 else f"one sample in [{start:g} s, {end:g} s]")
                 rows.append(f"| {label}, joint {i} | <= {limit:g} {unit} | not measured "
                             f"({why}) | n/a |")
                 continue
@@ -265,7 +267,7 @@ def _prepare_figures(_=None):
     from orchestrator.output import plots  # noqa: F401
 
 
-def run_paper(build_dir, out: Path, stop_time=20.0, step=1e-3, fmus=None,
+def run_paper(build_dir, out: Path, stop_time=experiment.STOP_TIME, step=experiment.STEP_SIZE, fmus=None,
               progress=None, jobs: int = 1) -> tuple[Path, str]:
     """Run every case, write the figures, summary.json and report.md.
 
