@@ -7,13 +7,14 @@ worker that finishes early takes the next job. A job is a name from the pool's
 ``handlers`` and an argument; its return value (or exception) comes back to the parent.
 
 Stopping (docs/design.md, section 5: runs stop between steps, never inside an FMU call):
-the workers ignore SIGINT, so a Ctrl-C at the terminal (sent to the whole foreground
-process group) reaches the parent only. The parent's
-:data:`orchestrator.cosim.master.INTERRUPT` catches it -- whatever signals INTERRUPT
-catches -- and while the pool waits it forwards one :data:`STOP_SIGNAL` to every worker,
-which sets the worker's own INTERRUPT flag: its running case stops after the current
-step and comes back as ``interrupted`` with the samples so far, and no further job is
-handed out. A KeyboardInterrupt in the parent (INTERRUPT's forced stop) stops the
+the workers ignore the signals :data:`orchestrator.cosim.master.INTERRUPT` catches, so a
+Ctrl-C at the terminal (sent to the whole foreground process group), a SIGTERM to the
+group or a hang-up reach the parent only. The parent's INTERRUPT catches it and, while
+the pool waits, forwards one :data:`STOP_SIGNAL` to every worker with the number of the
+signal it got: the worker's own INTERRUPT flag is set as that signal would set it
+(quietly: the parent has said it), its running case stops after the current step and
+comes back as ``interrupted`` (naming the signal) with the samples so far, and no further
+job is handed out. A KeyboardInterrupt in the parent (INTERRUPT's forced stop) stops the
 workers the same way and kills those that have not ended within :data:`GRACE` seconds.
 """
 from __future__ import annotations
@@ -49,10 +50,19 @@ class WorkerDied(RuntimeError):
     """A worker process ended without answering (a crash inside an FMU, a kill)."""
 
 
+# the number of the signal the parent forwards (shared memory made before the fork)
+_FORWARDED = None
+
+
 def _stop(signum, frame):
+    """A worker's STOP_SIGNAL: INTERRUPT set as the parent's signal set it, once."""
     from orchestrator.cosim.master import INTERRUPT
 
-    INTERRUPT.count += 1                    # the parent has said what happened
+    if INTERRUPT.requested:
+        return
+    got = _FORWARDED.value if _FORWARDED is not None else 0
+    INTERRUPT.signum = got or int(signal.SIGINT)
+    INTERRUPT.count = 1
 
 
 def _serve(conn, handlers: dict):
@@ -60,8 +70,10 @@ def _serve(conn, handlers: dict):
     from orchestrator.cosim.master import INTERRUPT
 
     with INTERRUPT:
-        # the terminal's Ctrl-C is the parent's to handle; it stops us with STOP_SIGNAL
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        # the terminal's Ctrl-C (and what else INTERRUPT catches) is the parent's to
+        # handle; it stops us with STOP_SIGNAL
+        for s in getattr(INTERRUPT, "SIGNALS", (signal.SIGINT,)):
+            signal.signal(s, signal.SIG_IGN)
         signal.signal(STOP_SIGNAL, _stop)
         while True:
             try:
@@ -104,7 +116,10 @@ class Pool:
     def __init__(self, jobs: int, handlers: dict):
         import multiprocessing
 
+        global _FORWARDED
         ctx = multiprocessing.get_context("fork")
+        if _FORWARDED is None:
+            _FORWARDED = ctx.RawValue("i", 0)
         sys.stdout.flush()                  # else the children repeat what is buffered
         sys.stderr.flush()
         self.workers: list[_Worker] = []
@@ -128,7 +143,10 @@ class Pool:
         """Ask every worker to stop its job between two steps (once)."""
         if self.stopped:
             return
+        from orchestrator.cosim.master import INTERRUPT
+
         self.stopped = True
+        _FORWARDED.value = int(getattr(INTERRUPT, "signum", None) or signal.SIGINT)
         for w in self.workers:
             if w.process.is_alive():
                 try:

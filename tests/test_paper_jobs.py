@@ -25,8 +25,8 @@ SPACEROBOT = str(Path(sys.executable).with_name("spacerobot"))
 # pytest-xdist: the paper runs of this module share one worker (they each use 2 processes)
 pytestmark = pytest.mark.xdist_group("paper_jobs")
 
-# the one line INTERRUPT prints at the first SIGINT (orchestrator/cosim/master.py)
-FIRST_SIGINT = "interrupted: stopping after the current step"
+# in the one line INTERRUPT prints at the first signal (orchestrator/cosim/master.py)
+FIRST_SIGINT = "stopping after the current step"
 # the JSON fields that differ from one run to the next (timings)
 TIMINGS = ("wall_time_s",)
 
@@ -96,13 +96,14 @@ def _group_gone(pgid: int, timeout=10.0) -> bool:
     return False
 
 
-@pytest.mark.parametrize("to", ["group", "parent"])
-def test_ctrl_c_stops_every_worker_and_keeps_their_cases(build_dir, tmp_path, to):
-    """--jobs 2, SIGINT once the third case (tauf_off_B5) steps: to the process group (a
-    terminal's Ctrl-C: the workers ignore it, the parent stops them) or to the parent
-    alone (the parent forwards it). Either way: exit 130 soon after, every case that was
-    running is kept and marked interrupted, none is started after the signal, and no
-    worker is left."""
+@pytest.mark.parametrize("to,sig", [("group", signal.SIGINT), ("parent", signal.SIGINT),
+                                    ("group", signal.SIGTERM)])
+def test_ctrl_c_stops_every_worker_and_keeps_their_cases(build_dir, tmp_path, to, sig):
+    """--jobs 2, a signal once the third case (tauf_off_B5) steps: SIGINT to the process
+    group (a terminal's Ctrl-C: the workers ignore it, the parent stops them) or to the
+    parent alone (the parent forwards it), SIGTERM to the group. Each way: exit 128 +
+    the signal soon after, every case that was running is kept and marked interrupted by
+    that signal, none is started after it, and no worker is left."""
     err_file = tmp_path / "stderr.txt"
     out = tmp_path / "out"
     p = _start([SPACEROBOT, "paper", "--stop-time", "10", "--jobs", "2", "--progress",
@@ -110,15 +111,15 @@ def test_ctrl_c_stops_every_worker_and_keeps_their_cases(build_dir, tmp_path, to
                start_new_session=True)
     _wait_for(p, err_file, "paper tauf_off_B5: t = ")
     if to == "group":
-        os.killpg(p.pid, signal.SIGINT)
+        os.killpg(p.pid, sig)
     else:
-        p.send_signal(signal.SIGINT)
+        p.send_signal(sig)
     t1 = time.monotonic()
     stdout, _ = p.communicate(timeout=120)
     took = time.monotonic() - t1
     err = err_file.read_text()
     no_traceback(err)
-    assert p.returncode == 130, err[-2000:]
+    assert p.returncode == 128 + sig, err[-2000:]
     assert took < 15, took
     assert _group_gone(p.pid), "a worker process outlived the command"
     # one stop request each: the parent's line once, no forced stop anywhere
@@ -139,7 +140,8 @@ def test_ctrl_c_stops_every_worker_and_keeps_their_cases(build_dir, tmp_path, to
         rows = (folder / f"{key}.csv").read_text().splitlines()
         assert meta["samples"] == len(rows) - 1 > 1, key
         if state == "interrupted":
-            assert "SIGINT" in meta["error"] and float(rows[-1].split(",")[0]) < 10, key
+            assert signal.Signals(sig).name in meta["error"], (key, meta["error"])
+            assert float(rows[-1].split(",")[0]) < 10, key
     report = (out / "report.md").read_text()
     assert "INTERRUPTED" in report and "no figures" in report
     assert not list(out.glob("*.png"))
