@@ -9,7 +9,7 @@ Model Exchange: fmpy's CVode between the samples, relative tolerance --rtol, res
 every sample (docs/design.md, section 12). Prints the largest |difference| of q0, q1, q2,
 theta1, theta2 over every 1 ms sample, and the CPU time and right-hand sides of each run.
 The test suite runs the same comparison over a short horizon (tests/test_fmi3_master.py);
-this script is the full 20 s run quoted in the README.
+this script is the full 20 s run (docs/fmi3.md).
 """
 import argparse
 import sys

@@ -25,7 +25,7 @@ SHIM_COMMON = BUILD_DIR / "shim_common.h"
 
 
 #: Optimisation of the status shims: forwarding glue with a few checks per call, where
-#: -O1 compiles in about half the time of -O2 and runs as fast (README, Performance).
+#: -O1 compiles in about half the time of -O2 and runs as fast (docs/history.md).
 SHIM_OPT = ("-O1",)
 
 

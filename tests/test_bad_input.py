@@ -485,7 +485,7 @@ def test_paper_ctrl_c_stops_and_exits_130(build_dir, tmp_path):
 
 
 def test_progress_says_each_5_percent_once():
-    """``--progress`` (README "Command line"): a line per 5 % of the stop time, with the
+    """``--progress`` (README, docs/errors.md): a line per 5 % of the stop time, with the
     time of the sample that passed it, whatever the recording interval."""
     import io
 

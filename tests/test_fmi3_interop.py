@@ -1,4 +1,4 @@
-"""The FMI 3.0 FMUs in the other FMI 3.0 importers here (README, 'FMI 3.0'):
+"""The FMI 3.0 FMUs in the other FMI 3.0 importers here (docs/fmi3.md):
 
 * ecos (ecospy 0.7.2): the closed loop of the FMI 3.0 co-simulation FMUs, built through
   its API, equals our Jacobi master (ecos is a Jacobi master, see orchestrator/interop/hosts.py);

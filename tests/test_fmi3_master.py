@@ -221,7 +221,7 @@ ME_RUN = 0.3       # s of the closed loop with the ME plant (about 1 CPU-s per 0
 
 def test_model_exchange_plant_tracks_the_cosimulation_loop(fmi3_fmus):
     """CVode (rtol 1e-8) between 1 ms samples vs the plant's RK4 (1 ms): same loop, same
-    controller; the 20 s comparison is benchmarks/compare_me_cs.py (README)."""
+    controller; the 20 s comparison is benchmarks/compare_me_cs.py (docs/fmi3.md)."""
     sc = Scenario(stop_time=ME_RUN, output_interval=1e-3)
     cs = run_scenario(sc, fmus=fmi3_fmus)
     me_master = build_master(sc, fmus=fmi3_fmus, plant_interface="me")

@@ -61,7 +61,7 @@ from orchestrator.errors import ConfigurationError
 SSP_FMI_VERSIONS = ("2.0",)
 SSP_FMI_NOTE = ("spacerobot's SSP archives hold FMI 2.0 FMUs: libcosim (libcosimpy 0.0.6) and "
                 "fmpy's SSP runner import FMI 1.0/2.0 only; run FMI 3.0 FMUs with 'spacerobot "
-                "simulate --fmi 3' or in ecos (README, 'FMI 3.0')")
+                "simulate --fmi 3' or in ecos (docs/fmi3.md)")
 SSD_NAME = "SystemStructure.ssd"
 PARAMETER_SET = "paper"
 SYSTEM_NAME = "SpaceRobotClosedLoop"

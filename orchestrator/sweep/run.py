@@ -61,7 +61,7 @@ TABLE = "sweep.csv"
 META = "sweep.json"
 STATUSES = ("ok", "diverged", "failed", "error", "timeout")
 # default per-case wall-time limit: generous against the ~0.3 s of wall time per simulated
-# second a case needs here (README), so only a case that hangs or crawls reaches it
+# second a case needs here (docs/history.md), so only a case that hangs or crawls reaches it
 CASE_TIMEOUT_MIN = 60.0            # s
 CASE_TIMEOUT_PER_SIM_SECOND = 30.0  # s of wall time per s of simulated time
 # a worker whose case is still running this long after the limit (stuck inside one FMU

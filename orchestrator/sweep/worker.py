@@ -256,7 +256,7 @@ def run_cases(cases: list[dict], settings: dict, shas: dict,
               wall_time_limit: float | None = None) -> list[dict]:
     """Run a batch of cases (their ``parameters``), one after another: one Dask task.
 
-    Dask's own cost per task (about 4 ms on the 2-core machine of the README, as much as
+    Dask's own cost per task (about 4 ms on a 2-core machine, docs/history.md, as much as
     9 % of a 2 s case) is then paid once per batch. Returns the outcomes of
     :func:`run_case` in order; it stops early, after the outcome that says so, when a
     SIGINT interrupted a case or when this process should be recycled (``recycle``): the
