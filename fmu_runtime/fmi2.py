@@ -28,6 +28,7 @@ from fmu_runtime.pythonfmu_compat import (
     VariablesAtBuild,
     bind_value_calls,
     drop_duplicate_paths,
+    kernel_warning,
     missing_dependency,
     offer_direct_calls,
 )
@@ -59,6 +60,9 @@ class Fmi2Model(VariablesAtBuild, CoreSlave, Fmi2Slave):
             return
         self._core = self.model.CORE(self._error, FMI2_WORDS)
         bind_value_calls(self, self._core, VALUE_CALLS)
+        warning = kernel_warning(itf.MODEL_NAME, self.model.__package__)
+        if warning is not None:
+            self.log(warning, Fmi2Status.warning)
         offer_direct_calls(self)             # to the status shim (docs/design.md, section 9)
 
     def _register_variables(self):

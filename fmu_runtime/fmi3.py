@@ -36,7 +36,13 @@ from pythonfmu3 import (
 )
 
 from fmu_runtime.core import DEFAULT_EXPERIMENT, FMI3_WORDS, state_from_bytes, state_to_bytes
-from fmu_runtime.pythonfmu_compat import START_TIME_VR, CoreSlave, bind_value_calls, missing_dependency
+from fmu_runtime.pythonfmu_compat import (
+    START_TIME_VR,
+    CoreSlave,
+    bind_value_calls,
+    kernel_warning,
+    missing_dependency,
+)
 
 _TYPES = {"Real": Float64, "Integer": Int32, "Boolean": Boolean}
 _INITIAL = {"input": None, "output": Fmi3Initial.calculated, "parameter": Fmi3Initial.exact,
@@ -76,6 +82,9 @@ class Fmi3Model(CoreSlave, Fmi3SlaveBase):
         # the getters of the adapter's own variables (vr >= n)
         self._extra = {vr: var.getter for vr, var in self.vars.items() if vr >= self._n}
         bind_value_calls(self, c, VALUE_CALLS)
+        warning = kernel_warning(itf.MODEL_NAME, self.model.__package__)
+        if warning is not None:
+            self.log(warning, Fmi3Status.warning)
 
     def _register(self, v, getter):
         self.register_variable(_TYPES[v.get("type", "Real")](

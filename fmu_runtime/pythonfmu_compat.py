@@ -64,6 +64,19 @@ def drop_duplicate_paths():
     sys.path[:] = [p for p in sys.path if not (p in seen or seen.add(p))]
 
 
+def kernel_warning(model_name, package):
+    """The warning of an FMU whose compiled kernel (``package``'s ``_kernel``) was refused or
+    failed to load (:data:`fmu_runtime.native.PROBLEMS`), or None: the adapters log it with
+    status warning at instantiation (the pure-Python code runs instead, same results)."""
+    from fmu_runtime import native
+
+    why = native.PROBLEMS.get(package)
+    if why is None:
+        return None
+    return (f"{model_name}: its compiled kernel is not used, the Python code runs instead "
+            f"(same results, slower): {why}")
+
+
 def missing_dependency(model_name, exc, resources, tool="pythonfmu"):
     """The message for a Python that lacks a package of ``resources/requirements.txt``.
 

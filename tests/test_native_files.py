@@ -170,6 +170,9 @@ def test_a_damaged_kernel_in_an_fmu_runs_python_and_validate_reports_it(built_fm
     r = simulate(built_fmus["plant"].parent, tmp_path, kind, "--plant-fmu", plant)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / f"{kind}.csv").read_bytes() == reference
+    # the FMU says so with one logged warning, which the command shows once
+    warnings = [line for line in r.stderr.splitlines() if "compiled kernel is not used" in line]
+    assert len(warnings) == 1 and KERNEL in warnings[0], r.stderr
     probe = subprocess.run([sys.executable, "-c", _KERNELS_USED, str(build_dir), str(plant),
                             str(built_fmus["controller"])], capture_output=True, text=True,
                            timeout=300)

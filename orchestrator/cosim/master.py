@@ -42,6 +42,7 @@ import math
 import os
 import shutil
 import signal
+import sys
 import tempfile
 import threading
 import time as _time
@@ -167,6 +168,9 @@ def signal_name(signum) -> str:
 
 
 INTERRUPT = _InterruptFlag()
+
+# the FMU warnings already shown on stderr (once per process, see Slave.log)
+_WARNED: set = set()
 
 
 def stop_text() -> str:
@@ -328,6 +332,11 @@ class Slave:
         self.messages.append((int(status), text))
         if int(status) >= self.api.ERROR:
             self.logged_errors.value += 1
+        elif int(status) == self.api.WARNING and text not in _WARNED:
+            # a warning (e.g. a compiled kernel refused, the FMU runs its Python code) is
+            # shown once per process; the run goes on
+            _WARNED.add(text)
+            sys.stderr.write(f"spacerobot: warning: {self.name}: {text}\n")
 
     def initialize(self, t: float):
         self.api.enter_initialization(self, t, self.stop_time)
