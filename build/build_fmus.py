@@ -126,6 +126,8 @@ SHIM_SOURCE = BUILD_DIR / "fmi2_status_shim.c"
 SHIM3_SOURCE = BUILD_DIR / "fmi3_status_shim.c"
 #: C that both shims include (the parts that do not depend on the FMI version).
 SHIM_COMMON = BUILD_DIR / "shim_common.h"
+#: C that both shims include: bringing up a Python in a host that has none.
+SHIM_PYTHON = BUILD_DIR / "shim_python.h"
 
 #: FMU packages of the project, by the short names of the ``--only`` option.
 PACKAGES = {"plant": "fmu_plant", "controller": "fmu_controller"}
@@ -357,6 +359,7 @@ def build_fmu(package: str | os.PathLike, out_dir: str | os.PathLike | None = No
             model_description = rewrite(raw.read("modelDescription.xml"), interface, guid)
         extra = {
             "resources/requirements.txt": "".join(f"{r}\n" for r in RUNTIME_REQUIREMENTS),
+            **({"resources/build_python.txt": build_python_text()} if shim else {}),
             "documentation/externalDependencies.txt": external_dependencies(
                 model_name, shim, fmi_version),
             "documentation/index.html": documentation_html(interface, guid, fmi_version),
@@ -448,6 +451,23 @@ def _run_pythonfmu(script: Path, pkg_dir: Path, tmp: Path, fmi_version: int = 2)
 #: -O1 compiles in about half the time of -O2 and runs as fast (README, Performance).
 SHIM_OPT = ("-O1",)
 
+#: What the shims link. Before glibc 2.34 dlopen/dlsym/dladdr/dlerror/dlclose lived in
+#: libdl.so.2 and pthread_once in libpthread.so.0; the shims bind them to those old
+#: GLIBC_2.2.5 versions (.symver), and these flags name both libraries as NEEDED (on
+#: glibc 2.34+ they are empty stubs), so the symbols resolve on an old glibc too
+#: (tests/test_fmu_portability.py). A plain -ldl/-pthread links nothing on glibc 2.34+.
+SHIM_LIBS = ("-Wl,--push-state,--no-as-needed", "-l:libdl.so.2", "-l:libpthread.so.0",
+             "-Wl,--pop-state")
+
+
+def _python_min_minor() -> int:
+    """The minor version of :data:`PYTHON_REQUIREMENT` (">=3.N"), compiled into the shims
+    (the oldest Python they bring up in a host without one, shim_python.h)."""
+    match = re.fullmatch(r">=3\.(\d+)", PYTHON_REQUIREMENT)
+    if match is None:
+        raise BuildError(f"PYTHON_REQUIREMENT {PYTHON_REQUIREMENT!r} is not '>=3.N'")
+    return int(match.group(1))
+
 
 def shim_compile_command(library: Path, guid: str, package: str, extra_flags=()) -> list[str]:
     """The command that compiles the FMI status shim for an FMU of GUID ``guid``.
@@ -460,7 +480,8 @@ def shim_compile_command(library: Path, guid: str, package: str, extra_flags=())
     return [*compiler, "-shared", "-fPIC", *SHIM_OPT, "-fvisibility=hidden", *extra_flags,
             f"-I{headers}", f"-DSHIM_MODEL_GUID={json.dumps(guid)}",
             f"-DSHIM_PY_MODULE={json.dumps(package + '.pythonfmu_compat')}",
-            "-o", str(library), str(SHIM_SOURCE), "-ldl", "-pthread"]
+            f"-DSHIM_PYTHON_MIN_MINOR={_python_min_minor()}",
+            "-o", str(library), str(SHIM_SOURCE), *SHIM_LIBS]
 
 
 def _compile_shim(library: Path, guid: str, package: str) -> Path:
@@ -582,7 +603,8 @@ def shim3_compile_command(library: Path, token: str, forwarders_dir: Path,
     return [*compiler, "-shared", "-fPIC", *SHIM_OPT, "-fvisibility=hidden", *extra_flags,
             f"-I{_fmi3_headers()}", f"-I{forwarders_dir}",
             f"-DSHIM_MODEL_TOKEN={json.dumps(token)}", f"-DSHIM_START_TIME_VR={start_time_vr}u",
-            "-o", str(library), str(SHIM3_SOURCE), "-ldl", "-pthread"]
+            f"-DSHIM_PYTHON_MIN_MINOR={_python_min_minor()}",
+            "-o", str(library), str(SHIM3_SOURCE), *SHIM_LIBS]
 
 
 def _start_time_vr(pkg_dir: Path) -> int:
@@ -638,7 +660,8 @@ def content_digest(package: str | os.PathLike, *, shim: bool = True, fmi_version
     for f in _package_files(pkg_dir):
         feed(f"package/{f.relative_to(pkg_dir).as_posix()}", f.read_bytes())
     feed("build_fmus.py", Path(__file__).read_bytes())
-    feed("shim", SHIM_SOURCE.read_bytes() + SHIM_COMMON.read_bytes() if shim else b"no shim")
+    feed("shim", SHIM_SOURCE.read_bytes() + SHIM_COMMON.read_bytes() + SHIM_PYTHON.read_bytes()
+         if shim else b"no shim")
     feed("pythonfmu", importlib.metadata.version("pythonfmu").encode())
     feed("options", json.dumps(PYTHONFMU_OPTIONS, sort_keys=True).encode())
     if fmi_version != 2:
@@ -734,6 +757,14 @@ C_HOST_ENVIRONMENT = (
     "export PYTHONPATH=\"$(python3 -c 'import os, numpy; "
     "print(os.path.dirname(os.path.dirname(numpy.__file__)))')\"",
 )
+
+
+def build_python_text() -> str:
+    """Text of ``resources/build_python.txt``: the interpreter that builds the FMU
+    (``sys.executable`` as started, so a venv's python stays the venv's). A shim in a host
+    without Python tries it second (build/shim_python.h); empty if unknown."""
+    executable = sys.executable if sys.executable and "\n" not in sys.executable else ""
+    return f"{os.path.abspath(executable)}\n" if executable else "\n"
 
 
 def external_dependencies(model_name: str, shim: bool = True, fmi_version: int = 2) -> str:

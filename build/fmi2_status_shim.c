@@ -95,6 +95,7 @@
 
 #include "fmi2Functions.h"
 #include "shim_common.h" /* shared with fmi3_status_shim.c */
+#include "shim_python.h" /* a Python for a host without one */
 
 #ifndef SHIM_MODEL_GUID
 #error "compile with -DSHIM_MODEL_GUID='\"<guid of modelDescription.xml>\"'"
@@ -836,6 +837,14 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
         instantiate_error(functions, instanceName, "fmi2Instantiate: %s", why);
         return NULL;
     }
+
+    int python = shim_python_ensure(path, why, sizeof why); /* see shim_python.h */
+    if (python != 0 && functions != NULL && functions->logger != NULL)
+        log_to_host(functions->logger, functions->componentEnvironment, instanceName,
+                    python < 0 ? fmi2Error : fmi2Warning,
+                    python < 0 ? "logStatusError" : "logStatusWarning", why);
+    if (python < 0)
+        return NULL;
 
     pthread_once(&inner_lib_once, load_inner);
     if (inner_lib.handle == NULL) {

@@ -87,6 +87,7 @@
 
 #include "fmi3Functions.h"
 #include "shim_common.h" /* shared with fmi2_status_shim.c */
+#include "shim_python.h" /* a Python for a host without one */
 
 #ifndef SHIM_MODEL_TOKEN
 #error "compile with -DSHIM_MODEL_TOKEN='\"<instantiationToken of modelDescription.xml>\"'"
@@ -344,9 +345,19 @@ static ShimInstance *new_instance(fmi3String instanceName, fmi3String token,
         shim_message(&probe, fmi3Error, "%s: fmi3Instantiate: %s", instanceName, why);
         return NULL;
     }
+    int python = shim_python_ensure(path, why, sizeof why); /* see shim_python.h */
+    if (python != 0)
+        shim_message(&probe, python < 0 ? fmi3Error : fmi3Warning, "%s: fmi3Instantiate: %s",
+                     instanceName, why);
+    if (python < 0)
+        return NULL;
     pthread_once(&inner_lib_once, load_inner);
     if (inner_lib.handle == NULL) {
         shim_message(&probe, fmi3Fatal, "%s: %s", instanceName, inner_lib.error);
+        return NULL;
+    }
+    if (shim_python_import_check(path, why, sizeof why) != 0) { /* see shim_python.h */
+        shim_message(&probe, fmi3Error, "%s: fmi3Instantiate: %s", instanceName, why);
         return NULL;
     }
     ShimInstance *s = calloc(1, sizeof *s);
