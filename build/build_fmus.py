@@ -88,7 +88,9 @@ is running is delivered with, and fails, the next call that reaches Python. With
 (``--no-shim``) logged errors are only messages: the calls return ``fmi2OK``, and
 ``fmi2Instantiate`` checks nothing (any GUID is accepted; pythonfmu crashes the
 host on most legal resource URIs, see ``build/fmi2_status_shim.c``).
-The shim exists for linux64 only; pythonfmu's win64 library is shipped as it is.
+The shim exists for linux64 only, so the FMUs ship no Windows binary (pythonfmu's and
+pythonfmu3's win64 DLLs are left out: without the shim a logged error would come back as OK
+and a bad URI would reach pythonfmu unchecked); nothing of the FMUs has been run on Windows.
 """
 from __future__ import annotations
 
@@ -131,6 +133,10 @@ SHIM_PYTHON = BUILD_DIR / "shim_python.h"
 
 #: FMU packages of the project, by the short names of the ``--only`` option.
 PACKAGES = {"plant": "fmu_plant", "controller": "fmu_controller"}
+
+#: Folders of pythonfmu's / pythonfmu3's archive that are not shipped: the Windows
+#: libraries, which have no status shim in front of them (see the top of this file).
+UNSHIPPED_BINARIES = ("binaries/win64/", "binaries/x86_64-windows/")
 
 #: Attributes of the ``DefaultExperiment`` element of every FMU.
 DEFAULT_EXPERIMENT = {"startTime": 0.0, "stopTime": 20.0, "stepSize": 1e-3}
@@ -1175,6 +1181,8 @@ def _write_fmu(raw_fmu: Path, target: Path, model_name: str, model_description: 
         for member in members:
             if member == "modelDescription.xml" or _is_junk(member) or member.endswith("/"):
                 continue
+            if shim_library is not None and member.startswith(UNSHIPPED_BINARIES):
+                continue                     # no shim for Windows: not shipped
             if fmi_version != 2 and member.startswith("sources/"):
                 continue                     # pythonfmu3's C++ without buildDescription.xml:
                 #                              not the binary the host loads (the shim)

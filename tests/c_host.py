@@ -3,6 +3,7 @@ minimal C FMI hosts (same arguments and output; FMI 3.0 takes resource paths, no
 from __future__ import annotations
 
 import subprocess
+import zipfile
 from pathlib import Path
 
 import fmpy
@@ -22,10 +23,34 @@ def compile_c_host(out_dir: Path, fmi_version: int = 2) -> Path:
     return exe
 
 
+def compile_c_loop(out_dir: Path) -> Path:
+    """Compile ``tests/fmi2_c_loop.c`` (a Gauss-Seidel loop of two FMI 2.0 FMUs in C)
+    into ``out_dir``; return the executable."""
+    exe = Path(out_dir) / "fmi2_c_loop"
+    headers = Path(fmpy.__file__).parent / "c-code"
+    subprocess.run(["cc", "-O1", "-Wall", "-Werror", f"-I{headers}", "-o", str(exe),
+                    str(HERE / "fmi2_c_loop.c"), "-ldl"], check=True, capture_output=True,
+                   text=True)
+    return exe
+
+
+def fmu_without_build_python(fmu: Path, target: Path) -> Path:
+    """A copy of the FMU archive whose build_python.txt names a Python that does not exist."""
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename == "resources/build_python.txt":
+                data = b"/nonexistent/bin/python\n"
+            dst.writestr(info, data)
+    return target
+
+
 def run_c_host(exe: Path, binary: Path, guid: str | None, name: str | None, n_steps: int,
                vr: int, uris: list[str | None], env: dict, user: list[str] | None = None,
                timeout: float = 300) -> list[dict]:
-    """Run the C host; return one dict per URI: instantiated, log, status, value.
+    """Run the C host; return one dict per URI: instantiated, log, status, value, and
+    rss_kb (resident memory after the instance was freed) and libpython (how many
+    libpython files the process has loaded then).
 
     ``None`` stands for a NULL pointer. ``user`` prefixes the command (e.g.
     ``setpriv --reuid=...``). Fails if the host does not exit normally."""
@@ -52,6 +77,11 @@ def run_c_host(exe: Path, binary: Path, guid: str | None, name: str | None, n_st
             current["value"] = float(rest)
         elif word == "END":
             runs.append(current)
+            current = None
+        elif word == "RSS" and runs:
+            runs[-1]["rss_kb"] = int(rest)
+        elif word == "LIBPYTHON" and runs:
+            runs[-1]["libpython"] = int(rest)
         elif current is not None and current["log"]:
             # a multi-line message (e.g. a Python traceback) continues the last LOG line
             status, category, message = current["log"][-1]

@@ -3,9 +3,11 @@
  * command line, loading the binary with dlopen, resolving its functions and the LOG line.
  */
 #include <dlfcn.h>
+#include <link.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
 
 /* "(null)" on the command line stands for a NULL pointer */
 static const char *arg(const char *text) { return strcmp(text, "(null)") == 0 ? NULL : text; }
@@ -15,6 +17,31 @@ static void print_log(int status, const char *category, const char *message)
 {
     printf("LOG %d %s %s\n", status, category ? category : "(null)",
            message ? message : "(null)");
+    fflush(stdout);
+}
+
+static int count_libpython(struct dl_phdr_info *info, size_t size, void *data)
+{
+    (void)size;
+    if (info->dlpi_name != NULL && strstr(info->dlpi_name, "/libpython") != NULL)
+        ++*(int *)data;
+    return 0;
+}
+
+/* After each instance: "RSS <kB>" (resident memory, /proc/self/statm) and
+ * "LIBPYTHON <n>" (how many libpython files are loaded in the process). */
+static void print_process_facts(void)
+{
+    long pages = -1, resident = -1;
+    FILE *f = fopen("/proc/self/statm", "r");
+    if (f != NULL) {
+        if (fscanf(f, "%ld %ld", &pages, &resident) != 2)
+            resident = -1;
+        fclose(f);
+    }
+    int n = 0;
+    dl_iterate_phdr(count_libpython, &n);
+    printf("RSS %ld\nLIBPYTHON %d\n", resident < 0 ? -1 : resident * (sysconf(_SC_PAGESIZE) / 1024), n);
     fflush(stdout);
 }
 

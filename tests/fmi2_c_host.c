@@ -16,10 +16,12 @@
  *   STATUS <function> <status>           (every other call)
  *   VALUE <number>                       (%.17g of the Real read)
  *   END
+ *   RSS <kB> and LIBPYTHON <n>           (memory, libpythons loaded; after each END)
  *
  * Exit code 0 unless the binary cannot be loaded (2) or the usage is wrong (1);
  * a crash of the FMU shows as a signal exit of this process.
  */
+#define _GNU_SOURCE /* dl_iterate_phdr */
 #include "fmi2Functions.h"
 #include "c_host_common.h"
 
@@ -73,7 +75,7 @@ int main(int argc, char **argv)
             FreeInstance(c);
         }
         printf("END\n");
-        fflush(stdout);
+        print_process_facts();
     }
     return 0;
 }

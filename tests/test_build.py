@@ -278,7 +278,11 @@ def test_archive_contents(probe_fmu, probe_dir):
     resources = {n.split("/")[1] for n in names if n.startswith("resources/")}
     tag = build_fmus.content_digest(probe_dir)[:12]
     assert resources == {f"ProbeModel_{tag}.py", "slavemodule.txt", "pythonfmu",
-                         f"fmu_probe_{tag}", "requirements.txt"}
+                         f"fmu_probe_{tag}", "requirements.txt", "build_python.txt"}
+    with zipfile.ZipFile(probe_fmu) as fmu:       # the interpreter a C host tries second
+        assert fmu.read("resources/build_python.txt").decode() == f"{sys.executable}\n"
+    assert not [n for n in names if n.startswith("binaries/") and
+                not n.startswith("binaries/linux64/")], names   # no unshimmed Windows DLL
     assert f"resources/fmu_probe_{tag}/interface.py" in names
     assert inner == PYTHONFMU_LIBRARY.read_bytes()
     assert shim != inner
@@ -330,7 +334,7 @@ def test_project_fmu_hygiene(request, fmu_fixture, package):
     tag = build_fmus.content_digest(package)[:12]
     assert {n.split("/")[1] for n in names if n.startswith("resources/")} == {
         f"{model}_{tag}.py", "slavemodule.txt", "pythonfmu", f"{package}_{tag}",
-        "requirements.txt"}
+        "requirements.txt", "build_python.txt"}
     assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -179,13 +180,17 @@ def test_env_command_output_works_in_a_shell(capsys):
     assert got.stdout.splitlines() == [env["LD_PRELOAD"], env["PYTHONHOME"], env["PYTHONPATH"]]
 
 
-def test_ecos_cli_c_host(archive, jacobi, tmp_path):
+@pytest.mark.parametrize("pinned", [False, True], ids=["no variables", "spacerobot env"])
+def test_ecos_cli_c_host(archive, jacobi, tmp_path, pinned):
     """The ``ecos`` C++ binary from the ecospy wheel (copied and made executable in a
-    temporary folder) runs the SSP with the environment of ``spacerobot env``."""
+    temporary folder) runs the SSP with no variables set (``env -i PATH=/usr/bin:/bin``:
+    the FMUs bring up their own Python), or with the overrides of ``spacerobot env``."""
     _need("ecospy")
     site = Path(importlib.util.find_spec("ecospy").origin).parent / "binaries" / "ecos"
     mode = site.stat().st_mode
-    res = hosts.run_ecos_cli(archive, stop_time=T, step=H, workdir=tmp_path)
+    res = hosts.run_ecos_cli(archive, stop_time=T, step=H, workdir=tmp_path,
+                             base_env={"PATH": "/usr/bin:/bin"},
+                             env=hosts.c_host_env() if pinned else None)
     assert res.complete, res.error
     assert len(res.time) == round(T / H) + 1
     assert _diff(res, jacobi, NOT_TAU, first=0) < 1e-5         # CSV: 6 decimals
@@ -194,12 +199,25 @@ def test_ecos_cli_c_host(archive, jacobi, tmp_path):
     assert (tmp_path / "bin" / "ecos").stat().st_mode & 0o100
 
 
-def test_ecos_cli_without_python_env_fails_clearly(archive, tmp_path):
+def test_ecos_cli_in_an_unusable_environment_fails_clearly(built_fmus, tmp_path):
+    """No usable Python anywhere (FMUs whose build Python does not exist, a broken
+    $SPACEROBOT_PYTHON, no python3 on PATH: only the unzip that ecos runs): a HostError
+    with the FMU's list of what it tried, not ecos' silent all-zero CSV."""
     _need("ecospy")
-    env = {k: "" for k in ("LD_PRELOAD", "PYTHONHOME", "PYTHONPATH")}
-    with pytest.raises(hosts.HostError, match="(?s)an FMU failed in ecos.*spacerobot env.*"
-                                              "fmi2Fatal.*undefined symbol"):
-        hosts.run_ecos_cli(archive, stop_time=0.01, step=H, workdir=tmp_path, env=env)
+    from c_host import fmu_without_build_python
+    fmus = {k: fmu_without_build_python(f, tmp_path / f.name) for k, f in built_fmus.items()}
+    unusable = ssp.export_ssp(tmp_path / "unusable.ssp", None, stop_time=0.01, step=H,
+                              fmus=fmus)
+    tools = tmp_path / "tools"
+    tools.mkdir()
+    (tools / "unzip").symlink_to(shutil.which("unzip"))
+    with pytest.raises(hosts.HostError, match="(?s)an FMU failed in ecos.*fmi2Error this "
+                                              "process has no Python.*SPACEROBOT_PYTHON "
+                                              "/nonexistent/python3: refused.*python3 on "
+                                              "PATH: none"):
+        hosts.run_ecos_cli(unusable, stop_time=0.01, step=H, workdir=tmp_path / "work",
+                           base_env={"PATH": str(tools),
+                                     "SPACEROBOT_PYTHON": "/nonexistent/python3"})
 
 
 # ---------------------------------------------------------------- CLI and bad input

@@ -122,10 +122,13 @@ def _cmd_run_ssp(args):
 
 def _register_hosts(subparsers):
     p = subparsers.add_parser(
-        "env", help="print the shell lines a C host needs to load the FMUs",
+        "env", help="print shell lines that pin a C host to this Python (optional)",
         description="Print 'export' lines (LD_PRELOAD of libpython, PYTHONHOME, PYTHONPATH "
-                    "with numpy) for running the spacerobot FMUs in a non-Python FMI importer, "
-                    "e.g.: eval \"$(spacerobot env)\"; ecos simulate --path loop.ssp ...")
+                    "with numpy) that make a non-Python FMI importer run the spacerobot FMUs "
+                    "with this Python, e.g.: eval \"$(spacerobot env)\"; ecos simulate --path "
+                    "loop.ssp ... Not needed: without them the FMUs find a Python with numpy "
+                    "themselves ($SPACEROBOT_PYTHON, the Python that built them, python3 on "
+                    "PATH).")
     p.set_defaults(fn=_cmd_env)
 
     p = subparsers.add_parser(

@@ -507,9 +507,12 @@ def ecos_binaries(dest) -> Path:
 
 def run_ecos_cli(ssp, stop_time: float = 3.0, step: float = 1e-3, workdir=None,
                  parameter_set: str | None = "paper", env: dict | None = None,
-                 record=RECORD, timeout: float = 600.0, progress=None) -> Result:
-    """Run the SSP with the ``ecos`` command-line tool (a C++ host: needs the
-    environment of :func:`c_host_env`). ecos writes '<ssp stem>.csv' into its working
+                 record=RECORD, timeout: float = 600.0, progress=None,
+                 base_env: dict | None = None) -> Result:
+    """Run the SSP with the ``ecos`` command-line tool (a C++ host without Python: the
+    FMUs' shims bring up a Python themselves, build/shim_python.h). Its environment is
+    ``base_env`` (default: this process's) updated with ``env`` (e.g. :func:`c_host_env`,
+    the overrides ``spacerobot env`` prints; default: nothing added). ecos writes '<ssp stem>.csv' into its working
     folder with 6 decimals, so values agree with other hosts to ~1e-6 only; rows
     t_0 .. t_N. ecos reports FMU messages only at debug log level, and after a failed
     instantiation it still exits 0, with a CSV that is empty or all zeros: ecos is run
@@ -532,8 +535,8 @@ def run_ecos_cli(ssp, stop_time: float = 3.0, step: float = 1e-3, workdir=None,
                "--csvConfig", str(_ecos_csv_config(run_dir / "csv_config.xml", record))]
         if parameter_set:
             cmd += ["--parameterSet", parameter_set]
-        full_env = dict(os.environ)
-        full_env.update(c_host_env() if env is None else env)
+        full_env = dict(os.environ if base_env is None else base_env)
+        full_env.update(env or {})
         csv = run_dir / f"{p.stem}.csv"
         lines = _LineCount(csv)
 
@@ -565,17 +568,22 @@ def run_ecos_cli(ssp, stop_time: float = 3.0, step: float = 1e-3, workdir=None,
             raise HostError(f"ecos exited with {proc.returncode}: {log[-2000:]}")
         # FMU messages reach ecos' log only at debug level, and a failed instantiation
         # does not stop it: look for them
-        fmu_errors = [ln.strip() for ln in log.splitlines()
-                      if "fmi2Fatal" in ln or "fmi2Error" in ln]
+        fmu_errors = []
+        for ln in log.splitlines():
+            if "fmi2Fatal" in ln or "fmi2Error" in ln:
+                fmu_errors.append(ln.strip())
+            elif fmu_errors and ln.strip() and not ln.startswith("["):
+                fmu_errors[-1] += "\n" + ln.strip()    # the rest of a multi-line message
         if fmu_errors:
-            raise HostError("an FMU failed in ecos (a C host needs LD_PRELOAD, PYTHONHOME and "
-                            "PYTHONPATH, see 'spacerobot env'): " + " | ".join(fmu_errors[:4]))
+            raise HostError("an FMU failed in ecos (its message lists the Pythons it tried; "
+                            "SPACEROBOT_PYTHON names one, 'spacerobot env' prints overrides): "
+                            + " | ".join(fmu_errors[:4]))
         if not csv.is_file():
             raise HostError(f"ecos wrote no {csv.name}: {log[-2000:]}")
         times, cols = _read_ecos_csv(csv, record)
         if len(times) == 0:
             raise HostError("ecos ran but recorded no step (an FMU failed to instantiate: "
-                            "check LD_PRELOAD/PYTHONHOME/PYTHONPATH, see 'spacerobot env'); "
+                            "see its messages; SPACEROBOT_PYTHON, 'spacerobot env'); "
                             f"log: {log[-2000:] or '(empty)'}")
         rows = np.column_stack([cols[r] for r in record])
         res = _result(times, rows, list(record), "ecos-cli", dict(source="ssp", step=step,
@@ -999,7 +1007,9 @@ def _container_child(spec_json: str) -> int:
 
 # ====================================================================== C hosts
 def c_host_env() -> dict:
-    """What a non-Python FMI importer needs to run our (pythonfmu) FMUs:
+    """Overrides that pin a non-Python FMI importer to this Python (optional: without
+    them the FMUs' shims find a Python themselves, build/shim_python.h; a libpython
+    already in the process, as LD_PRELOAD puts it there, is used as it is):
 
     * ``LD_PRELOAD``: the shared libpython (pythonfmu's library leaves the Python
       C-API symbols undefined and does not link libpython);
