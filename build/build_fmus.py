@@ -120,6 +120,11 @@ from xml.etree import ElementTree as ET
 
 import fmpy
 
+try:
+    from .elf_needs import ElfNeeds, elf_needs
+except ImportError:                  # run as a script (python build/build_fmus.py)
+    from elf_needs import ElfNeeds, elf_needs
+
 BUILD_DIR = Path(__file__).resolve().parent
 REPO_ROOT = BUILD_DIR.parent
 SHIM_SOURCE = BUILD_DIR / "fmi2_status_shim.c"
@@ -363,18 +368,18 @@ def build_fmu(package: str | os.PathLike, out_dir: str | os.PathLike | None = No
             rewrite = (_rewrite_model_description if fmi_version == 2
                        else _rewrite_model_description3)
             model_description = rewrite(raw.read("modelDescription.xml"), interface, guid)
+        shipped = _shipped_members(raw_fmu, model_name, shim_library, fmi_version)
         extra = {
             "resources/requirements.txt": "".join(f"{r}\n" for r in RUNTIME_REQUIREMENTS),
             **({"resources/build_python.txt": build_python_text()} if shim else {}),
             "documentation/externalDependencies.txt": external_dependencies(
-                model_name, shim, fmi_version),
+                model_name, shim, fmi_version, binary_floors(shipped)),
             "documentation/index.html": documentation_html(interface, guid, fmi_version),
         }
         target = out_dir / f"{model_name}.fmu"
         partial = out_dir / f".{model_name}.fmu.partial"
         try:
-            _write_fmu(raw_fmu, partial, model_name, model_description, shim_library,
-                       extra, fmi_version)
+            _write_fmu(shipped, partial, model_name, model_description, extra)
             os.replace(partial, target)
         finally:
             partial.unlink(missing_ok=True)
@@ -773,23 +778,65 @@ def build_python_text() -> str:
     return f"{os.path.abspath(executable)}\n" if executable else "\n"
 
 
-def external_dependencies(model_name: str, shim: bool = True, fmi_version: int = 2) -> str:
-    """Text of ``documentation/externalDependencies.txt``."""
+def _floor_text(needs: ElfNeeds) -> str:
+    parts = [f"glibc {'.'.join(map(str, needs.highest('GLIBC') or (2, 2, 5)))}"]
+    if needs.highest("GLIBCXX"):
+        parts.append(f"libstdc++ with GLIBCXX_{'.'.join(map(str, needs.highest('GLIBCXX')))}")
+    return " and ".join(parts) + f" (NEEDED: {', '.join(needs.needed)})"
+
+
+def _what_binary(name: str, model_name: str, tool: str) -> str:
+    if name.endswith(f"/{model_name}.so"):
+        return "the project's FMI status shim, C"
+    if name.endswith(f"/{model_name}_{tool}.so"):
+        return f"{tool} {importlib.metadata.version(tool)}'s library"
+    if "/_kernel" in name:
+        return "optional compiled hot path, see below"
+    return "a library of the FMU"
+
+
+def external_dependencies(model_name: str, shim: bool = True, fmi_version: int = 2,
+                          floors: dict[str, ElfNeeds] | None = None) -> str:
+    """Text of ``documentation/externalDependencies.txt``; ``floors``: what each shipped
+    binary needs (:func:`binary_floors`), listed per file."""
     needs = PYTHONFMU_LIBRARY_NEEDS if fmi_version == 2 else PYTHONFMU3_LIBRARY_NEEDS
     tool, where = _TOOL[fmi_version], _PLATFORM[fmi_version]
+    instantiate = f"fmi{fmi_version}Instantiate{'' if fmi_version == 2 else '<Interface>'}"
     requirements = "\n".join(f"    {r}" for r in RUNTIME_REQUIREMENTS)
     binary = (f"{where}/{model_name}.so is the project's FMI status shim (C, needs "
               f"glibc 2.17 or newer);\n  it loads {tool} {importlib.metadata.version(tool)}"
               f"'s library {where}/{model_name}_{tool}.so")
     if not shim:
         binary = f"{where}/{model_name}.so is {tool}'s library"
+    c_hosts = [
+        "   - C/C++ hosts (libcosim, ecos, OMSimulator, fmusim, ...): nothing to set up. In a",
+        "     process without Python the FMU brings one up itself, the first usable of:",
+        "       1. the python executable named by $SPACEROBOT_PYTHON;",
+        "       2. the Python that built the FMU (resources/build_python.txt), if it still exists;",
+        "       3. python3 on PATH.",
+        f"     Usable: CPython 3.{_python_min_minor()} or newer, not a debug or free-threaded build, with a",
+        "     shared libpython (built with --enable-shared; Debian/Ubuntu: package libpython3.X)",
+        "     and numpy. Its libpython is loaded into the process and initialised with that",
+        "     Python's home and module paths (a venv's site-packages included). If none is",
+        f"     usable, {instantiate} returns NULL and logs each candidate and why it was",
+        "     refused. A libpython already in the process is used as it is: to pin a host to",
+        "     one Python, start it with these three variables (the commands print the values",
+        "     for the python3 on your PATH, which must have numpy):",
+    ] if shim else [
+        "   - C/C++ hosts (libcosim, ecos, OMSimulator, ...): the Python library must be",
+        "     loaded into the host process and told where its standard library and",
+        "     packages are. Run the host with these three variables (the commands print",
+        "     the values for the python3 on your PATH, which must have numpy):",
+    ]
+    per_file = [f"     {name}\n       ({_what_binary(name, model_name, tool)}): {_floor_text(n)}"
+                for name, n in (floors or {}).items()]
     lines = [
         f"External dependencies of {model_name}.fmu",
         "=" * (26 + len(model_name)),
         "",
         f"This FMI {fmi_version}.0 FMU runs Python code (built with {tool}). needsExecutionTool is",
-        "false: no",
-        "separate tool is started, but the process that loads the FMU must provide:",
+        "false: no separate tool is started; the Python code runs inside the process that",
+        "loads the FMU. Install Python 3 with numpy; nothing else.",
         "",
         f"1. A CPython {PYTHON_REQUIREMENT} interpreter, 64-bit Linux (x86_64):",
         f"   - {binary}, which needs",
@@ -797,12 +844,17 @@ def external_dependencies(model_name: str, shim: bool = True, fmi_version: int =
         *(("     (GCC 12 or newer; e.g. Debian 12, Ubuntu 22.04+, RHEL/Alma/Rocky 10; not",
            "     Ubuntu 20.04, Debian 11 or RHEL 8/9 unless a newer libstdc++ is provided).")
           if fmi_version == 2 else ("     (GCC 6.1 or newer: any current Linux distribution).",)),
+        *(("   - Each binary of this FMU needs, read from its symbol versions and NEEDED",
+           "     entries at build time (before glibc 2.34 dlopen & co. are in libdl.so.2 and",
+           "     pthread_once in libpthread.so.0, which the shim therefore names):",
+           *per_file) if per_file else ()),
+        "   - Run here on Debian 12 (glibc 2.36) only; nothing was run on an older glibc.",
+        "   - Windows: no Windows binary is shipped (pythonfmu's DLL would have no status shim"
+        if shim else "   - Windows: the tool's DLL is shipped as it is, without the status shim",
+        "     in front of it); nothing of this FMU was run on Windows.",
         "   - Python hosts (fmpy, libcosimpy, ecospy, ...): the host's own interpreter",
         "     runs the FMU; nothing else to set up.",
-        "   - C/C++ hosts (libcosim, ecos, OMSimulator, ...): the Python library must be",
-        "     loaded into the host process and told where its standard library and",
-        "     packages are. Run the host with these three variables (the commands print",
-        "     the values for the python3 on your PATH, which must have numpy):",
+        *c_hosts,
         "",
         *(f"       {line}" for line in C_HOST_ENVIRONMENT),
         "",
@@ -814,14 +866,14 @@ def external_dependencies(model_name: str, shim: bool = True, fmi_version: int =
         f"   or                  {tool} deploy -f {model_name}.fmu",
         f"   The FMU bundles its own code and the {tool} package; nothing else is needed.",
         "",
-        f"Without them fmi{fmi_version}Instantiate{'' if fmi_version == 2 else '<Interface>'} returns NULL "
+        f"Without them {instantiate} returns NULL "
         f"and logs (status fmi{fmi_version}Error) what to",
         "install. Several instances and several builds of this FMU can share one process.",
         "",
         "Optional: resources/<package>/_kernel.<ABI tag>.so (if present), the compiled hot",
         "path, is used when the interpreter has the ABI tag of the Python that built the FMU",
-        "(its name says which); any other interpreter runs the FMU's Python code instead,",
-        "with the same results.",
+        "(its name says which) and the platform has the glibc it needs (above); any other",
+        "interpreter runs the FMU's Python code instead, with the same results.",
     ]
     return "\n".join(lines) + "\n"
 
@@ -1163,21 +1215,17 @@ def _entry(name: str) -> zipfile.ZipInfo:
     return info
 
 
-def _write_fmu(raw_fmu: Path, target: Path, model_name: str, model_description: bytes,
-               shim_library: Path | None, extra: dict[str, str], fmi_version: int = 2) -> None:
-    """Write the final FMU from pythonfmu's archive, the new XML, the shim and ``extra``."""
+def _shipped_members(raw_fmu: Path, model_name: str, shim_library: Path | None,
+                     fmi_version: int = 2) -> dict[str, bytes]:
+    """What goes into the FMU from pythonfmu's archive and the shim: archive name ->
+    bytes (no modelDescription.xml: the build rewrites it)."""
     platform_dir = _PLATFORM[fmi_version]
     inner_name = f"{platform_dir}/{model_name}.so"
-    with zipfile.ZipFile(raw_fmu) as raw, \
-            zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as fmu:
+    shipped = {}
+    with zipfile.ZipFile(raw_fmu) as raw:
         members = raw.namelist()
         if shim_library is not None and inner_name not in members:
             raise BuildError(f"{_TOOL[fmi_version]} wrote no {inner_name} into the FMU")
-        clash = sorted(set(members) & set(extra))
-        if clash:
-            raise BuildError(f"{model_name}: the package itself ships {clash}, which the "
-                             f"build generates; remove them from the package")
-        fmu.writestr(_entry("modelDescription.xml"), model_description)
         for member in members:
             if member == "modelDescription.xml" or _is_junk(member) or member.endswith("/"):
                 continue
@@ -1189,9 +1237,30 @@ def _write_fmu(raw_fmu: Path, target: Path, model_name: str, model_description: 
             arcname = member
             if shim_library is not None and member == inner_name:
                 arcname = f"{platform_dir}/{model_name}_{_TOOL[fmi_version]}.so"
-            fmu.writestr(_entry(arcname), raw.read(member))
-        if shim_library is not None:
-            fmu.writestr(_entry(inner_name), shim_library.read_bytes())
+            shipped[arcname] = raw.read(member)
+    if shim_library is not None:
+        shipped[inner_name] = shim_library.read_bytes()
+    return shipped
+
+
+def binary_floors(shipped: dict[str, bytes]) -> dict[str, ElfNeeds]:
+    """Each shipped ELF library (archive name -> what it needs: NEEDED libraries and the
+    symbol versions of its undefined symbols, read from the file, build/elf_needs.py)."""
+    return {name: elf_needs(data) for name, data in sorted(shipped.items())
+            if name.endswith(".so") and data[:4] == b"\x7fELF"}
+
+
+def _write_fmu(shipped: dict[str, bytes], target: Path, model_name: str,
+               model_description: bytes, extra: dict[str, str]) -> None:
+    """Write the final FMU from the shipped members, the new XML and ``extra``."""
+    clash = sorted(set(shipped) & set(extra))
+    if clash:
+        raise BuildError(f"{model_name}: the package itself ships {clash}, which the "
+                         f"build generates; remove them from the package")
+    with zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as fmu:
+        fmu.writestr(_entry("modelDescription.xml"), model_description)
+        for name, data in shipped.items():
+            fmu.writestr(_entry(name), data)
         for name, text in extra.items():
             fmu.writestr(_entry(name), text.encode("utf-8"))
 
