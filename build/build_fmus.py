@@ -531,7 +531,8 @@ FMI3_UNSUPPORTED = tuple(
 FMI3_HAND_WRITTEN = ("GetVersion", "SetDebugLogging", "InstantiateModelExchange",
                      "InstantiateCoSimulation", "InstantiateScheduledExecution", "FreeInstance",
                      "EnterInitializationMode", "DoStep", "GetFMUState",
-                     "SerializedFMUStateSize", "SerializeFMUState", "DeserializeFMUState")
+                     "SerializedFMUStateSize", "SerializeFMUState", "DeserializeFMUState",
+                     "UpdateDiscreteStates")
 _TYPEDEF = re.compile(r"typedef\s+fmi3Status\s+fmi3(\w+)TYPE\s*\((.*?)\)\s*;", re.S)
 
 

@@ -65,8 +65,14 @@
  * message, and fmi2FreeInstance leaks the inner C++ object instead.
  *
  * Portability: the dl* functions and pthread_once are bound to their
- * GLIBC_2.2.5 versions (.symver below), so the shim needs no symbol version
- * newer than GLIBC_2.17 whatever glibc it is compiled on (x86_64).
+ * GLIBC_2.2.5 versions (.symver below) and the shim links libdl.so.2 and
+ * libpthread.so.0, their home before glibc 2.34 (build_fmus.SHIM_LIBS), so it
+ * needs no symbol version newer than GLIBC_2.17 whatever glibc it is compiled
+ * on (x86_64).
+ *
+ * A host without Python: before the inner library is opened, shim_python.h
+ * brings up an interpreter (fmi2Instantiate returns NULL with a list of what it
+ * tried if none is usable).
  *
  * Threading: FMI 2.0 forbids calling one instance from several threads at the
  * same time, and the inner logs synchronously, before its call returns. All
@@ -77,7 +83,7 @@
  * Build (done by build_fmus.py; the FMI headers are the ones shipped by fmpy):
  *   cc -shared -fPIC -O2 -fvisibility=hidden -I<fmpy>/c-code \
  *      '-DSHIM_MODEL_GUID="<guid>"' -o <MODEL_NAME>.so fmi2_status_shim.c \
- *      -ldl -pthread
+ *      -l:libdl.so.2 -l:libpthread.so.0 (with --no-as-needed)
  */
 
 #define _GNU_SOURCE /* dladdr */

@@ -53,24 +53,26 @@
  * message (status fmi3Error) when: instanceName is NULL or blank; instantiationToken
  * is not the one of this build (SHIM_MODEL_TOKEN, compiled in); resourcePath is
  * NULL, empty, not an absolute path (FMI 3.0 passes a path, not a URI), or names a
- * folder that does not exist or does not hold this FMU's slave module; or the inner
- * library cannot be loaded (e.g. a C host without libpython: the message says what
- * to preload). pythonfmu3 replaces "%20" by a space and strips "file://" in the path:
+ * folder that does not exist or does not hold this FMU's slave module; no usable Python
+ * is found for a host without one (shim_python.h: the message lists what was tried); the
+ * inner library cannot be loaded; or the slave module does not import in the running
+ * Python (checked by the shim: pythonfmu3 would crash the host). pythonfmu3 replaces "%20" by a space and strips "file://" in the path:
  * a path it would misread (containing "%20" or "file://", or not UTF-8) is handed
  * over as a symlink "resources" in a fresh private folder under $TMPDIR (or /tmp),
  * removed by fmi3FreeInstance. An error logged while the slave is constructed (e.g. a
  * missing numpy) makes instantiate return NULL too (the shim asks the new instance
  * for zero String values, which delivers those messages).
  *
- * Portability: dl* and pthread_once are bound to their GLIBC_2.2.5 versions, so the
- * shim needs no symbol version newer than GLIBC_2.17 (x86_64) wherever it is built.
+ * Portability: dl* and pthread_once are bound to their GLIBC_2.2.5 versions and the shim
+ * links libdl.so.2 and libpthread.so.0 (their home before glibc 2.34; build_fmus.SHIM_LIBS),
+ * so it needs no symbol version newer than GLIBC_2.17 (x86_64) wherever it is built.
  * Threading: one instance is never called from two threads at once (FMI 3.0); all
  * mutable state is per instance; the globals are written once under pthread_once.
  *
  * Build (build_fmus.shim3_compile_command):
  *   cc -shared -fPIC -O2 -fvisibility=hidden -I<fmpy>/c-code -I<generated> \
  *      '-DSHIM_MODEL_TOKEN="<token>"' -DSHIM_START_TIME_VR=<vr>u \
- *      -o <MODEL_NAME>.so fmi3_status_shim.c -ldl -pthread
+ *      -o <MODEL_NAME>.so fmi3_status_shim.c -l:libdl.so.2 -l:libpthread.so.0
  */
 
 #define _GNU_SOURCE /* dladdr */
@@ -142,8 +144,7 @@ static void load_inner(void)
     void *handle = dlopen(path, RTLD_NOW | RTLD_LOCAL);
     if (handle == NULL) {
         snprintf(inner_lib.error, sizeof inner_lib.error,
-                 "fmi3_status_shim: cannot load the Python FMU library %s: %s (a C host must "
-                 "load libpython into the process and set PYTHONHOME; see "
+                 "fmi3_status_shim: cannot load the Python FMU library %s: %s (see "
                  "documentation/externalDependencies.txt)", path, dlerror());
         return;
     }
@@ -530,6 +531,33 @@ FMI3_Export fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentComm
                                          communicationStepSize,
                                          noSetFMUStatePriorToCurrentPoint, eventHandlingNeeded,
                                          terminateSimulation, earlyReturn, lastSuccessfulTime));
+}
+
+/* pythonfmu3 0.3.4 reads discreteStatesNeedUpdate and nominalContinuousStatesChanged
+ * under names its own result class does not have, so it never writes those outputs: a
+ * host that starts them at true (fmusim) iterated for ever. Every output starts at
+ * "nothing happened"; what the inner writes stands. */
+FMI3_Export fmi3Status fmi3UpdateDiscreteStates(
+    fmi3Instance instance, fmi3Boolean *discreteStatesNeedUpdate,
+    fmi3Boolean *terminateSimulation, fmi3Boolean *nominalsOfContinuousStatesChanged,
+    fmi3Boolean *valuesOfContinuousStatesChanged, fmi3Boolean *nextEventTimeDefined,
+    fmi3Float64 *nextEventTime)
+{
+    SHIM_BEGIN(instance, "fmi3UpdateDiscreteStates")
+    SHIM_CHECK_POINTER(discreteStatesNeedUpdate)
+    SHIM_CHECK_POINTER(terminateSimulation)
+    SHIM_CHECK_POINTER(nominalsOfContinuousStatesChanged)
+    SHIM_CHECK_POINTER(valuesOfContinuousStatesChanged)
+    SHIM_CHECK_POINTER(nextEventTimeDefined)
+    SHIM_CHECK_POINTER(nextEventTime)
+    *discreteStatesNeedUpdate = *terminateSimulation = fmi3False;
+    *nominalsOfContinuousStatesChanged = *valuesOfContinuousStatesChanged = fmi3False;
+    *nextEventTimeDefined = fmi3False;
+    *nextEventTime = 0.0;
+    return end_call(s_, inner_lib.UpdateDiscreteStates(
+        s_->inner, discreteStatesNeedUpdate, terminateSimulation,
+        nominalsOfContinuousStatesChanged, valuesOfContinuousStatesChanged,
+        nextEventTimeDefined, nextEventTime));
 }
 
 FMI3_Export fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState)

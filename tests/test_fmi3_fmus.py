@@ -196,6 +196,25 @@ def test_me_bad_states_and_counts_are_refused(fmi3_fmus):
         assert "cannot be set" in me.error(me.fmu.setFloat64, [me.vr["p0"]], [1.0])
 
 
+def test_me_update_discrete_states_writes_every_output(fmi3_fmus):
+    """pythonfmu3 leaves discreteStatesNeedUpdate and nominalsOfContinuousStatesChanged
+    unwritten; a host that starts them at true (the Reference-FMUs' fmusim) iterated for
+    ever. The shim answers "nothing happened" unless the inner writes otherwise."""
+    from fmpy.fmi3 import fmi3Boolean
+    with FmuHost(fmi3_fmus["plant"], model_exchange=True) as me:
+        me.init()
+        flags = [fmi3Boolean(True) for _ in range(5)]
+        next_time = fmi3Float64(-1.0)
+        status = me.fmu.fmi3UpdateDiscreteStates(me.fmu.component,
+                                                 *(ctypes.byref(f) for f in flags),
+                                                 ctypes.byref(next_time))
+        assert status == 0 and [f.value for f in flags] == [False] * 5
+        assert next_time.value == 0.0
+        assert "NULL" in me.error(me.fmu.fmi3UpdateDiscreteStates, me.fmu.component, None,
+                                  *(ctypes.byref(f) for f in flags[1:]), ctypes.byref(next_time))
+        assert not [m for m in me.errors() if "NULL" not in m]
+
+
 # ------------------------------------------------------------------ errors
 def test_plant_errors_name_the_variable_and_leave_the_instance_usable(fmi3_fmus):
     with FmuHost(fmi3_fmus["plant"]) as p:
