@@ -370,20 +370,20 @@ static int start_python(const ShimProbe *p, const char *lib, char *why, size_t w
     f.Py_InitializeEx(0);
     /* The candidate's site-packages (site.addsitedir: .pth files work) and any other
      * entries of its sys.path, in its order, where missing. */
-    size_t cap = 4096;
+    size_t cap = 4096;          /* each entry: its hex literal and < 200 bytes of code */
     for (size_t i = 0; i < p->n; ++i)
-        cap += 2 * strlen(p->lines[i]) + 64;
+        cap += 2 * strlen(p->lines[i]) + 256;
     char *code = malloc(cap), literal[2 * SHIM_PATH_MAX + 64];
     if (code != NULL) {
         size_t used = (size_t)snprintf(code, cap, "import site as _site, sys as _sys\n"
                                        "from os import fsdecode as _fsdecode\n"
                                        "_sites = set()\n");
-        for (size_t i = 0; i < p->n; ++i)
+        for (size_t i = 0; i < p->n && used < cap; ++i)
             if (strncmp(p->lines[i], "site=", 5) == 0) {
                 py_literal(literal, sizeof literal, p->lines[i] + 5);
                 used += (size_t)snprintf(code + used, cap - used, "_sites.add(%s)\n", literal);
             }
-        for (size_t i = 0; i < p->n; ++i)
+        for (size_t i = 0; i < p->n && used < cap; ++i)
             if (strncmp(p->lines[i], "path=", 5) == 0) {
                 py_literal(literal, sizeof literal, p->lines[i] + 5);
                 used += (size_t)snprintf(
@@ -391,9 +391,10 @@ static int start_python(const ShimProbe *p, const char *lib, char *why, size_t w
                     "    _site.addsitedir(_p) if _p in _sites else _sys.path.append(_p)\n",
                     literal);
             }
-        snprintf(code + used, cap - used, "del _site, _sys, _fsdecode, _sites\n"
-                 "globals().pop('_p', None)\n");
-        f.PyRun_SimpleString(code);
+        if (used < cap && (size_t)snprintf(code + used, cap - used, "del _site, _sys, "
+                                           "_fsdecode, _sites\nglobals().pop('_p', None)\n")
+                              < cap - used)
+            f.PyRun_SimpleString(code);    /* never a truncated script */
         free(code);
     }
     f.PyEval_SaveThread(); /* release the GIL; the thread state stays the main one */

@@ -104,7 +104,7 @@ def test_fmi2_and_fmi3_builds_never_share_a_module(built_fmus, fmi3_fmus):
                       for z in (z2, z3))
             scripts3 = [n for n in z3.namelist() if n.startswith("resources/") and n.endswith(".py")
                         and n.count("/") == 1]
-        assert m2 != m3 and p2.isdisjoint(p3) and len(p3) == 1
+        assert m2 != m3 and p2.isdisjoint(p3) and len(p3) == 2      # the model package and the runtime
         assert scripts3 == [f"resources/{m3}.py"]       # the FMI 2.0 slave script is not shipped
 
 
@@ -383,9 +383,9 @@ def test_no_shim_fmi3_build_needs_no_compiler_and_still_fails_bad_steps(tmp_path
 
 
 def test_shim_source_compiles_without_warnings(tmp_path):
-    from spacerobot_build import build_fmus
+    from spacerobot_build import build_fmus, shim
 
-    header = (build_fmus._fmi3_headers() / "fmi3FunctionTypes.h").read_text()
+    header = (shim.fmi3_headers() / "fmi3FunctionTypes.h").read_text()
     (tmp_path / "fmi3_forwarders.h").write_text(build_fmus.fmi3_forwarders(header))
     command = build_fmus.shim3_compile_command(tmp_path / "shim.so", "token", tmp_path,
                                                0x7FFFFF00, ["-Wall", "-Wextra"])

@@ -21,7 +21,7 @@ import pytest
 
 from fmu_controller import laws, rbf
 from fmu_plant import dynamics as dyn
-from fmu_plant import native
+from fmu_runtime import native
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("fmu_plant", "fmu_controller")
@@ -33,12 +33,6 @@ def test_the_kernels_are_loaded_in_a_source_checkout():
     assert not native.disabled()
     assert dyn._KERNEL is not None
     assert rbf._KERNEL is not None
-
-
-def test_the_loader_is_the_same_file_in_both_packages():
-    a = (REPO / "fmu_plant" / "native.py").read_bytes()
-    b = (REPO / "fmu_controller" / "native.py").read_bytes()
-    assert a == b
 
 
 # ------------------------------------------------------------------ plant
@@ -246,7 +240,7 @@ def test_the_build_takes_the_kernel_from_the_cache_and_builds_without_one(tmp_pa
     """The FMU build copies the kernel from the cache (compiled there once: the entry a
     source checkout uses too); when the cache folder cannot be written it compiles into
     the FMU's package directly, with the same bytes."""
-    from spacerobot_build.build_fmus import _build_kernel
+    from spacerobot_build.stage import build_kernel
 
     pkg = REPO / "fmu_plant"
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
@@ -254,14 +248,14 @@ def test_the_build_takes_the_kernel_from_the_cache_and_builds_without_one(tmp_pa
     assert not entry.exists()
     for staged in "abc":
         (tmp_path / staged).mkdir()
-    first = _build_kernel(pkg, tmp_path / "a")
+    first = build_kernel(pkg, tmp_path / "a")
     assert entry.is_file() and first.read_bytes() == entry.read_bytes()
     stamp = entry.stat().st_mtime_ns
-    second = _build_kernel(pkg, tmp_path / "b")                 # a cache hit: no compile
+    second = build_kernel(pkg, tmp_path / "b")                 # a cache hit: no compile
     assert entry.stat().st_mtime_ns == stamp and second.read_bytes() == entry.read_bytes()
     (tmp_path / "not_a_folder").write_text("")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "not_a_folder"))
-    third = _build_kernel(pkg, tmp_path / "c")
+    third = build_kernel(pkg, tmp_path / "c")
     assert third.read_bytes() == entry.read_bytes()
 
 
