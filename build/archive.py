@@ -10,6 +10,7 @@ import zipfile
 from pathlib import Path
 
 from .common import NATIVE, BuildError, is_junk
+from .elf_needs import ElfNeeds, elf_needs
 from .targets import target
 
 _LIBRARY_SUFFIXES = NATIVE.NATIVE_SUFFIXES
@@ -27,14 +28,51 @@ def _entry(name: str) -> zipfile.ZipInfo:
     return info
 
 
+#: Folders of pythonfmu's / pythonfmu3's archive that are not shipped with the shim: the
+#: Windows libraries, which have no status shim in front of them (a logged error would come
+#: back as OK, a bad URI reach pythonfmu unchecked). Nothing of the FMUs ran on Windows.
+UNSHIPPED_BINARIES = ("binaries/win64/", "binaries/x86_64-windows/")
+
+
+def shipped_members(raw, model_name: str, shim_library: Path | None, fmi_version: int = 2):
+    """(archive name, bytes) of each member of the tool's archive ``raw`` (an open
+    ZipFile) that goes into the FMU, renamed where the shim takes its place, and last the
+    shim; not modelDescription.xml (rewritten) nor the generated files."""
+    fmi = target(fmi_version)
+    inner_name = f"{fmi.platform}/{model_name}.so"
+    if shim_library is not None and inner_name not in raw.namelist():
+        raise BuildError(f"{fmi.tool} wrote no {inner_name} into the FMU")
+    for member in raw.namelist():
+        if member == "modelDescription.xml" or is_junk(member) or member.endswith("/"):
+            continue
+        if not fmi.ships_sources and member.startswith("sources/"):
+            continue
+        if shim_library is not None and member.startswith(UNSHIPPED_BINARIES):
+            continue
+        arcname = member
+        if shim_library is not None and member == inner_name:
+            arcname = f"{fmi.platform}/{model_name}_{fmi.tool}.so"
+        yield arcname, raw.read(member)
+    if shim_library is not None:
+        yield inner_name, shim_library.read_bytes()
+
+
+def binary_floors(raw_fmu: Path, model_name: str, shim_library: Path | None,
+                  fmi_version: int = 2) -> dict[str, ElfNeeds]:
+    """What each ELF library the FMU will ship needs (archive name -> NEEDED libraries and
+    the symbol versions of its undefined symbols, read from the file: elf_needs.py)."""
+    with zipfile.ZipFile(raw_fmu) as raw:
+        return {name: elf_needs(data) for name, data in
+                sorted(shipped_members(raw, model_name, shim_library, fmi_version))
+                if name.endswith(".so") and data[:4] == b"\x7fELF"}
+
+
 def write_fmu(raw_fmu: Path, path, model_name: str, model_description: bytes,
               shim_library: Path | None, extra: dict[str, str], fmi_version: int = 2) -> None:
     """Write the final FMU from pythonfmu's archive, the new XML, the shim and ``extra``,
     and last the manifest :data:`MANIFEST`: the SHA-256 of every native file written (the
     shim, the tool's libraries, the kernels), which the runtime checks before it loads a
     kernel and ``spacerobot validate`` checks for every file."""
-    fmi = target(fmi_version)
-    inner_name = f"{fmi.platform}/{model_name}.so"
     native = {}
 
     def write(name: str, data: bytes) -> None:
@@ -44,25 +82,13 @@ def write_fmu(raw_fmu: Path, path, model_name: str, model_description: bytes,
 
     with zipfile.ZipFile(raw_fmu) as raw, \
             zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as fmu:
-        members = raw.namelist()
-        if shim_library is not None and inner_name not in members:
-            raise BuildError(f"{fmi.tool} wrote no {inner_name} into the FMU")
-        clash = sorted(set(members) & (set(extra) | {MANIFEST}))
+        clash = sorted(set(raw.namelist()) & (set(extra) | {MANIFEST}))
         if clash:
             raise BuildError(f"{model_name}: the package itself ships {clash}, which the "
                              f"build generates; remove them from the package")
         write("modelDescription.xml", model_description)
-        for member in members:
-            if member == "modelDescription.xml" or is_junk(member) or member.endswith("/"):
-                continue
-            if not fmi.ships_sources and member.startswith("sources/"):
-                continue
-            arcname = member
-            if shim_library is not None and member == inner_name:
-                arcname = f"{fmi.platform}/{model_name}_{fmi.tool}.so"
-            write(arcname, raw.read(member))
-        if shim_library is not None:
-            write(inner_name, shim_library.read_bytes())
+        for arcname, data in shipped_members(raw, model_name, shim_library, fmi_version):
+            write(arcname, data)
         for name, text in extra.items():
             write(name, text.encode("utf-8"))
         fmu.writestr(_entry(MANIFEST), NATIVE.manifest_text(native).encode("ascii"))

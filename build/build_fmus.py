@@ -106,7 +106,9 @@ is running is delivered with, and fails, the next call that reaches Python. With
 (``--no-shim``) logged errors are only messages: the calls return ``fmi2OK``, and
 ``fmi2Instantiate`` checks nothing (any GUID is accepted; pythonfmu crashes the
 host on most legal resource URIs, see ``build/fmi2_status_shim.c``).
-The shim exists for linux64 only; pythonfmu's win64 library is shipped as it is.
+The shim exists for linux64 only, so the FMUs ship no Windows binary (pythonfmu's and
+pythonfmu3's win64 DLLs are left out: without the shim a logged error would come back as OK
+and a bad URI would reach pythonfmu unchecked); nothing of the FMUs has been run on Windows.
 """
 from __future__ import annotations
 
@@ -138,7 +140,7 @@ import warnings  # noqa: E402
 import zipfile  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from .archive import install_fmu  # noqa: E402
+from .archive import UNSHIPPED_BINARIES, binary_floors, install_fmu  # noqa: E402, F401
 from .common import (  # noqa: E402, F401  (the public names of the build)
     BUILD_DIR,
     DEFAULT_EXPERIMENT,
@@ -153,12 +155,14 @@ from .docs import (  # noqa: E402, F401
     C_HOST_ENVIRONMENT,
     PYTHON_REQUIREMENT,
     RUNTIME_REQUIREMENTS,
+    build_python_text,
     documentation_html,
     external_dependencies,
 )
 from .shim import (  # noqa: E402, F401
     FMI3_HAND_WRITTEN,
     FMI3_UNSUPPORTED,
+    SHIM_LIBS,
     SHIM_OPT,
     fmi3_forwarders,
     shim3_compile_command,
@@ -230,8 +234,10 @@ def build_fmu(package: str | os.PathLike, out_dir: str | os.PathLike | None = No
                                                       interface, guid)
         extra = {
             "resources/requirements.txt": "".join(f"{r}\n" for r in RUNTIME_REQUIREMENTS),
+            **({"resources/build_python.txt": build_python_text()} if shim else {}),
             "documentation/externalDependencies.txt": external_dependencies(
-                model_name, shim, fmi_version),
+                model_name, shim, fmi_version,
+                binary_floors(raw_fmu, model_name, shim_library, fmi_version)),
             "documentation/index.html": documentation_html(interface, guid, fmi_version),
         }
         return install_fmu(raw_fmu, out_dir, model_name, model_description, shim_library,
