@@ -5,7 +5,9 @@ Usage::
     python build/build_fmus.py [--out DIR] [--only plant|controller] [--no-shim] [--fmi 2|3|all]
 
 or from Python ``from spacerobot_build.build_fmus import build_all, build_fmu``.
-The FMUs land in ``build/`` unless another directory is given; the FMI 3.0 ones
+The FMUs land in ``spacerobot_build.default_build_dir()`` unless another directory is
+given (the repository's ``build/`` in a source checkout, ``./build`` in the working folder
+when installed: never site-packages); the FMI 3.0 ones
 (``--fmi 3``: pythonfmu3, slave scripts ``<MODEL_NAME>_fmi3.py``, the FMI 3.0 status shim
 ``build/fmi3_status_shim.c``) in its ``fmi3`` sub-folder. The steps below are those of
 FMI 2.0; docs/design.md, section 11 says what differs for FMI 3.0.
@@ -119,6 +121,11 @@ from xml.etree import ElementTree as ET
 import fmpy
 
 BUILD_DIR = Path(__file__).resolve().parent
+try:
+    from spacerobot_build import default_build_dir
+except ImportError:     # run as a script from a checkout that is not installed: its build/
+    def default_build_dir() -> Path:
+        return BUILD_DIR
 REPO_ROOT = BUILD_DIR.parent
 SHIM_SOURCE = BUILD_DIR / "fmi2_status_shim.c"
 #: The FMI 3.0 status shim's hand-written C; its plain forwarders are generated at build
@@ -289,10 +296,11 @@ def slave_script(package: str | os.PathLike, fmi_version: int = 2) -> Path:
 def output_dir(out_dir: str | os.PathLike | None, fmi_version: int = 2) -> Path:
     """Where the FMUs of ``fmi_version`` go: ``out_dir`` (FMI 2.0) or ``out_dir/fmi3``.
 
-    ``out_dir`` defaults to the ``build/`` directory.
+    ``out_dir`` defaults to :func:`spacerobot_build.default_build_dir` (the repository's
+    ``build/`` in a source checkout, ``./build`` when installed).
     """
     _check_version(fmi_version)
-    base = Path(out_dir) if out_dir is not None else BUILD_DIR
+    base = Path(out_dir) if out_dir is not None else default_build_dir()
     return base / _SUBDIR[fmi_version] if _SUBDIR[fmi_version] else base
 
 
@@ -1159,7 +1167,7 @@ def _write_fmu(raw_fmu: Path, target: Path, model_name: str, model_description: 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", type=Path, default=BUILD_DIR,
+    parser.add_argument("--out", type=Path, default=default_build_dir(),
                         help="directory for the .fmu files (default: %(default)s)")
     parser.add_argument("--only", choices=sorted(PACKAGES),
                         help="build only this FMU")

@@ -149,6 +149,31 @@ def fmu_archive(path, what: str = "FMU", shown=None, interface: str = "co-simula
         return [f"{what} {p}: cannot read the archive: {exc}"]
 
 
+def fmu_problems(path, what: str = "FMU") -> list[str]:
+    """Every problem found in an FMU archive of any origin (``spacerobot validate``):
+    :func:`fmu_archive`'s (checked for co-simulation if the FMU offers it, else for model
+    exchange) and fmpy.validation.validate_fmu's (schema, variables, structure). An
+    archive that is no readable zip gets only the first kind (fmpy cannot open it)."""
+    from fmpy.validation import validate_fmu
+
+    p = Path(path)
+    interface = "co-simulation"
+    try:
+        md = model_description(p)
+        if md.coSimulation is None and md.modelExchange is not None:
+            interface = "model exchange"
+    except Exception:  # noqa: BLE001 - fmu_archive below names what is wrong
+        md = None
+    problems = fmu_archive(p, what, interface=interface)
+    if md is None and problems:          # not an FMU fmpy can open: nothing more to check
+        return problems
+    try:
+        found = validate_fmu(str(p))
+    except Exception as exc:  # noqa: BLE001 - fmpy raises many types on bad input
+        found = [f"fmpy.validation.validate_fmu failed: {type(exc).__name__}: {exc}"]
+    return problems + [f for f in found if f not in problems]
+
+
 def _elf_problem(data: bytes) -> str | None:
     """Why ``data`` is not a complete ELF file (None: header and tables fit in the file)."""
     if len(data) < 64 or data[:4] != _ELF_MAGIC:

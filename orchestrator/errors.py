@@ -56,3 +56,34 @@ class TimedOut(Stopped):
 class WorkersLost(RuntimeError):
     """The sweep's own LocalCluster has had no worker process for too long (they died and
     were not replaced): its cases would wait forever."""
+
+
+def close_matches(word: str, choices, n: int = 3) -> list[str]:
+    """Up to ``n`` of ``choices`` close to ``word`` (difflib's ratio >= 0.6, ignoring case),
+    closest first, equally close ones in the order given."""
+    import difflib
+
+    choices = list(dict.fromkeys(str(c) for c in choices))
+    by_lower: dict[str, list[str]] = {}
+    for c in choices:
+        by_lower.setdefault(c.lower(), []).append(c)
+    key, order = str(word).lower(), list(by_lower)
+    hits = difflib.get_close_matches(key, order, n=n, cutoff=0.6)
+    hits.sort(key=lambda h: (-round(difflib.SequenceMatcher(None, key, h).ratio(), 9),
+                             order.index(h)))
+    return [c for h in hits for c in by_lower[h]][:n]
+
+
+def did_you_mean(word: str, choices, n: int = 3, shown=None) -> str:
+    """The hint for a name that is not one of ``choices``: `` (did you mean 'a' or 'b'?)``,
+    or '' when none is close (:func:`close_matches`). ``shown`` maps a choice to the text
+    to suggest (e.g. a bare parameter name to 'controller.NAME'). The one place the command
+    line and the orchestrator suggest names (sub-commands, options, parameters, recorded
+    signals, sweep axes, plot metrics)."""
+    names = close_matches(word, choices, n)
+    if shown is not None:
+        names = list(dict.fromkeys(s for c in names for s in (
+            shown[c] if isinstance(shown[c], (list, tuple)) else [shown[c]])))[:n]
+    if not names:
+        return ""
+    return " (did you mean " + " or ".join(f"'{c}'" for c in names) + "?)"

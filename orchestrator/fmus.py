@@ -11,18 +11,24 @@ version (2, default, or 3).
 """
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
+import spacerobot_build
 from orchestrator.cosim import system
 
 REPO = Path(__file__).resolve().parent.parent
-DEFAULT_BUILD = REPO / "build"
-BUILD_INPUTS = (("fmu_plant", "*.py"), ("fmu_controller", "*.py"), ("build", "*.py"),
-                ("build", "*.c"), ("build", "*.h"))
+#: the build folder when none is given (spacerobot_build.default_build_dir: the repository's
+#: build/ in a source checkout, ./build when installed; never site-packages)
+DEFAULT_BUILD = spacerobot_build.default_build_dir()
+_SCRIPTS = spacerobot_build.HERE.name     # build/ in a checkout, spacerobot_build/ installed
+BUILD_INPUTS = (("fmu_plant", "*.py"), ("fmu_controller", "*.py"), (_SCRIPTS, "*.py"),
+                (_SCRIPTS, "*.c"), (_SCRIPTS, "*.h"))
 
 
 def build_inputs() -> list[Path]:
-    """Every file whose change makes the built FMUs stale."""
+    """Every file whose change makes the built FMUs stale (the FMU packages and the build
+    script with its shim sources, beside each other in a checkout and when installed)."""
     return sorted(p for folder, pattern in BUILD_INPUTS for p in (REPO / folder).rglob(pattern))
 
 
@@ -33,14 +39,24 @@ def fmu_paths(build_dir: Path, fmi_version: int = 2) -> dict:
     return system.fmu_paths(output_dir(build_dir, fmi_version))
 
 
-def ensure_built(build_dir: Path, force: bool = False, fmi_version: int = 2) -> dict:
+def ensure_built(build_dir: Path, force: bool = False, fmi_version: int = 2, log=None) -> dict:
     """Build both FMUs of ``fmi_version`` unless present and newer than every build input;
-    return their paths (:func:`fmu_paths`)."""
+    return their paths (:func:`fmu_paths`). ``log(text)`` hears of a build before it starts
+    and of each FMU it wrote (the command line prints them on stderr)."""
     paths = fmu_paths(build_dir, fmi_version)
     newest = max((p.stat().st_mtime for p in build_inputs()), default=0.0)
-    stale = force or any(not p.exists() or p.stat().st_mtime < newest for p in paths.values())
+    missing = [p for p in paths.values() if not p.exists()]
+    stale = force or missing or any(p.stat().st_mtime < newest for p in paths.values())
     if stale:
         from spacerobot_build.build_fmus import build_all
 
-        build_all(build_dir, fmi_version=fmi_version)
+        why = "as asked" if force else "missing" if missing else "older than their sources"
+        if log:
+            log(f"building the FMI {fmi_version}.0 FMUs into {paths['plant'].parent} ({why}); "
+                f"this takes about a minute")
+        t0 = time.perf_counter()
+        built = build_all(build_dir, fmi_version=fmi_version)
+        if log:
+            log(f"built {' and '.join(map(str, built or []))} "
+                f"({time.perf_counter() - t0:.0f} s)")
     return paths

@@ -111,9 +111,11 @@ def test_no_import_cycles():
 
 # what `spacerobot --help` and every `spacerobot COMMAND --help` must not load: the
 # sub-commands' dependencies (numpy and fmpy included: parsing needs neither, and they are
-# most of a command's start-up), imported only when a command runs (issue 13)
+# most of a command's start-up), imported only when a command runs (issue 13); the package
+# spacerobot_build itself is stdlib-only (it says where the build folder is), its build
+# script imports fmpy
 HEAVY = ("numpy", "fmpy", "lxml", "pythonfmu", "dask", "distributed", "matplotlib", "pyarrow",
-         "libcosimpy", "ecospy", "sympy", "spacerobot_build", "orchestrator.cosim.master")
+         "libcosimpy", "ecospy", "sympy", "spacerobot_build.build_fmus", "orchestrator.cosim.master")
 
 
 def _loaded_after(code: str) -> list[str]:

@@ -8,11 +8,13 @@ error (exit 2).
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 import time
+from pathlib import Path
 
 from orchestrator import values
-from orchestrator.errors import ConfigurationError
+from orchestrator.errors import ConfigurationError, did_you_mean
 
 # exit codes (README "Command line" and "What happens when things go wrong")
 EXIT_OK, EXIT_INTERNAL, EXIT_CONFIG, EXIT_INCOMPLETE, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
@@ -99,8 +101,136 @@ class RunProgress:
         self.stream.flush()
 
 
-def add_progress_argument(parser, what: str = "the run") -> None:
-    """The ``--progress`` option (:class:`RunProgress`) of a command that runs simulations."""
-    parser.add_argument("--progress", action="store_true",
-                        help=f"print a line on stderr each time {what} passes another "
-                             f"{RunProgress.PERCENT} %% of its stop time")
+def add_progress_argument(parser, what: str = "a line each time the run passes another "
+                                             f"{RunProgress.PERCENT} %% of its stop time") -> None:
+    """``--progress/--no-progress`` of a long command: on by default when stderr is a
+    terminal, off otherwise (:func:`progress_on`); the one progress convention of the CLI.
+    ``what``: what the progress shows (argparse help text: % doubled)."""
+    parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                        help=f"progress on stderr: {what} (default: on when stderr is a "
+                             f"terminal, off otherwise)")
+
+
+def progress_on(args) -> bool:
+    """Whether a command shows progress: ``--progress`` / ``--no-progress``, else whether
+    stderr is a terminal."""
+    chosen = getattr(args, "progress", None)
+    if chosen is not None:
+        return bool(chosen)
+    try:
+        return sys.stderr.isatty()
+    except (AttributeError, ValueError):    # a closed or replaced stream
+        return False
+
+
+def notice(text: str) -> None:
+    """One line on stderr about work the user waits for (an FMU build) or files written
+    outside the command's own output."""
+    print(text, file=sys.stderr, flush=True)
+
+
+def build_log(args=None):
+    """The ``log`` of :func:`orchestrator.fmus.ensure_built` for a command: a build is always
+    announced (it takes a minute and writes the FMUs), its steps only with progress."""
+    verbose = args is not None and progress_on(args)
+
+    def log(text: str, detail: bool = False) -> None:
+        if verbose or not detail:
+            notice(text)
+    return log
+
+
+def free_name(out, stem: str, suffixes=(".csv", ".json")) -> str:
+    """``stem`` if no ``out/stem<suffix>`` exists, else the first free ``stem-2``,
+    ``stem-3``, ...: the default name of a run never replaces an earlier run."""
+    out = Path(out)
+    k, name = 1, stem
+    while any((out / f"{name}{sfx}").exists() for sfx in suffixes):
+        k += 1
+        name = f"{stem}-{k}"
+    return name
+
+
+def refuse_existing(paths, overwrite: bool, what: str = "") -> None:
+    """ConfigurationError naming the files of ``paths`` that exist, unless ``overwrite``:
+    nothing is replaced silently."""
+    if overwrite:
+        return
+    there = [str(p) for p in paths if Path(p).exists()]
+    if there:
+        raise ConfigurationError(f"{', '.join(there)} exist{'s' if len(there) == 1 else ''}"
+                                 f"{what}: give another name or --overwrite to replace")
+
+
+def add_overwrite_argument(parser, what: str) -> None:
+    parser.add_argument("--overwrite", action="store_true",
+                        help=f"replace {what} if it exists (without it an existing file is "
+                             f"refused)")
+
+
+# ----------------------------------------------------------------- the parser's manners
+class HelpFormatter(argparse.HelpFormatter):
+    """Every option's default in its help: ``(default: X)`` appended unless the help names
+    the default itself; no default shown for flags, empty lists and None (whose help says
+    what happens)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "%(default)" in text or "default" in text.lower():
+            return text
+        d = action.default
+        if (d is None or d is argparse.SUPPRESS or d is False or d == []
+                or action.nargs == 0 or not action.option_strings):
+            return text
+        return f"{text} (default: %(default)s)" if text else "default: %(default)s"
+
+
+class RawHelpFormatter(argparse.RawDescriptionHelpFormatter, HelpFormatter):
+    """:class:`HelpFormatter` that keeps the description's and epilog's line breaks."""
+
+
+class Parser(argparse.ArgumentParser):
+    """The parser of ``spacerobot`` and of every sub-command (argparse makes sub-parsers of
+    the parent's class): a usage error is one line with a hint, never the usage block,
+    and a name close to a sub-command, option or choice is suggested
+    (:func:`orchestrator.errors.did_you_mean`)."""
+
+    def __init__(self, *a, **kw):
+        kw.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*a, **kw)
+
+    def error(self, message):
+        self.exit(EXIT_CONFIG, f"{self.prog}: error: {self._with_hint(message)} "
+                               f"(see '{self.prog} --help')\n")
+
+    def _with_hint(self, message: str) -> str:
+        m = re.search(r"invalid choice: '([^']*)' \(choose from ([^)]*)\)", message)
+        if m:
+            choices = [c for a in self._actions if a.choices for c in a.choices]
+            hint = did_you_mean(m.group(1), [str(c) for c in choices])
+            if hint:
+                return message[:m.start()] + f"invalid choice: '{m.group(1)}'{hint}" + \
+                    message[m.end():]
+        return message
+
+    def parse_args(self, args=None, namespace=None):
+        ns, extras = self.parse_known_args(args, namespace)
+        if extras:
+            owner = self._chosen(ns) or self
+            hints = []
+            options = [o for a in owner._actions for o in a.option_strings]
+            for token in extras:
+                if token.startswith("-") and len(token) > 1:
+                    hint = did_you_mean(token.split("=", 1)[0], options)
+                    if hint:
+                        hints.append(f"{token}{hint}")
+            owner.error(f"unrecognized arguments: {' '.join(extras)}"
+                        + (f"; {'; '.join(hints)}" if hints else ""))
+        return ns
+
+    def _chosen(self, ns):
+        """The sub-command's parser that parsed ``ns`` (None: no sub-command)."""
+        for a in self._actions:
+            if isinstance(a, argparse._SubParsersAction):
+                return a.choices.get(getattr(ns, a.dest, None) or "")
+        return None

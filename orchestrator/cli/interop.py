@@ -7,10 +7,15 @@ from pathlib import Path
 from orchestrator.checks import output_dir, result_name
 from orchestrator.cli.common import (
     RunProgress,
+    add_overwrite_argument,
     add_progress_argument,
     assignment,
+    build_log,
     finish_run,
+    free_name,
     on_off,
+    progress_on,
+    refuse_existing,
     seconds,
 )
 from orchestrator.errors import ConfigurationError
@@ -22,8 +27,9 @@ def _cmd_export(args):
     from orchestrator.fmus import ensure_built
     from orchestrator.interop.ssp import PARAMETER_SET, SSD_NAME, export_ssp, validate_ssp
 
+    refuse_existing([args.out], args.overwrite)
     build_dir = Path(args.build_dir)
-    ensure_built(build_dir)
+    ensure_built(build_dir, log=build_log(args))
     params = {}
     if args.tau_f is not None:
         params["controller.enable_fast"] = args.tau_f
@@ -61,15 +67,19 @@ def _register_ssp(subparsers):
                     "paper's settings, overridable with --set) into one .ssp file, then "
                     "validate it against the SSP 1.0 schema.")
     p.add_argument("--out", default="SpaceRobotClosedLoop.ssp", help="archive path")
+    add_overwrite_argument(p, "the archive")
     p.add_argument("--step", type=seconds("--step"), default=1e-3,
                    help="fixed base step written for libcosim (osp:FixedStepAlgorithm) [s]")
-    p.add_argument("--stop-time", type=seconds("--stop-time"), default=20.0, help="DefaultExperiment stop [s]")
+    p.add_argument("--stop-time", type=seconds("--stop-time"), default=20.0,
+                   help="DefaultExperiment stop [s]")
     p.add_argument("--tau-f", type=on_off("--tau-f"), default=None, metavar="on|off",
                    help="fast controller tau_f on or off (default on)")
     p.add_argument("--set", type=assignment(), action="append", metavar="NAME=VALUE",
                    help="override a parameter in the parameter set (plant.NAME / "
-                        "controller.NAME, or NAME if unique)")
-    p.add_argument("--build-dir", default=str(DEFAULT_BUILD))
+                        "controller.NAME, or NAME if unique; default: the paper's values)")
+    p.add_argument("--build-dir", default=str(DEFAULT_BUILD),
+                   help="folder of the FMUs, built there if missing or stale")
+    add_progress_argument(p, "a line per FMU built")
     p.set_defaults(fn=_cmd_export)
 
     p = subparsers.add_parser("validate-ssp", help="check an SSP archive against the SSP 1.0 "
@@ -100,13 +110,17 @@ def _cmd_run_ssp(args):
     from orchestrator.output.report import metrics_table
     from orchestrator.output.results import write_result
 
-    name = result_name(args.name or f"ssp_{args.tool}")
+    name = None if args.name is None else result_name(args.name)
     out = output_dir(args.out)
+    if name is None:
+        name = free_name(out, f"ssp_{args.tool}")
+    else:
+        refuse_existing([out / f"{name}.csv", out / f"{name}.json"], args.overwrite)
     with INTERRUPT:
         try:
             res = run_tool(args.tool, args.ssp, args.stop_time, args.step,
                            progress=RunProgress(f"run-ssp {args.tool}", args.stop_time)
-                           if args.progress else None)
+                           if progress_on(args) else None)
         except HostError as exc:
             print(f"spacerobot run-ssp: error: {exc}", file=sys.stderr)
             return 2
@@ -115,7 +129,7 @@ def _cmd_run_ssp(args):
         paths = write_result(res, out, name, extra={"tool": args.tool, "ssp": str(args.ssp),
                                                     "metrics": m})
     print(f"{args.tool}: {len(res.time)} samples, {res.wall_time:.2f} s wall; wrote "
-          f"{paths['csv']}")
+          f"{paths['csv']} and {paths['json']}")
     print(metrics_table({name: m}))
     return finish_run(res, name)
 
@@ -133,13 +147,15 @@ def _register_hosts(subparsers):
         description="Run an SSP archive written by 'spacerobot export-ssp' in another "
                     "co-simulation tool and write the result like 'simulate' does.")
     p.add_argument("ssp", help=".ssp archive")
-    p.add_argument("--tool", choices=TOOLS, default="libcosim")
+    p.add_argument("--tool", choices=TOOLS, default="libcosim", help="the tool that runs it")
     p.add_argument("--stop-time", type=seconds("--stop-time"), default=20.0,
                    help="[s]")
     p.add_argument("--step", type=seconds("--step"), default=1e-3,
                    help="fixed step [s]")
     p.add_argument("--out", default="results", help="output folder")
-    p.add_argument("--name", default=None, help="result file stem (default ssp_TOOL)")
+    p.add_argument("--name", default=None,
+                   help="result file stem (default: ssp_TOOL, or ssp_TOOL-2, ... if taken)")
+    add_overwrite_argument(p, "OUT/NAME.csv and .json")
     add_progress_argument(p)
     p.set_defaults(fn=_cmd_run_ssp)
 

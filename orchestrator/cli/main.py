@@ -11,18 +11,38 @@ import importlib
 import os
 import sys
 
-from orchestrator.cli.common import EXIT_CONFIG, EXIT_INTERNAL, EXIT_INTERRUPTED
+from orchestrator.cli.common import EXIT_CONFIG, EXIT_INTERNAL, EXIT_INTERRUPTED, Parser
 from orchestrator.errors import ConfigurationError
 
 # the modules that add sub-commands, in the order of `spacerobot --help`
 COMMANDS = ("orchestrator.cli.run", "orchestrator.cli.sweep", "orchestrator.cli.interop")
 
 
+def version() -> str:
+    """The installed distribution's version (importlib.metadata); in a source tree that was
+    not installed, pyproject.toml's with '+source'; else 'unknown'."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("spacerobot")
+    except metadata.PackageNotFoundError:
+        import re
+        from pathlib import Path
+
+        pyproject = Path(__file__).resolve().parents[2] / "pyproject.toml"
+        try:
+            m = re.search(r'^version\s*=\s*"([^"]+)"', pyproject.read_text(), re.M)
+        except OSError:
+            m = None
+        return f"{m.group(1)}+source" if m else "unknown"
+
+
 def make_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="spacerobot", description=(
+    ap = Parser(prog="spacerobot", description=(
         "Co-simulation of a free-floating flexible-joint space robot (SpaceRobotPlant.fmu) "
         "and its adaptive RBF-NN vibration-suppression controller (FlexJointController.fmu)."))
-    sub = ap.add_subparsers(dest="command", required=True)
+    ap.add_argument("--version", action="version", version=f"spacerobot {version()}")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for mod in COMMANDS:
         importlib.import_module(mod).register(sub)
     return ap

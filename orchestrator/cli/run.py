@@ -16,12 +16,18 @@ from orchestrator.cli.common import (
     EXIT_INTERRUPTED,
     EXIT_OK,
     RunProgress,
+    add_overwrite_argument,
     add_progress_argument,
     arg,
     assignment,
+    build_log,
     finish_run,
+    free_name,
     integer,
+    notice,
     on_off,
+    progress_on,
+    refuse_existing,
     seconds,
 )
 from orchestrator.cosim.system import PLANT_INTERFACES
@@ -41,12 +47,19 @@ def _geometry(res) -> dict:
 
 
 def cmd_build(args):
-    from spacerobot_build.build_fmus import build_all, fmi_versions
+    import time
+
+    from spacerobot_build.build_fmus import PACKAGES, build_fmu, fmi_versions
 
     output_dir(args.out)
+    verbose = progress_on(args)
     for version in fmi_versions(args.fmi):
-        for p in build_all(args.out, shim=not args.no_shim, fmi_version=version):
-            print(f"built {p}")
+        for package in PACKAGES.values():
+            if verbose:
+                notice(f"build: {package} (FMI {version}.0) ...")
+            t0 = time.perf_counter()
+            p = build_fmu(package, args.out, shim=not args.no_shim, fmi_version=version)
+            print(f"built {p}" + (f" ({time.perf_counter() - t0:.0f} s)" if verbose else ""))
     return 0
 
 
@@ -55,7 +68,7 @@ def built_fmus(args, force: bool = False) -> dict:
     then ``--plant-fmu`` / ``--controller-fmu`` in their place (any FMI version: mixed
     loops). {'plant': Path, 'controller': Path}."""
     build_dir = Path(args.build_dir)
-    paths = dict(ensure_built(build_dir, force=force, fmi_version=args.fmi))
+    paths = dict(ensure_built(build_dir, force=force, fmi_version=args.fmi, log=build_log(args)))
     for role in ("plant", "controller"):
         chosen = getattr(args, f"{role}_fmu", None)
         if chosen is not None:
@@ -99,8 +112,12 @@ def cmd_simulate(args):
     from orchestrator.cosim.system import run_scenario
     from orchestrator.output.results import write_result
 
-    name = result_name(args.name)
+    name = None if args.name is None else result_name(args.name)
     out = output_dir(args.out)
+    if name is None:
+        name = free_name(out, "run")
+    else:
+        refuse_existing([out / f"{name}.csv", out / f"{name}.json"], args.overwrite)
     _check_interface(args)
     fmus = built_fmus(args)
     sc = scenario_from_args(args)
@@ -111,7 +128,7 @@ def cmd_simulate(args):
     with INTERRUPT:       # a Ctrl-C from here on stops the run and still writes the result
         res = run_scenario(sc, fmus=fmus, record=record, plant_interface=args.plant_interface,
                            rtol=args.rtol, progress=RunProgress("simulate", sc.stop_time)
-                           if args.progress else None)
+                           if progress_on(args) else None)
         m = metrics.compute(res)
         paths = write_result(res, out, name, extra={"scenario": sc.__dict__, "metrics": m})
     print(f"wrote {paths['csv']} and {paths['json']} ({len(res.time)} samples, "
@@ -134,15 +151,25 @@ def _load(path):
     return res
 
 
+def _csv_of(path) -> Path:
+    """The result CSV a path names: the file, or the one CSV of a folder (read_result
+    refuses a folder holding several)."""
+    p = Path(path)
+    return next(iter(sorted(p.glob("*.csv"))), p) if p.is_dir() else p
+
+
 def cmd_plot(args):
     from orchestrator.output import plots
 
-    name = result_name(args.prefix, "--prefix")
+    if args.prefix is not None:
+        result_name(args.prefix, "--prefix")
     res = _load(args.result)
-    out = output_dir(args.out or (Path(args.result) if Path(args.result).is_dir()
-                                  else Path(args.result).parent))
-    for p in (plots.plot_joint_tracking(res, out / f"{name}_joints.png"),
-              plots.plot_rotor_tracking(res, out / f"{name}_rotors.png")):
+    csv = _csv_of(args.result)
+    name = args.prefix if args.prefix is not None else csv.stem
+    out = output_dir(args.out or csv.parent)
+    files = (out / f"{name}_joints.png", out / f"{name}_rotors.png")
+    refuse_existing(files, args.overwrite)
+    for p in (plots.plot_joint_tracking(res, files[0]), plots.plot_rotor_tracking(res, files[1])):
         print(f"wrote {p}")
     return 0
 
@@ -152,15 +179,18 @@ def cmd_animate(args):
 
     res = _load(args.result)
     geo = _geometry(res)
-    out = Path(args.out or (Path(args.result) if Path(args.result).is_dir()
-                            else Path(args.result).parent) / "robot.gif")
+    csv = _csv_of(args.result)
+    out = Path(args.out or csv.with_suffix(".gif"))
     if out.is_dir():
         raise ConfigurationError(f"--out {out} is a folder; give the GIF's file name")
+    refuse_existing([out], args.overwrite)
     output_dir(out.parent, "the GIF's folder")
     if len(res.time) < 2:
         raise ConfigurationError(f"{args.result}: {len(res.time)} sample(s); an animation "
                                  f"needs at least 2")
-    print(f"wrote {plots.animate(res, out, geo, fps=args.fps, duration=args.duration)}")
+    last = res.time[-1] if args.duration is None else min(res.time[-1], args.duration)
+    progress = RunProgress("animate", last) if progress_on(args) else None
+    print(f"wrote {plots.animate(res, out, geo, fps=args.fps, duration=args.duration, progress=progress)}")
     return 0
 
 
@@ -179,29 +209,46 @@ def cmd_report(args):
 
 
 def cmd_validate(args):
-    from fmpy.validation import validate_fmu
-
-    from orchestrator.checks import fmu_archive
+    from orchestrator.checks import fmu_problems
     from orchestrator.fmus import fmu_paths
 
+    if args.paths:
+        missing = [p for p in args.paths if not Path(p).exists()]
+        if missing:
+            raise ConfigurationError(f"{', '.join(missing)}: no such file")
+        targets = [(None, Path(p)) for p in args.paths]
+    else:
+        targets = list(fmu_paths(Path(args.build_dir), args.fmi).items())
     bad = 0
-    for name, p in fmu_paths(Path(args.build_dir), args.fmi).items():
-        if not p.exists():
+    for name, p in targets:
+        if name is not None and not p.exists():
             print(f"{name}: {p} missing (run 'spacerobot build')")
             bad += 1
             continue
-        # an archive that cannot be loaded is reported, not handed to validate_fmu
-        problems = fmu_archive(p, name)
-        if not problems:
-            try:
-                problems = validate_fmu(str(p))
-            except Exception as exc:  # noqa: BLE001 - fmpy raises many types on bad input
-                problems = [f"fmpy.validation.validate_fmu failed: {type(exc).__name__}: {exc}"]
-        print(f"{name}: {p.name}: {len(problems)} problem(s)")
+        if _is_ssp(p):
+            from orchestrator.interop.ssp import validate_ssp
+
+            problems = validate_ssp(p)
+        else:
+            problems = fmu_problems(p, name or "FMU")
+        print(f"{name + ': ' + p.name if name else p}: {len(problems)} problem(s)")
         for pr in problems:
             print(f"  - {pr}")
         bad += len(problems)
     return 1 if bad else 0
+
+
+def _is_ssp(path: Path) -> bool:
+    """An SSP archive: named .ssp, or a zip holding SystemStructure.ssd."""
+    import zipfile
+
+    if path.suffix.lower() == ".ssp":
+        return True
+    try:
+        with zipfile.ZipFile(path) as z:
+            return "SystemStructure.ssd" in z.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return False
 
 
 def cmd_paper(args):
@@ -218,7 +265,7 @@ def cmd_paper(args):
     with INTERRUPT:
         report, status = run_paper(build_dir, out, stop_time=args.stop_time, step=args.step,
                                    fmus=fmus, progress=(lambda key, stop: RunProgress(
-                                       f"paper {key}", stop)) if args.progress else None)
+                                       f"paper {key}", stop)) if progress_on(args) else None)
     print(f"wrote {report}")
     if status == "interrupted":
         print(f"INTERRUPTED: the finished cases and the interrupted one are in {out}; the "
@@ -233,29 +280,37 @@ def cmd_paper(args):
 
 def register(sub) -> None:
     """Add the commands of this module to the ``spacerobot`` parser."""
-    p = sub.add_parser("build", help="build build/SpaceRobotPlant.fmu and FlexJointController.fmu")
-    p.add_argument("--out", default=str(DEFAULT_BUILD), help="output folder (default: build/)")
+    p = sub.add_parser("build", help="build SpaceRobotPlant.fmu and FlexJointController.fmu",
+                       description="Build both FMUs into --out (a source checkout: the "
+                                   "repository's build/; installed: build/ in the working "
+                                   "folder, never site-packages).")
+    p.add_argument("--out", default=str(DEFAULT_BUILD), help="output folder")
     p.add_argument("--no-shim", action="store_true",
                    help="ship pythonfmu's binary without the FMI status shim (no C compiler "
                         "needed; bad inputs then give fmi2OK/fmi3OK with a logged message instead of "
                         "fmi2Error/fmi3Error, and neither the GUID nor the resource URI is checked)")
     p.add_argument("--fmi", default="2", metavar="2|3|all",
                    help="FMI version: 2 (pythonfmu, into --out), 3 (pythonfmu3: Co-Simulation "
-                        "FMUs, the plant also Model Exchange, into --out/fmi3) or all "
-                        "(default: 2)")
+                        "FMUs, the plant also Model Exchange, into --out/fmi3) or all")
+    add_progress_argument(p, "a line per FMU built")
     p.set_defaults(fn=cmd_build)
 
-    p = sub.add_parser("simulate", help="run one closed-loop co-simulation through the FMUs")
+    p = sub.add_parser("simulate", help="run one closed-loop co-simulation through the FMUs",
+                       description="Run plant and controller FMUs in closed loop and write "
+                                   "OUT/NAME.csv and OUT/NAME.json. Without --name a run never "
+                                   "replaces another: it is 'run', or 'run-2', 'run-3', ... if "
+                                   "taken; an existing --name is refused without --overwrite.")
     p.add_argument("--tau-f", type=on_off("--tau-f"), default=None, metavar="on|off",
                    help="fast controller tau_f (VDFC, eq 6) on or off (default on)")
     p.add_argument("--nn", type=on_off("--nn"), default=None, metavar="on|off",
-                   help="RBF network + robust term on or off (off: Kv*s baseline)")
+                   help="RBF network + robust term on or off (off: Kv*s baseline; default on)")
     p.add_argument("--step", type=seconds("--step"), default=1e-3,
                    help="base communication step [s]")
     p.add_argument("--plant-step", type=seconds("--plant-step"), default=None,
                    help="plant communication step [s], a multiple of --step (default --step)")
     p.add_argument("--controller-step", type=seconds("--controller-step"), default=None,
-                   help="controller communication step [s], a multiple of --step")
+                   help="controller communication step [s], a multiple of --step (default "
+                        "--step)")
     p.add_argument("--plant-substep", type=seconds("--plant-substep"), default=None,
                    help="largest internal RK4 step of the plant [s] (default 1e-3)")
     p.add_argument("--stop-time", type=seconds("--stop-time"), default=20.0, help="[s]")
@@ -264,46 +319,74 @@ def register(sub) -> None:
     p.add_argument("--record", action="append", metavar="FMU.VAR[,...]",
                    help="record only these signals (plus those the metrics and the divergence "
                         "check need); default: every output of both FMUs")
-    p.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), default="gauss-seidel")
+    p.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
+                   help="gauss-seidel: the controller sees the plant's outputs of the same "
+                        "communication point; jacobi: both FMUs step from the previous point's "
+                        "values")
     p.add_argument("--set", type=assignment(), action="append", metavar="NAME=VALUE",
                    help="set a parameter of either FMU; NAME or plant.NAME / controller.NAME "
-                        "when both have it (e.g. plant.K1 stiffness vs controller.K1 gain)")
-    p.add_argument("--name", default="run", help="result file stem")
+                        "when both have it (e.g. plant.K1 stiffness vs controller.K1 gain); "
+                        "default: the paper's values")
+    p.add_argument("--name", default=None,
+                   help="result file stem (default: run, or run-2, run-3, ... if taken)")
     p.add_argument("--out", default="results", help="output folder")
-    p.add_argument("--build-dir", default=str(DEFAULT_BUILD))
+    add_overwrite_argument(p, "OUT/NAME.csv and .json")
+    p.add_argument("--build-dir", default=str(DEFAULT_BUILD),
+                   help="folder of the FMUs, built there if missing or stale")
     add_progress_argument(p)
     _fmu_arguments(p)
     p.add_argument("--plant-interface", choices=PLANT_INTERFACES, default="cs",
-                   help="cs: the plant as co-simulation FMU (default); me: the FMI 3.0 Model "
+                   help="cs: the plant as co-simulation FMU; me: the FMI 3.0 Model "
                         "Exchange plant, integrated by fmpy's CVode between the controller's "
                         "samples (needs --fmi 3; much slower, see README)")
     p.add_argument("--rtol", type=arg(values.to_real, "--rtol"), default=None,
                    help="CVode relative tolerance of the Model Exchange plant (default 1e-8)")
     p.set_defaults(fn=cmd_simulate)
 
-    p = sub.add_parser("plot", help="PNG figures like the paper's Figs 3-6 from a result")
-    p.add_argument("result", help="result CSV (or folder holding one)")
+    p = sub.add_parser("plot", help="PNG figures like the paper's Figs 3-6 from a result",
+                       description="Write PREFIX_joints.png and PREFIX_rotors.png; an existing "
+                                   "file is refused without --overwrite.")
+    p.add_argument("result", help="result CSV (or a folder holding exactly one)")
     p.add_argument("--out", default=None, help="output folder (default: beside the result)")
-    p.add_argument("--prefix", default="fig")
+    p.add_argument("--prefix", default=None,
+                   help="file name prefix (default: the result's stem, e.g. run-2)")
+    add_overwrite_argument(p, "the PNG files")
     p.set_defaults(fn=cmd_plot)
 
-    p = sub.add_parser("animate", help="GIF of the base and arm moving")
-    p.add_argument("result")
-    p.add_argument("--out", default=None, help="GIF path")
-    p.add_argument("--fps", type=integer("--fps", 1), default=20)
+    p = sub.add_parser("animate", help="GIF of the base and arm moving",
+                       description="Write a GIF of the result (about 20 s for a 20 s run); an "
+                                   "existing file is refused without --overwrite.")
+    p.add_argument("result", help="result CSV (or a folder holding exactly one)")
+    p.add_argument("--out", default=None,
+                   help="GIF path (default: beside the result, its stem with .gif)")
+    p.add_argument("--fps", type=integer("--fps", 1), default=20, help="frames per second")
     p.add_argument("--duration", type=seconds("--duration"), default=None,
-                   help="animate only [0, T] s")
+                   help="animate only [0, T] s (default: the whole result)")
+    add_overwrite_argument(p, "the GIF")
+    add_progress_argument(p, "a line each time the frames pass another 5 %% of the "
+                                 "animated time")
     p.set_defaults(fn=cmd_animate)
 
     p = sub.add_parser("report", help="metrics table of one or more results")
-    p.add_argument("results", nargs="+")
+    p.add_argument("results", nargs="+",
+                   help="result CSVs (or folders holding exactly one each)")
     p.add_argument("--json", action="store_true", help="also print the metrics as JSON")
     p.set_defaults(fn=cmd_report)
 
-    p = sub.add_parser("validate", help="fmpy.validation.validate_fmu on the built FMUs")
-    p.add_argument("--build-dir", default=str(DEFAULT_BUILD))
+    p = sub.add_parser("validate", help="check FMUs or SSPs (any, or the built ones) and list "
+                                        "every problem",
+                       description="Check each FMU or SSP archive given (ours or another "
+                                   "tool's): an FMU as an archive (zip, modelDescription.xml, "
+                                   "a binary for this platform, whole shared libraries) and "
+                                   "with fmpy.validation.validate_fmu; an SSP as "
+                                   "'validate-ssp' does. Without a path: the FMUs of "
+                                   "--build-dir. Exit 1 if any problem was found.")
+    p.add_argument("paths", nargs="*", metavar="PATH",
+                   help=".fmu or .ssp files (default: the build's two FMUs)")
+    p.add_argument("--build-dir", default=str(DEFAULT_BUILD),
+                   help="the build to validate when no PATH is given")
     p.add_argument("--fmi", type=int, choices=(2, 3), default=2,
-                   help="which build to validate: 2 (default) or 3 (the FMI 3.0 FMUs in fmi3/)")
+                   help="which build to validate: 2 or 3 (the FMI 3.0 FMUs in fmi3/)")
     p.set_defaults(fn=cmd_validate)
 
     p = sub.add_parser("paper", help="main job: build if needed, run all paper cases, write "
@@ -317,7 +400,8 @@ def register(sub) -> None:
     p.add_argument("--step", type=seconds("--step"), default=1e-3,
                    help="communication step of plant and controller, s (default: %(default)s)")
     p.add_argument("--rebuild", action="store_true", help="rebuild the FMUs even if they are current")
-    add_progress_argument(p, "a case")
+    add_progress_argument(p, "a line each time a case passes another 5 %% of its stop "
+                                 "time")
     _fmu_arguments(p, mixed=False)
     p.set_defaults(fn=cmd_paper)
 
@@ -325,12 +409,13 @@ def register(sub) -> None:
 def _fmu_arguments(p, mixed: bool = True) -> None:
     """--fmi (which build of --build-dir), and for simulate --plant-fmu/--controller-fmu."""
     p.add_argument("--fmi", type=int, choices=(2, 3), default=2,
-                   help="FMI version of the FMUs to build and run: 2 (FMI 2.0, default) or 3 "
+                   help="FMI version of the FMUs to build and run: 2 (FMI 2.0) or 3 "
                         "(FMI 3.0 co-simulation)")
     if mixed:
         p.add_argument("--plant-fmu", default=None, metavar="PATH",
                        help="run this plant FMU instead of the build's (FMI 2.0 or 3.0: mixed "
-                            "loops)")
+                            "loops; default: the build's)")
         p.add_argument("--controller-fmu", default=None, metavar="PATH",
-                       help="run this controller FMU instead of the build's (FMI 2.0 or 3.0)")
+                       help="run this controller FMU instead of the build's (FMI 2.0 or 3.0; "
+                            "default: the build's)")
 

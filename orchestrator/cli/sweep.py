@@ -12,8 +12,12 @@ from pathlib import Path
 from orchestrator.cli.common import (
     EXIT_INCOMPLETE,
     EXIT_INTERRUPTED,
+    RawHelpFormatter,
+    add_progress_argument,
     assignment,
+    build_log,
     integer,
+    progress_on,
     seconds,
 )
 from orchestrator.errors import ConfigurationError, WorkersLost
@@ -60,10 +64,13 @@ grid specs:   NAME=v1,v2,...   NAME=lo:hi:n   NAME=lo:hi:n:log
 random specs: NAME=lo:hi (uniform)   NAME=lo:hi:log   NAME=normal:mean:std   NAME=v1,v2 (choice)
 tied parameters take the same value in each case: --grid plant.K1,plant.K2=50:1000:6:log
 examples:
-  spacerobot sweep --grid m_payload=0:20:5 --grid plant.K1=50:1000:6:log --stop-time 10
-  spacerobot sweep --random m_payload=0:20 --random plant.K1=50:1000 --samples 500 --seed 1
+  spacerobot sweep --grid m_payload=0:20:5 --grid plant.K1=50:1000:6:log --stop-time 10 \\
+      --out sweep_grid
+  spacerobot sweep --random m_payload=0:20 --random plant.K1=50:1000 --samples 500 --seed 1 \\
+      --out sweep_mc
   spacerobot sweep study.toml --scheduler tcp://10.0.0.5:8786
 A rerun of the same command resumes: cases already in OUT/sweep.csv are not run again.
+A folder holding another study is refused (another --out, or --overwrite to start afresh).
 """
 
 
@@ -76,31 +83,37 @@ def register(subparsers):
             "by default, --scheduler for an existing one). Writes OUT/sweep.csv (inputs, "
             "metrics, status, wall time; appended as cases finish, so an interrupted sweep "
             "resumes), OUT/sweep.json and OUT/plot_METRIC.png.", 79),
-        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+        epilog=EPILOG, formatter_class=RawHelpFormatter)
     p.add_argument("config", nargs="?", default=None,
                    help="TOML file with [sweep], [fixed], [grid], [random] tables; command "
                         "line options add to or override it")
     g = p.add_argument_group("design")
     g.add_argument("--grid", type=_grid_arg, action="append", default=[], metavar="NAME=SPEC",
-                   help="a grid axis (the cases are the product of all axes)")
+                   help="a grid axis (the cases are the product of all axes; default: none)")
     g.add_argument("--random", type=_random_arg, action="append", default=[],
-                   metavar="NAME=SPEC", help="a random parameter, drawn --samples times")
+                   metavar="NAME=SPEC", help="a random parameter, drawn --samples times "
+                                             "(default: none)")
     g.add_argument("--samples", type=integer("--samples", 1), default=None,
-                   help="number of random draws (per grid point when there are grid axes)")
+                   help="number of random draws (per grid point when there are grid axes; "
+                        "default 1)")
     g.add_argument("--seed", type=integer("--seed", 0), default=None, help="seed of the draws (default 0)")
     g.add_argument("--method", choices=METHODS, default=None,
                    help="mc: independent draws (default); lhs: Latin hypercube")
     g.add_argument("--set", type=assignment("--set"), action="append", default=[], metavar="NAME=VALUE",
-                   help="a parameter held fixed for every case")
+                   help="a parameter held fixed for every case (default: the paper's values)")
     s = p.add_argument_group("simulation of each case")
     s.add_argument("--stop-time", type=seconds("--stop-time"), default=None,
                    help="[s] (default 20)")
     s.add_argument("--step", type=seconds("--step"), default=None,
                    help="base communication step [s] (default 1e-3)")
-    s.add_argument("--plant-step", type=seconds("--plant-step"), default=None)
+    s.add_argument("--plant-step", type=seconds("--plant-step"), default=None,
+                   help="plant communication step [s], a multiple of --step (default --step)")
     s.add_argument("--controller-step", type=seconds("--controller-step"),
-                   default=None)
-    s.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), default=None)
+                   default=None,
+                   help="controller communication step [s], a multiple of --step (default "
+                        "--step)")
+    s.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), default=None,
+                   help="coupling of the two FMUs, as in 'simulate' (default gauss-seidel)")
     s.add_argument("--output-interval", type=seconds("--output-interval"),
                    default=None,
                    help="recording interval [s] (default 1e-2)")
@@ -113,7 +126,8 @@ def register(subparsers):
                    help="local worker processes, one thread each (default: one per core; "
                         "0: run in this process without Dask)")
     r.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="use an existing Dask cluster, e.g. tcp://host:8786")
+                   help="use an existing Dask cluster, e.g. tcp://host:8786 (default: a "
+                        "local cluster of --workers processes)")
     r.add_argument("--restart-workers", action="store_true",
                    help="restart the cluster's workers if one has run another build of the "
                         "FMUs (a worker process keeps the first build's Python code)")
@@ -129,14 +143,15 @@ def register(subparsers):
                         f"{','.join(DEFAULT_PLOTS)})")
     r.add_argument("--plot-axes", default=None, metavar="X[,Y]",
                    help="parameters on the plot axes (default: the first two grid axes)")
-    r.add_argument("--no-plots", action="store_true")
+    r.add_argument("--no-plots", action="store_true", help="write no plot_METRIC.png")
     r.add_argument("--parquet", action="store_true", help="also write sweep.parquet (pyarrow)")
     r.add_argument("--dry-run", action="store_true",
                    help="list the cases and columns; run nothing")
     r.add_argument("--plot-only", action="store_true",
                    help="run nothing: rewrite the table and plot what it holds")
-    r.add_argument("--no-progress", action="store_true")
-    r.add_argument("--build-dir", default=None, help="folder of the FMUs (default build/; "
+    add_progress_argument(r, "a bar of the cases done, redrawn on a terminal")
+    r.add_argument("--build-dir", default=None, help="folder of the FMUs (default: the "
+                                                     "build folder of 'spacerobot build'; "
                                                      "built if missing or stale)")
     p.set_defaults(fn=cmd_sweep)
     return p
@@ -203,7 +218,7 @@ def cmd_sweep(args):
                                  "(spacerobot sweep --help)")
     build_dir = Path(run.get("build_dir") or DEFAULT_BUILD)
     if args.build_dir is None and run.get("build_dir") is None:
-        paths = ensure_built(build_dir)
+        paths = ensure_built(build_dir, log=build_log(args))
     else:
         from orchestrator.cosim.system import fmu_paths
 
@@ -225,7 +240,7 @@ def cmd_sweep(args):
         res = run_sweep(design, fmus, out, scheduler=run.get("scheduler"), workers=workers,
                         retry_failed=args.retry_failed, overwrite=args.overwrite,
                         restart_workers=args.restart_workers,
-                        progress=not args.no_progress, plots=plots, plot_axes=axes,
+                        progress=progress_on(args), plots=plots, plot_axes=axes,
                         parquet=bool(run.get("parquet")), run=not args.plot_only,
                         case_timeout=args.case_timeout)
     except KeyboardInterrupt:

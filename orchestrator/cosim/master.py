@@ -63,6 +63,7 @@ from orchestrator.errors import (
     SimulationFailure,
     Stopped,
     TimedOut,
+    did_you_mean,
 )
 
 
@@ -614,7 +615,9 @@ class Master:
             fmu, _, var = r.partition(".")
             s = self.by_name.get(fmu)
             if s is None or var not in s.vars:
-                raise ConfigurationError(f"cannot record '{r}': no such FMU variable")
+                known = [f"{x.name}.{n}" for x in self.slaves for n in x.vars]
+                raise ConfigurationError(f"cannot record '{r}': no such FMU variable"
+                                         f"{did_you_mean(r, known)}")
             rec.append((s, var))
         bounds = dict(bounds or {})
         for b in bounds:

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from orchestrator import values
-from orchestrator.errors import ConfigurationError
+from orchestrator.errors import ConfigurationError, did_you_mean
 
 if TYPE_CHECKING:  # the master (numpy, fmpy) loads when a master is built, not with the
     # settings types: the command line parses its arguments without it
@@ -97,18 +97,26 @@ def resolve_parameter(name: str, catalogue: dict) -> tuple[str, str]:
             raise ConfigurationError(f"parameter '{name}' is ambiguous: write "
                                      + " or ".join(f"{o}.{name}" for o in owners))
         if not owners:
+            shown: dict[str, list[str]] = {}
+            for f, names in catalogue.items():
+                for n, (c, _) in names.items():
+                    if c == "parameter":
+                        shown.setdefault(n, []).append(f"{f}.{n}")
             raise ConfigurationError(f"unknown parameter '{name}': not a parameter of "
-                                     f"{', '.join(catalogue)}")
+                                     f"{', '.join(catalogue)}"
+                                     f"{did_you_mean(name, shown, shown=shown)}")
         fmu, var = owners[0], name
     elif fmu not in catalogue:
-        raise ConfigurationError(f"parameter '{name}': no FMU named '{fmu}' "
+        raise ConfigurationError(f"parameter '{name}': no FMU named '{fmu}'"
+                                 f"{did_you_mean(fmu, catalogue)} "
                                  f"(use {' or '.join(f'{f}.' for f in catalogue)})")
     causality = catalogue[fmu].get(var, (None,))[0]
     if causality != "parameter":
         params = sorted(n for n, (c, _) in catalogue[fmu].items() if c == "parameter")
         what = "no such variable" if causality is None else f"{var} is an {causality}"
+        hint = did_you_mean(var, params, shown={p: f"{fmu}.{p}" for p in params})
         raise ConfigurationError(f"unknown parameter '{name}': {fmu} has no parameter {var} "
-                                 f"({what}); its parameters are: {', '.join(params)}")
+                                 f"({what}){hint}; its parameters are: {', '.join(params)}")
     return fmu, var
 
 

@@ -89,8 +89,9 @@ def paper_figure(on, off_damped, path):
     return save_figure(fig, path)
 
 
-def animate(result, path, geometry: dict, fps=20, duration=None):
-    """GIF of base and arm. geometry: b0, L1, L2 [m] (drawing only)."""
+def animate(result, path, geometry: dict, fps=20, duration=None, progress=None):
+    """GIF of base and arm. geometry: b0, L1, L2 [m] (drawing only). ``progress(t)`` is
+    called with the simulated time of each frame written."""
     from matplotlib.animation import FuncAnimation, PillowWriter
 
     d, t = result.data, result.time
@@ -134,6 +135,7 @@ def animate(result, path, geometry: dict, fps=20, duration=None):
     anim = FuncAnimation(fig, frame, frames=len(idx), blit=True)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    anim.save(path, writer=PillowWriter(fps=fps))
+    anim.save(path, writer=PillowWriter(fps=fps), progress_callback=None if progress is None
+              else lambda k, n: progress(float(t[idx[k]])))
     plt.close(fig)
     return path

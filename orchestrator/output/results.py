@@ -62,13 +62,18 @@ def read_result(csv_path) -> Result:
     """Read a CSV written by :func:`write_result` (and its JSON beside it, if present).
 
     ConfigurationError, naming the file and the line, for anything that is not such a
-    CSV: a folder without one, an empty or binary file, a header without data rows, a
+    CSV: a folder without one or with more than one (the message names them: which one
+    is not guessed), an empty or binary file, a header without data rows, a
     row with the wrong number of values (a truncated file) or a non-number."""
     csv_path = Path(csv_path)
     if csv_path.is_dir():
         cands = sorted(csv_path.glob("*.csv"))
         if not cands:
             raise ConfigurationError(f"no result CSV in {csv_path}")
+        if len(cands) > 1:
+            shown = ", ".join(str(c) for c in cands[:5]) + (", ..." if len(cands) > 5 else "")
+            raise ConfigurationError(f"{csv_path} holds {len(cands)} CSV files ({shown}): "
+                                     f"give the one to read")
         csv_path = cands[0]
     if not csv_path.is_file():
         raise ConfigurationError(f"{csv_path}: no such file")

@@ -43,7 +43,7 @@ from importlib import metadata
 from pathlib import Path
 
 from orchestrator.cosim.master import INTERRUPT
-from orchestrator.errors import ConfigurationError, WorkersLost
+from orchestrator.errors import ConfigurationError, WorkersLost, did_you_mean
 from orchestrator.sweep.design import DEFAULT_PLOTS, Design, Settings, resolve
 from orchestrator.sweep.design import cases as design_cases
 from orchestrator.sweep.table import Table, read, rewrite, write_parquet
@@ -280,13 +280,16 @@ def run_sweep(design: Design, fmus: dict, out, *, scheduler: str | None = None,
     plots = list(plots or [])
     bad_plots = [p for p in plots if p not in cols]
     if bad_plots:
-        raise ConfigurationError(f"unknown plot metric(s) {', '.join(bad_plots)}; metrics are: "
+        raise ConfigurationError(f"unknown plot metric(s) {', '.join(bad_plots)}"
+                                 f"{did_you_mean(bad_plots[0], mcols)}; metrics are: "
                                  f"{', '.join(mcols)}")
     if plot_axes:
         named = [(a, _resolved_name(a, rd)) for a in plot_axes]
         bad = [a for a, r in named if r is None]
         if bad:
-            raise ConfigurationError(f"plot axis/axes {', '.join(bad)} not varied in the design "
+            short = {v: v for v in rd.varied} | {v.split(".", 1)[1]: v for v in rd.varied}
+            raise ConfigurationError(f"plot axis/axes {', '.join(bad)} not varied in the design"
+                                     f"{did_you_mean(bad[0], short, shown=short)} "
                                      f"({', '.join(rd.varied) or 'nothing varied'})")
         plot_axes = [r for _, r in named]
     table_path, meta_path = out / TABLE, out / META
@@ -306,6 +309,7 @@ def run_sweep(design: Design, fmus: dict, out, *, scheduler: str | None = None,
             f"{table_path} has other columns than this sweep (it holds another design: "
             f"{_diff(header, cols)}); use another --out, or --overwrite to start it afresh "
             f"(the old table is kept as {TABLE}.bak)")
+    _refuse_other_study(meta_path, rd, rows, overwrite)
     other = {(r.get("plant_sha256"), r.get("controller_sha256")) for r in rows} - \
         {(shas["plant"][:16], shas["controller"][:16])}
     if other:
@@ -375,6 +379,26 @@ def run_sweep(design: Design, fmus: dict, out, *, scheduler: str | None = None,
                                          axes=plot_axes, labels=labels))
     _write_meta(meta_path, rd, fmus, shas, cols, len(cs), dup, res)
     return res
+
+
+def _refuse_other_study(meta_path: Path, rd: Design, rows, overwrite: bool) -> None:
+    """A folder whose table holds rows of another design (sweep.json's) is not added to:
+    two studies never mix in one table unless --overwrite starts afresh."""
+    if not rows or overwrite or not meta_path.exists():
+        return
+    try:
+        old = json.loads(meta_path.read_text()).get("design")
+    except (ValueError, OSError, AttributeError):
+        return
+    new = json.loads(json.dumps(rd.to_dict()))
+    if old is None or old == new:
+        return
+    keys = [k for k in new if old.get(k) != new[k]]
+    raise ConfigurationError(
+        f"{meta_path.parent} holds another study ({meta_path.name}: its "
+        f"{', '.join(keys) or 'design'} differ{'s' if len(keys) == 1 else ''} from this "
+        f"sweep's); use another --out, or --overwrite to start it afresh (the old table is "
+        f"kept as {TABLE}.bak)")
 
 
 def _resolved_name(a, rd):
