@@ -154,19 +154,33 @@ def test_simulate_bad_arguments(cli, build_dir, tmp_path, args, needles):
     assert not list(tmp_path.rglob("*.csv")) and not list(tmp_path.rglob("*.json"))
 
 
-def test_out_that_is_a_file_or_cannot_be_created(cli, build_dir, tmp_path):
+def test_out_that_is_a_file_or_cannot_be_created(cli, build_dir, tmp_path, monkeypatch):
+    """A bad --out is refused up front: before any FMU is loaded or stepped (every run,
+    simulate's and the paper's, goes through Master; it is never constructed here)."""
+    import orchestrator.cosim.master as master
+
+    masters = []
+    real_init = master.Master.__init__
+
+    def spy(self, *a, **kw):
+        masters.append(a)
+        real_init(self, *a, **kw)
+    monkeypatch.setattr(master.Master, "__init__", spy)
     f = tmp_path / "afile"
     f.write_text("x")
-    t0 = time.monotonic()
     bad_input(cli("simulate", "--stop-time", "20", "--build-dir", build_dir, "--out", f),
               "is a file")
-    assert time.monotonic() - t0 < 30          # refused up front, not after a 20 s run
     bad_input(cli("simulate", "--build-dir", build_dir, "--out", f / "sub"), "--out")
     bad_input(cli("simulate", "--build-dir", build_dir, "--out", "/proc/spacerobot-out"),
               "cannot create")
     bad_input(cli("paper", "--build-dir", build_dir, "--out", f), "is a file")
     bad_input(cli("plot", "x.csv", "--out", f), "x.csv")
     assert f.read_text() == "x"
+    assert masters == [], "an FMU was loaded before the bad --out was refused"
+    # the spy sees a run that does happen (so its silence above means something)
+    assert cli("simulate", "--stop-time", "0.01", "--build-dir", build_dir, "--out",
+               tmp_path / "ok").returncode == 0
+    assert len(masters) == 1 and (tmp_path / "ok" / "run.csv").is_file()
 
 
 def test_recording_that_would_not_fit_in_memory_is_refused_up_front(cli, build_dir, tmp_path):

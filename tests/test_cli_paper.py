@@ -111,10 +111,12 @@ def test_simulate_then_plot_animate_report(build_dir, tmp_path, capsys):
     meta = json.loads((out / "demo.json").read_text())
     assert meta["fmus"]["plant"]["parameters"]["m_payload"] == 2.0
     assert meta["fmus"]["controller"]["parameters"]["Kv1"] == 30.0
-    assert main(["plot", str(out / "demo.csv")]) == 0
-    assert (out / "fig_joints.png").exists() and (out / "fig_rotors.png").exists()
+    assert main(["plot", str(out / "demo.csv")]) == 0        # named after the result
+    assert (out / "demo_joints.png").exists() and (out / "demo_rotors.png").exists()
+    assert f"wrote {out / 'demo_joints.png'}" in capsys.readouterr().out
     assert main(["animate", str(out / "demo.csv"), "--duration", "0.5", "--fps", "10"]) == 0
-    assert (out / "robot.gif").stat().st_size > 1000
+    assert (out / "demo.gif").stat().st_size > 1000
+    assert f"wrote {out / 'demo.gif'}" in capsys.readouterr().out
     assert main(["report", str(out / "demo.csv")]) == 0
     assert "| demo | 1 |" in capsys.readouterr().out
 

@@ -86,9 +86,25 @@ def test_fmpy_simulate_with_input_file(plant_fmu, tmp_path):
 
 
 def test_simulate_fmu_api_runs_default_experiment(plant_fmu):
-    res = simulate_fmu(str(plant_fmu), stop_time=1.0, output=["q1", "energy"])
+    """fmpy's simulate_fmu with held torques (the default experiment's 1 ms step): the arm
+    moves as the pure functions say (a plant whose state stayed frozen fails: at rest
+    without torque it would not move at all)."""
+    tau1, tau2 = 2.0, -1.0
+    signals = np.array([(0.0, tau1, tau2, 0.0, 0.0), (1.0, tau1, tau2, 0.0, 0.0)],
+                       dtype=[(n, float) for n in ("time", "tau1", "tau2", "d1", "d2")])
+    res = simulate_fmu(str(plant_fmu), stop_time=1.0, input=signals,
+                       output=["q1", "q2", "energy"])
     assert res["time"][-1] == pytest.approx(1.0)
     assert res["q1"][0] == pytest.approx(0.2)
+    mdl = dyn.make_model(dyn.PlantParams())
+    y = dyn.initial_state()
+    rc = dyn.centre_of_mass(y, (0.0, 0.0), mdl)
+    for _ in range(1000):                          # 1 s of 1 ms steps, inputs held
+        y = dyn.advance(y, 1e-3, 1e-3, tau1, tau2, 0.0, 0.0, mdl)
+    ref = dyn.outputs(y, rc, mdl)
+    assert abs(float(ref["q1"]) - 0.2) > 0.01      # the torques do move the arm
+    for k in ("q1", "q2", "energy"):
+        assert res[k][-1] == pytest.approx(float(ref[k]), rel=1e-9, abs=1e-12), k
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])

@@ -356,7 +356,59 @@ def test_announce_running_reports_each_case_once():
         worker._RUNNING[0], worker._ANNOUNCED[0] = saved
 
 
-def test_client_wakes_when_a_result_arrives():
+def test_client_wakes_when_a_result_arrives(built_fmus, client, tmp_path, monkeypatch):
+    # the client loop takes a result as soon as it arrives, not at its next poll. Measured:
+    # for each result that as_completed queues while the loop waits (it found nothing
+    # ready and has not looked again), the time until the loop takes it. Its median must
+    # be well under POLL_INTERVAL: a loop that slept POLL_INTERVAL (50 ms) between looks
+    # gives ~POLL_INTERVAL / 2; woken by the condition it is well under 1 ms
+    import queue
+
+    import orchestrator.sweep.run as sweep
+
+    put, taken = {}, {}
+
+    class Timed(distributed.as_completed):
+        waiting = False                 # the loop found nothing ready and waits
+
+        def __init__(self, *a, **kw):
+            super().__init__(*a, **kw)
+            owner = self
+
+            class TimedQueue(queue.Queue):
+                def put_nowait(self, item):
+                    if owner.waiting:
+                        put[getattr(item, "key", item)] = time.monotonic()
+                    super().put_nowait(item)
+            self.queue = TimedQueue()
+
+        def has_ready(self):
+            ready = super().has_ready()
+            self.waiting = not ready
+            return ready
+
+        def next_batch(self, block=True):
+            batch = super().next_batch(block=block)
+            now = time.monotonic()
+            for f in batch:
+                taken[f.key] = now
+            return batch
+
+    monkeypatch.setattr(distributed, "as_completed", Timed)
+    monkeypatch.setattr(sweep, "MAX_BATCH", 1)     # a task (a result) per case
+    # cases long enough (~0.1 s) that the loop is done with one result before the next
+    d = Design(grid=[Axis("m_payload", [float(i) for i in range(20)])],
+               settings=Settings(stop_time=2.0, output_interval=1e-2))
+    res = run_sweep(d, built_fmus, tmp_path, client=client, progress=False, plots=[])
+    assert res.counts["ok"] == 20
+    lat = sorted(taken[k] - put[k] for k in put)
+    assert len(lat) >= 8, lat           # results that came while the loop waited
+    median = lat[len(lat) // 2]
+    assert median < sweep.POLL_INTERVAL / 5, \
+        f"median wake-up {1e3 * median:.1f} ms (POLL_INTERVAL {1e3 * sweep.POLL_INTERVAL:.0f} ms)"
+
+
+def test_wait_for_ready_is_woken_by_the_condition():
     # sweep.run._wait_for_ready: woken by as_completed's thread condition, not a sleep
     import threading
 
