@@ -291,7 +291,8 @@ def test_plot_report_animate_on_a_good_csv_still_work(cli, good_result, tmp_path
     assert cli("plot", good_result, "--out", tmp_path).returncode == 0
     assert cli("animate", good_result, "--out", tmp_path / "r.gif", "--fps", "5")\
         .returncode == 0
-    assert (tmp_path / "fig_joints.png").exists() and (tmp_path / "r.gif").exists()
+    stem = Path(good_result).stem
+    assert (tmp_path / f"{stem}_joints.png").exists() and (tmp_path / "r.gif").exists()
 
 
 # ================================================================ broken FMUs

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import zipfile
+from pathlib import Path
 
 import pytest
 from lxml import etree
@@ -211,16 +213,47 @@ def test_unwritable_paths(built_fmus, tmp_path):
     assert leftovers == []
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
-def test_read_only_folder(built_fmus, tmp_path):  # pragma: no cover - CI runs as root
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o500)
+def test_read_only_folder(built_fmus, tmp_path):
+    """An archive into a folder the user cannot write is refused with the system's reason.
+    Root writes anywhere: as root (CI) the export runs in a child process as user nobody
+    (tests/as_user.py), into a folder of root's."""
+    from as_user import can_read, nobody, python_as, python_for, shared_folder
+
+    prefix = nobody()
+    if prefix is not None and python_for(prefix) is None:
+        pytest.skip("as root this test runs as user nobody: needs a Python of this version "
+                    "that nobody can run (e.g. Debian's python3)")
+    if prefix is None:
+        if os.geteuid() == 0:
+            pytest.skip("as root this test runs as user nobody: needs setpriv (util-linux)")
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        try:
+            with pytest.raises(ssp.ExportError, match="Permission denied"):
+                ssp.export_ssp(ro / "x.ssp", None, fmus=built_fmus)
+        finally:
+            ro.chmod(0o700)
+        return
+    root = shared_folder("ssp_read_only_")
     try:
-        with pytest.raises(ssp.ExportError, match="Permission denied"):
-            ssp.export_ssp(ro / "x.ssp", None, fmus=built_fmus)
+        fmus = {k: Path(shutil.copy(p, root / p.name)) for k, p in built_fmus.items()}
+        for p in fmus.values():
+            p.chmod(0o644)
+        ro = root / "ro"
+        ro.mkdir(mode=0o755)                       # root's: nobody may read, not write
+        assert can_read(prefix, fmus.values()), "nobody cannot read the FMUs"
+        code = ("import sys\nfrom pathlib import Path\nfrom orchestrator.interop import ssp\n"
+                "try:\n    ssp.export_ssp(Path(sys.argv[1]), None, fmus={'plant': "
+                "Path(sys.argv[2]), 'controller': Path(sys.argv[3])})\n"
+                "except ssp.ExportError as exc:\n    print('ExportError:', exc)\n"
+                "else:\n    print('exported')\n")
+        r = python_as(prefix, code, ro / "x.ssp", fmus["plant"], fmus["controller"], cwd=root)
+        assert r.returncode == 0, r.stderr[-3000:]
+        assert r.stdout.startswith("ExportError:") and "Permission denied" in r.stdout, r.stdout
+        assert list(ro.iterdir()) == []
     finally:
-        ro.chmod(0o700)
+        shutil.rmtree(root)
 
 
 def test_bad_steps(built_fmus, tmp_path):
