@@ -175,16 +175,15 @@ def test_archive_entries_are_regular_files_0644_or_0755(built_fmus, key):
 
 def _nobody_env() -> tuple[list[str], dict] | None:
     """A command prefix that runs as user nobody and a C-host environment it can read."""
-    setpriv = shutil.which("setpriv")
-    if os.geteuid() != 0 or setpriv is None:
+    from as_user import can_read, nobody
+
+    user = nobody()
+    if user is None:
         return None
-    user = [setpriv, "--reuid=nobody", "--regid=nogroup", "--clear-groups"]
 
     def readable(env):
-        files = [env["LD_PRELOAD"], str(Path(env["PYTHONHOME"]) / "lib"),
-                 *env["PYTHONPATH"].split(os.pathsep)]
-        return subprocess.run([*user, "sh", "-c", 'for f; do test -r "$f" || exit 1; done',
-                               "-", *files]).returncode == 0
+        return can_read(user, [env["LD_PRELOAD"], str(Path(env["PYTHONHOME"]) / "lib"),
+                               *env["PYTHONPATH"].split(os.pathsep)])
 
     candidates = [c_host_env()]
     # The project's Python may live under /root; a system Python of the same version
