@@ -22,14 +22,17 @@ REPO = Path(__file__).resolve().parent.parent
 #: build/ in a source checkout, ./build when installed; never site-packages)
 DEFAULT_BUILD = spacerobot_build.default_build_dir()
 _SCRIPTS = spacerobot_build.HERE.name     # build/ in a checkout, spacerobot_build/ installed
-BUILD_INPUTS = (("fmu_plant", "*.py"), ("fmu_controller", "*.py"), (_SCRIPTS, "*.py"),
+# (folder, pattern): the FMU packages with their sub-folders, the build script's folder on
+# its own level only (in a checkout it also holds the FMUs and whatever `pip install .`
+# leaves there: setuptools' build/lib, build/bdist.*)
+BUILD_INPUTS = (("fmu_plant", "**/*.py"), ("fmu_controller", "**/*.py"), (_SCRIPTS, "*.py"),
                 (_SCRIPTS, "*.c"), (_SCRIPTS, "*.h"))
 
 
 def build_inputs() -> list[Path]:
     """Every file whose change makes the built FMUs stale (the FMU packages and the build
     script with its shim sources, beside each other in a checkout and when installed)."""
-    return sorted(p for folder, pattern in BUILD_INPUTS for p in (REPO / folder).rglob(pattern))
+    return sorted(p for folder, pattern in BUILD_INPUTS for p in (REPO / folder).glob(pattern))
 
 
 def fmu_paths(build_dir: Path, fmi_version: int = 2) -> dict:
@@ -52,8 +55,7 @@ def ensure_built(build_dir: Path, force: bool = False, fmi_version: int = 2, log
 
         why = "as asked" if force else "missing" if missing else "older than their sources"
         if log:
-            log(f"building the FMI {fmi_version}.0 FMUs into {paths['plant'].parent} ({why}); "
-                f"this takes about a minute")
+            log(f"building the FMI {fmi_version}.0 FMUs into {paths['plant'].parent} ({why})")
         t0 = time.perf_counter()
         built = build_all(build_dir, fmi_version=fmi_version)
         if log:

@@ -69,3 +69,57 @@ def test_every_build_input_makes_the_fmus_stale(tmp_path, monkeypatch):
         os.utime(repo / touched, (newest, newest))      # one input changes
         fmus.ensure_built(out)
         assert built == [out], touched
+
+
+def _source_copy(dest: Path) -> Path:
+    """The files a wheel is built from, copied (so that setuptools' build/lib and
+    build/bdist.* land in the copy, not in this checkout's build/)."""
+    repo = fmus.REPO
+    dest.mkdir()
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy(repo / name, dest / name)
+    for folder in ("fmu_plant", "fmu_controller", "orchestrator"):
+        shutil.copytree(repo / folder, dest / folder,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.so", "*.fmu"))
+    (dest / "build").mkdir()
+    for pattern in ("*.py", "*.c", "*.h"):
+        for p in (repo / "build").glob(pattern):
+            shutil.copy(p, dest / "build" / p.name)
+    return dest
+
+
+def test_installed_non_editable_builds_into_the_working_folder(tmp_path):
+    """`pip install .` (not -e) into a fresh venv, then `spacerobot simulate` from an empty
+    folder: the FMUs are built into ./build there (README "Install"), nothing into
+    site-packages; --build-dir puts them elsewhere."""
+    uv = shutil.which("uv", path=str(Path(sys.executable).parent)) or shutil.which("uv")
+    assert uv is not None, "uv is installed by the README's test command"
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
+    src = _source_copy(tmp_path / "src")
+    r = subprocess.run([uv, "pip", "install", "-q", "--python", str(venv / "bin" / "python"),
+                        str(src)], capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    site = next(venv.glob("lib/python*/site-packages"))
+    assert (site / "orchestrator" / "fmus.py").is_file()          # installed, not linked
+    assert (site / "spacerobot_build" / "fmi2_status_shim.c").is_file()
+    work = tmp_path / "empty"
+    work.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    spacerobot = str(venv / "bin" / "spacerobot")
+    r = subprocess.run([spacerobot, "simulate", "--stop-time", "0.05"], cwd=work, env=env,
+                       capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert sorted(p.name for p in (work / "build").iterdir()) == \
+        ["FlexJointController.fmu", "SpaceRobotPlant.fmu"]
+    assert "building the FMI 2.0 FMUs into build (missing)" in r.stderr
+    assert "wrote results/run.csv and results/run.json" in r.stdout
+    assert not (site / "build").exists() and not list(site.rglob("*.fmu"))
+    other = tmp_path / "fmus"
+    r = subprocess.run([spacerobot, "build", "--out", str(other)], cwd=work, env=env,
+                       capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert (other / "SpaceRobotPlant.fmu").is_file()
+    r = subprocess.run([spacerobot, "build", "--help"], cwd=work, env=env, capture_output=True,
+                       text=True, timeout=60)
+    assert "(default: build)" in r.stdout
