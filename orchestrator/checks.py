@@ -12,6 +12,7 @@ import os
 import struct
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path
 
 from orchestrator.errors import ConfigurationError
@@ -145,8 +146,8 @@ def fmu_archive(path, what: str = "FMU", shown=None, interface: str = "co-simula
             if not problems:
                 _SOUND.add(key)
             return problems
-    except (OSError, zipfile.BadZipFile, EOFError) as exc:
-        return [f"{what} {p}: cannot read the archive: {exc}"]
+    except (OSError, zipfile.BadZipFile, EOFError, zlib.error) as exc:   # zlib: a corrupt member
+        return [f"{what} {p}: cannot read the archive (corrupt): {exc}"]
 
 
 def fmu_problems(path, what: str = "FMU") -> list[str]:
