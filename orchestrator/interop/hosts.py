@@ -74,7 +74,7 @@ from orchestrator.cosim.master import (
     judge,
 )
 from orchestrator.cosim.system import CONTROLLER, DEFAULT_BOUNDS, PLANT, route_parameters, variable_catalogue
-from orchestrator.errors import ConfigurationError
+from orchestrator.errors import ConfigurationError, did_you_mean
 from orchestrator.interop import TOOLS
 
 RECORD = ("plant.q1", "plant.q2", "plant.dq1", "plant.dq2", "plant.theta1", "plant.theta2",
@@ -238,7 +238,9 @@ def run_libcosim(ssp=None, fmus: dict | None = None, stop_time: float = 3.0,
     for r in record:
         fmu, var = _split(r)
         if fmu not in idx or var not in refs[fmu]:
-            raise ConfigurationError(f"libcosim: cannot record {r}: no such variable")
+            known = [f"{f}.{n}" for f in refs for n in refs[f]]
+            raise ConfigurationError(f"libcosim: cannot record {r}: no such variable"
+                                     f"{did_you_mean(r, known)}")
         cols.append((idx[fmu], refs[fmu][var][0]))
     by_slave = {}
     for j, (si, vr) in enumerate(cols):
@@ -378,7 +380,8 @@ def _refuse_in_libcosim(ssp, fmus):
 def _libcosim_initial(ex, index, slave, var, value, refs):
     v = slave.vars.get(var)
     if v is None:
-        raise ConfigurationError(f"{slave.name}: unknown parameter {var}")
+        raise ConfigurationError(f"{slave.name}: unknown parameter {var}"
+                                 f"{did_you_mean(var, slave.vars)}")
     vr = refs[var][0]
     if v.type == "Real":
         ok = ex.real_initial_value(index, vr, float(value))

@@ -33,7 +33,7 @@ from dataclasses import asdict, dataclass, field
 
 from orchestrator import values
 from orchestrator.cosim.system import RunSettings
-from orchestrator.errors import ConfigurationError
+from orchestrator.errors import ConfigurationError, did_you_mean
 
 CASE_ID_VERSION = 1
 METHODS = ("mc", "lhs")
@@ -308,21 +308,26 @@ _SWEEP_KEYS = {"samples", "seed", "method", "stop_time", "step", "base_step", "p
 RUN_KEYS = {"out", "workers", "scheduler", "plot", "plot_axes", "parquet", "build_dir"}
 
 
+TABLES = ("sweep", "fixed", "grid", "random")       # the tables of a sweep file
+
+
 def design_from_toml(data: dict) -> tuple[Design, dict]:
     """(Design, run options) from a parsed TOML document.
 
     Tables: [sweep] (design and simulation settings, and run options out, workers,
     scheduler, plot, plot_axes, parquet, build_dir), [fixed], [grid], [random].
     """
-    unknown = set(data) - {"sweep", "fixed", "grid", "random"}
+    unknown = set(data) - set(TABLES)
     if unknown:
-        raise ConfigurationError(f"sweep file: unknown table(s) {sorted(unknown)}; use [sweep], "
+        raise ConfigurationError(f"sweep file: unknown table(s) {sorted(unknown)}"
+                                 f"{did_you_mean(sorted(unknown)[0], TABLES)}; use [sweep], "
                                  f"[fixed], [grid], [random]")
     sw = dict(data.get("sweep", {}))
     bad = set(sw) - _SWEEP_KEYS - RUN_KEYS
     if bad:
-        raise ConfigurationError(f"sweep file: unknown key(s) in [sweep]: {sorted(bad)}; known: "
-                                 f"{sorted(_SWEEP_KEYS | RUN_KEYS)}")
+        raise ConfigurationError(f"sweep file: unknown key(s) in [sweep]: {sorted(bad)}"
+                                 f"{did_you_mean(sorted(bad)[0], sorted(_SWEEP_KEYS | RUN_KEYS))}"
+                                 f"; known: {sorted(_SWEEP_KEYS | RUN_KEYS)}")
     run = {k: sw.pop(k) for k in list(sw) if k in RUN_KEYS}
     st = Settings()
     if "step" in sw and "base_step" in sw:
