@@ -1,7 +1,8 @@
 """Where the built FMUs are, and building them when any build input changed.
 
-The FMUs are build products of ``fmu_plant/``, ``fmu_controller/`` and
-``build/`` (the build script and the status shims' C sources and header). They are
+The FMUs are build products of ``fmu_plant/``, ``fmu_controller/`` (with their compiled
+kernels' C sources), ``fmu_runtime/`` and ``build/`` (the build script and the status
+shims' C sources and header). They are
 rebuilt when one is missing or older than any of those inputs.
 
 Both FMI versions live in one build folder: the FMI 2.0 FMUs in it, the FMI 3.0
@@ -25,7 +26,8 @@ _SCRIPTS = spacerobot_build.HERE.name     # build/ in a checkout, spacerobot_bui
 # (folder, pattern): the FMU packages with their sub-folders, the build script's folder on
 # its own level only (in a checkout it also holds the FMUs and whatever `pip install .`
 # leaves there: setuptools' build/lib, build/bdist.*)
-BUILD_INPUTS = (("fmu_plant", "**/*.py"), ("fmu_controller", "**/*.py"), (_SCRIPTS, "*.py"),
+BUILD_INPUTS = (("fmu_plant", "**/*.py"), ("fmu_plant", "**/*.c"), ("fmu_controller", "**/*.py"),
+                ("fmu_controller", "**/*.c"), ("fmu_runtime", "**/*.py"), (_SCRIPTS, "*.py"),
                 (_SCRIPTS, "*.c"), (_SCRIPTS, "*.h"))
 
 

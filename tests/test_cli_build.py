@@ -5,6 +5,7 @@ Run as child processes, so the exit code and what reaches stderr are the user's.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -78,7 +79,10 @@ def _source_copy(dest: Path) -> Path:
     dest.mkdir()
     for name in ("pyproject.toml", "README.md"):
         shutil.copy(repo / name, dest / name)
-    for folder in ("fmu_plant", "fmu_controller", "orchestrator"):
+    text = (repo / "pyproject.toml").read_text()
+    listed = re.search(r"^packages\s*=\s*\[(.*?)\]", text, re.S | re.M).group(1)
+    tops = {name.split(".")[0] for name in re.findall(r'"([^"]+)"', listed)}
+    for folder in sorted(tops - {"spacerobot_build"}):     # that one is build/ (below)
         shutil.copytree(repo / folder, dest / folder,
                         ignore=shutil.ignore_patterns("__pycache__", "*.so", "*.fmu"))
     (dest / "build").mkdir()
@@ -113,6 +117,8 @@ def test_installed_non_editable_builds_into_the_working_folder(tmp_path):
     assert sorted(p.name for p in (work / "build").iterdir()) == \
         ["FlexJointController.fmu", "SpaceRobotPlant.fmu"]
     assert "building the FMI 2.0 FMUs into build (missing)" in r.stderr
+    with zipfile.ZipFile(work / "build" / "SpaceRobotPlant.fmu") as z:    # as a checkout's
+        assert any("/_kernel." in n for n in z.namelist()), "no compiled kernel"
     assert "wrote results/run.csv and results/run.json" in r.stdout
     assert not (site / "build").exists() and not list(site.rglob("*.fmu"))
     other = tmp_path / "fmus"
