@@ -357,16 +357,19 @@ def test_announce_running_reports_each_case_once():
 
 
 def test_client_wakes_when_a_result_arrives(built_fmus, client, tmp_path, monkeypatch):
-    # the client loop takes a result as soon as it arrives, not at its next poll. Measured:
-    # for each result that as_completed queues while the loop waits (it found nothing
-    # ready and has not looked again), the time until the loop takes it. Its median must
-    # be well under POLL_INTERVAL: a loop that slept POLL_INTERVAL (50 ms) between looks
-    # gives ~POLL_INTERVAL / 2; woken by the condition it is well under 1 ms
+    # the client loop takes a result when it arrives, not at its next poll. Measured on a
+    # real sweep, with POLL_INTERVAL (the loop's longest wait for a result) made 1 s:
+    # - the latency from as_completed queueing a result while the loop waits (it found
+    #   nothing ready and has not looked since) to the loop taking it: its median must be
+    #   well under POLL_INTERVAL (a loop sleeping POLL_INTERVAL between looks: ~1/2 of it);
+    # - how often the loop looked and found nothing: twice per wait, a wait ending with a
+    #   result or at POLL_INTERVAL; a loop that slept 50 ms between looks (as it once did)
+    #   looks once per 50 ms of the sweep, several times more. Both hold on a loaded host.
     import queue
 
     import orchestrator.sweep.run as sweep
 
-    put, taken = {}, {}
+    put, taken, empty_looks = {}, {}, [0]
 
     class Timed(distributed.as_completed):
         waiting = False                 # the loop found nothing ready and waits
@@ -385,6 +388,7 @@ def test_client_wakes_when_a_result_arrives(built_fmus, client, tmp_path, monkey
         def has_ready(self):
             ready = super().has_ready()
             self.waiting = not ready
+            empty_looks[0] += not ready
             return ready
 
         def next_batch(self, block=True):
@@ -396,16 +400,22 @@ def test_client_wakes_when_a_result_arrives(built_fmus, client, tmp_path, monkey
 
     monkeypatch.setattr(distributed, "as_completed", Timed)
     monkeypatch.setattr(sweep, "MAX_BATCH", 1)     # a task (a result) per case
-    # cases long enough (~0.1 s) that the loop is done with one result before the next
-    d = Design(grid=[Axis("m_payload", [float(i) for i in range(20)])],
-               settings=Settings(stop_time=2.0, output_interval=1e-2))
+    monkeypatch.setattr(sweep, "POLL_INTERVAL", 1.0)
+    n = 4          # cases of ~1 s (more on a loaded host): the loop waits between results
+    d = Design(grid=[Axis("m_payload", [float(i) for i in range(n)])],
+               settings=Settings(stop_time=16.0, output_interval=1e-2))
+    t0 = time.monotonic()
     res = run_sweep(d, built_fmus, tmp_path, client=client, progress=False, plots=[])
-    assert res.counts["ok"] == 20
+    took = time.monotonic() - t0
+    assert res.counts["ok"] == n
     lat = sorted(taken[k] - put[k] for k in put)
-    assert len(lat) >= 8, lat           # results that came while the loop waited
+    assert len(lat) >= n // 2, lat      # results that came while the loop waited
     median = lat[len(lat) // 2]
-    assert median < sweep.POLL_INTERVAL / 5, \
-        f"median wake-up {1e3 * median:.1f} ms (POLL_INTERVAL {1e3 * sweep.POLL_INTERVAL:.0f} ms)"
+    assert median < sweep.POLL_INTERVAL / 5, f"median wake-up {1e3 * median:.1f} ms"
+    waits = n + took / sweep.POLL_INTERVAL + 2
+    assert empty_looks[0] <= 2 * waits + 6, \
+        f"{empty_looks[0]} empty looks in {took:.1f} s (a 50 ms poll: {took / 0.05:.0f})"
+    assert took / 0.05 > 1.5 * (2 * waits + 6), f"the sweep took only {took:.1f} s"
 
 
 def test_wait_for_ready_is_woken_by_the_condition():
