@@ -124,20 +124,10 @@ def progress_on(args) -> bool:
 
 
 def notice(text: str) -> None:
-    """One line on stderr about work the user waits for (an FMU build) or files written
-    outside the command's own output."""
+    """One line on stderr about work the user waits for or files written outside the
+    command's own output: the ``log`` of :func:`orchestrator.fmus.ensure_built`, so that an
+    FMU build is announced whatever the progress setting, with what it wrote."""
     print(text, file=sys.stderr, flush=True)
-
-
-def build_log(args=None):
-    """The ``log`` of :func:`orchestrator.fmus.ensure_built` for a command: a build is always
-    announced (it takes a minute and writes the FMUs), its steps only with progress."""
-    verbose = args is not None and progress_on(args)
-
-    def log(text: str, detail: bool = False) -> None:
-        if verbose or not detail:
-            notice(text)
-    return log
 
 
 def free_name(out, stem: str, suffixes=(".csv", ".json")) -> str:
@@ -151,15 +141,15 @@ def free_name(out, stem: str, suffixes=(".csv", ".json")) -> str:
     return name
 
 
-def refuse_existing(paths, overwrite: bool, what: str = "") -> None:
+def refuse_existing(paths, overwrite: bool) -> None:
     """ConfigurationError naming the files of ``paths`` that exist, unless ``overwrite``:
     nothing is replaced silently."""
     if overwrite:
         return
     there = [str(p) for p in paths if Path(p).exists()]
     if there:
-        raise ConfigurationError(f"{', '.join(there)} exist{'s' if len(there) == 1 else ''}"
-                                 f"{what}: give another name or --overwrite to replace")
+        raise ConfigurationError(f"{', '.join(there)} exist{'s' if len(there) == 1 else ''}: "
+                                 f"give another name or --overwrite to replace")
 
 
 def add_overwrite_argument(parser, what: str) -> None:

@@ -10,9 +10,9 @@ from orchestrator.cli.common import (
     add_overwrite_argument,
     add_progress_argument,
     assignment,
-    build_log,
     finish_run,
     free_name,
+    notice,
     on_off,
     progress_on,
     refuse_existing,
@@ -29,7 +29,7 @@ def _cmd_export(args):
 
     refuse_existing([args.out], args.overwrite)
     build_dir = Path(args.build_dir)
-    ensure_built(build_dir, log=build_log(args))
+    ensure_built(build_dir, log=notice)
     params = {}
     if args.tau_f is not None:
         params["controller.enable_fast"] = args.tau_f

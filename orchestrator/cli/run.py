@@ -20,7 +20,6 @@ from orchestrator.cli.common import (
     add_progress_argument,
     arg,
     assignment,
-    build_log,
     finish_run,
     free_name,
     integer,
@@ -68,7 +67,7 @@ def built_fmus(args, force: bool = False) -> dict:
     then ``--plant-fmu`` / ``--controller-fmu`` in their place (any FMI version: mixed
     loops). {'plant': Path, 'controller': Path}."""
     build_dir = Path(args.build_dir)
-    paths = dict(ensure_built(build_dir, force=force, fmi_version=args.fmi, log=build_log(args)))
+    paths = dict(ensure_built(build_dir, force=force, fmi_version=args.fmi, log=notice))
     for role in ("plant", "controller"):
         chosen = getattr(args, f"{role}_fmu", None)
         if chosen is not None:

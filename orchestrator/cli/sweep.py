@@ -15,8 +15,8 @@ from orchestrator.cli.common import (
     RawHelpFormatter,
     add_progress_argument,
     assignment,
-    build_log,
     integer,
+    notice,
     progress_on,
     seconds,
 )
@@ -218,7 +218,7 @@ def cmd_sweep(args):
                                  "(spacerobot sweep --help)")
     build_dir = Path(run.get("build_dir") or DEFAULT_BUILD)
     if args.build_dir is None and run.get("build_dir") is None:
-        paths = ensure_built(build_dir, log=build_log(args))
+        paths = ensure_built(build_dir, log=notice)
     else:
         from orchestrator.cosim.system import fmu_paths
 
