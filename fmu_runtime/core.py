@@ -43,6 +43,8 @@ import json
 import math
 from dataclasses import dataclass
 
+from fmu_runtime import experiment
+
 INSTANTIATED, INITIALIZATION, STEP, FAILED, TERMINATED = (
     "instantiated", "initialization", "step", "failed", "terminated")
 PHASES = (INSTANTIATED, INITIALIZATION, STEP, FAILED, TERMINATED)
@@ -59,8 +61,10 @@ class Words:
     other_types: tuple     # the FMI types besides real, integer and Boolean (and String)
 
 
-#: The default experiment of every model's FMU (modelDescription.xml, the CLI's defaults).
-DEFAULT_EXPERIMENT = {"start_time": 0.0, "stop_time": 20.0, "step_size": 1e-3}
+#: The default experiment of every model's FMU as pythonfmu's ``DefaultExperiment`` takes it
+#: (the one definition is fmu_runtime/experiment.py: modelDescription.xml, the CLI's defaults).
+DEFAULT_EXPERIMENT = {"start_time": experiment.START_TIME, "stop_time": experiment.STOP_TIME,
+                      "step_size": experiment.STEP_SIZE}
 
 FMI2_WORDS = Words(real="Real", integer="Integer", reset="fmi2Reset", set_state="setFMUstate",
                    other_types=())
@@ -171,8 +175,7 @@ class ModelCore:
                 self._error(f"doStep refused at t = {current_time!r} s: the FMU is not "
                             f"initialised ({why})")
             return
-        if not (isinstance(step_size, (int, float)) and math.isfinite(step_size)
-                and step_size > 0.0):
+        if not (math.isfinite(step_size) and step_size > 0.0):
             self._error(f"doStep refused: communication step size must be > 0, got {step_size!r}")
             return
         expected = self._time

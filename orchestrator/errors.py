@@ -87,3 +87,19 @@ def did_you_mean(word: str, choices, n: int = 3, shown=None) -> str:
     if not names:
         return ""
     return " (did you mean " + " or ".join(f"'{c}'" for c in names) + "?)"
+
+
+class StopSignal(KeyboardInterrupt):
+    """SIGTERM or SIGHUP outside a run: ends the command like a Ctrl-C there does
+    (orchestrator.cli.main; inside a run they only set the flag of
+    orchestrator.cosim.master.INTERRUPT). The exit code is 128 + ``signum``."""
+
+    def __init__(self, signum: int):
+        import signal
+
+        self.signum = int(signum)
+        try:
+            self.name = signal.Signals(signum).name
+        except ValueError:
+            self.name = f"signal {signum}"
+        super().__init__(self.name)

@@ -305,7 +305,7 @@ def test_validate_any_fmu_or_ssp(cli, build_dir, built_fmus, tmp_path):
     rc, out, _ = cli("validate", truncated, corrupt, built_fmus["plant"])
     assert rc == 1
     assert f"{truncated}: 1 problem(s)" in out and "not a zip archive" in out
-    assert f"{corrupt}: 1 problem(s)" in out and "cannot read the archive (corrupt)" in out
+    assert f"{corrupt}: 1 problem(s)" in out and "cannot read the archive" in out and "decompressing" in out
     assert f"{built_fmus['plant']}: 0 problem(s)" in out                # every path reported
     ssp = tmp_path / "loop.ssp"
     assert cli("export-ssp", "--out", ssp, "--build-dir", build_dir)[0] == 0

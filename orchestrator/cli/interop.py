@@ -4,6 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from fmu_runtime import experiment
 from orchestrator.checks import output_dir, result_name
 from orchestrator.cli.common import (
     RunProgress,
@@ -68,9 +69,9 @@ def _register_ssp(subparsers):
                     "validate it against the SSP 1.0 schema.")
     p.add_argument("--out", default="SpaceRobotClosedLoop.ssp", help="archive path")
     add_overwrite_argument(p, "the archive")
-    p.add_argument("--step", type=seconds("--step"), default=1e-3,
+    p.add_argument("--step", type=seconds("--step"), default=experiment.STEP_SIZE,
                    help="fixed base step written for libcosim (osp:FixedStepAlgorithm) [s]")
-    p.add_argument("--stop-time", type=seconds("--stop-time"), default=20.0,
+    p.add_argument("--stop-time", type=seconds("--stop-time"), default=experiment.STOP_TIME,
                    help="DefaultExperiment stop [s]")
     p.add_argument("--tau-f", type=on_off("--tau-f"), default=None, metavar="on|off",
                    help="fast controller tau_f on or off (default on)")
@@ -148,9 +149,9 @@ def _register_hosts(subparsers):
                     "co-simulation tool and write the result like 'simulate' does.")
     p.add_argument("ssp", help=".ssp archive")
     p.add_argument("--tool", choices=TOOLS, default="libcosim", help="the tool that runs it")
-    p.add_argument("--stop-time", type=seconds("--stop-time"), default=20.0,
+    p.add_argument("--stop-time", type=seconds("--stop-time"), default=experiment.STOP_TIME,
                    help="[s]")
-    p.add_argument("--step", type=seconds("--step"), default=1e-3,
+    p.add_argument("--step", type=seconds("--step"), default=experiment.STEP_SIZE,
                    help="fixed step [s]")
     p.add_argument("--out", default="results", help="output folder")
     p.add_argument("--name", default=None,

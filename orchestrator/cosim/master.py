@@ -50,7 +50,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from fmpy import extract
 
 from orchestrator import values
 from orchestrator.cosim import stepper
@@ -68,26 +67,34 @@ from orchestrator.errors import (
 
 
 class _InterruptFlag:
-    """SIGINT as a flag, checked between steps (re-entrant context manager).
+    """SIGINT, SIGTERM and SIGHUP as a flag, checked between steps (re-entrant context
+    manager).
 
-    Inside ``with INTERRUPT:`` (main thread only; elsewhere it is a no-op) the first
-    Ctrl-C sets :attr:`requested` and prints one line; work stops at the next check.
-    A third Ctrl-C raises KeyboardInterrupt wherever Python is (a forced stop, which
-    may hit an FMU call). The count is reset when the outermost block is entered.
+    Inside ``with INTERRUPT:`` (main thread only; elsewhere it is a no-op) the first of
+    these signals sets :attr:`requested`, remembers which one it was (:attr:`signum`) and
+    prints one line; work stops at the next check. SIGTERM (what batch systems, systemd
+    and Kubernetes send to stop a job) and SIGHUP (the terminal went away) are handled
+    exactly like the first Ctrl-C. A third signal raises KeyboardInterrupt wherever Python
+    is (a forced stop, which may hit an FMU call). The count is reset when the outermost
+    block is entered; :attr:`signum` and :attr:`count` keep their values after it is left,
+    so a command can still tell that a signal came while it was finishing its output.
     """
 
     FORCE_AFTER = 3
+    SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP")
+                    if hasattr(signal, n))
 
     def __init__(self):
         # the count lives in a C int: the compiled loop reads it between steps
         # (cosim/stepper.py), Python through :attr:`count`
         self.c_count = ctypes.c_int(0)
         self._depth = 0
-        self._prev = None
+        self._prev = {}
+        self.signum = None
 
     @property
     def count(self) -> int:
-        """The SIGINTs received inside the outermost ``with INTERRUPT:`` so far."""
+        """The signals received inside the outermost ``with INTERRUPT:`` so far."""
         return self.c_count.value
 
     @count.setter
@@ -98,19 +105,45 @@ class _InterruptFlag:
     def requested(self) -> bool:
         return self.count > 0
 
-    def _handler(self, signum, frame):
+    @property
+    def name(self) -> str:
+        """The first signal's name ('SIGINT' when none came: the default wording)."""
+        return signal_name(self.signum or signal.SIGINT)
+
+    def reason(self) -> str:
+        """Why a run stopped, for its error text: 'SIGINT (Ctrl-C)', 'SIGTERM', ..."""
+        return "SIGINT (Ctrl-C)" if self.name == "SIGINT" else self.name
+
+    def exit_code(self) -> int:
+        """128 + the first signal's number (130 for SIGINT, 143 SIGTERM, 129 SIGHUP)."""
+        return 128 + int(self.signum or signal.SIGINT)
+
+    def request(self, signum: int = signal.SIGINT):
+        """What a signal does inside the block (also for tests and callers that stop a
+        run from Python)."""
+        if self.signum is None or not self.count:
+            self.signum = int(signum)
         self.count += 1
         if self.count == 1:
-            os.write(2, b"\ninterrupted: stopping after the current step (Ctrl-C twice more "
-                        b"to force)\n")
+            what = ("Ctrl-C twice more to force" if signum == signal.SIGINT else
+                    f"{signal_name(signum)} twice more to force")
+            try:
+                os.write(2, f"\ninterrupted ({signal_name(signum)}): stopping after the "
+                            f"current step ({what})\n".encode())
+            except OSError:          # stderr closed (SIGHUP: the terminal went away)
+                pass
         elif self.count >= self.FORCE_AFTER:
             raise KeyboardInterrupt
+
+    def _handler(self, signum, frame):
+        self.request(signum)
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
             if self._depth == 0:
                 self.count = 0
-                self._prev = signal.signal(signal.SIGINT, self._handler)
+                self.signum = None
+                self._prev = {s: signal.signal(s, self._handler) for s in self.SIGNALS}
             self._depth += 1
         return self
 
@@ -118,15 +151,29 @@ class _InterruptFlag:
         if threading.current_thread() is threading.main_thread() and self._depth:
             self._depth -= 1
             if self._depth == 0:
-                signal.signal(signal.SIGINT, self._prev or signal.default_int_handler)
-                self._prev = None
+                for s, prev in self._prev.items():
+                    if prev is None:
+                        prev = signal.default_int_handler if s == signal.SIGINT else \
+                            signal.SIG_DFL
+                    signal.signal(s, prev)
+                self._prev = {}
         return False
+
+
+def signal_name(signum) -> str:
+    try:
+        return signal.Signals(signum).name
+    except (ValueError, TypeError):
+        return f"signal {signum}"
 
 
 INTERRUPT = _InterruptFlag()
 
-# why a run stopped at a SIGINT
-SIGINT_STOP = "SIGINT (Ctrl-C); the samples up to here are kept"
+
+def stop_text() -> str:
+    """Why a run stopped at a signal: 'SIGINT (Ctrl-C); the samples up to here are kept'."""
+    return f"{INTERRUPT.reason()}; the samples up to here are kept"
+
 
 # the recording buffer of one run is refused above this size (Master.run max_record_bytes)
 MAX_RECORD_BYTES = 2 ** 30
@@ -171,8 +218,14 @@ def extract_once(path, digest: str) -> str:
     with _EXTRACT_LOCK:
         folder = _EXTRACTED.get(digest)
         if folder is None or not Path(folder).is_dir():
+            from orchestrator.checks import safe_extract
+
             folder = tempfile.mkdtemp(prefix="spacerobot_fmu_")
-            extract(str(path), folder)
+            try:
+                safe_extract(path, folder)
+            except BaseException:
+                shutil.rmtree(folder, ignore_errors=True)
+                raise
             _EXTRACTED[digest] = folder
         return folder
 
@@ -230,6 +283,11 @@ class Slave:
             has_inputs if u.dependencies is None else
             any(d.causality == "input" for d in u.dependencies) for u in self.md.outputs)
         self.messages: deque = deque(maxlen=200)
+        # messages the FMU logged with status Error or Fatal: each makes the call during
+        # which it came a failure, whatever status that call returned (pythonfmu without the
+        # project's status shim logs an error and returns OK). A C int: the compiled loop
+        # reads it after each call (cosim/stepper.py)
+        self.logged_errors = ctypes.c_int(0)
         self.fmu = None
         self.fatal = False
         self.keep_instance = False     # True: reuse the instance with fmi2Reset (see above)
@@ -247,6 +305,7 @@ class Slave:
         if self.fmu is not None and self._logging_on == logging_on:
             # an instance kept from a completed run (keep_instance): back to its start values
             self.messages.clear()
+            self.logged_errors.value = 0
             try:
                 self.call("reset", self.fmu.reset)
             except SimulationFailure:       # not expected; a new instance then
@@ -261,12 +320,15 @@ class Slave:
         folder = self.unzip_dir or extract_once(self.path, self.sha256)
         self.fmu = self.api.open(self.md, folder, self.name)
         self._logging_on, self.fatal = logging_on, False
+        self.logged_errors.value = 0
         self.api.instantiate(self, logging_on)
 
     def log(self, status, message):
-        """The FMU's logger callback: keep (status, text)."""
+        """The FMU's logger callback: keep (status, text); count the errors."""
         text = message.decode("utf-8", "replace") if message else ""
         self.messages.append((int(status), text))
+        if int(status) >= self.api.ERROR:
+            self.logged_errors.value += 1
 
     def initialize(self, t: float):
         self.api.enter_initialization(self, t, self.stop_time)
@@ -333,13 +395,27 @@ class Slave:
 
     # ------------------------------------------------------------ calls
     def call(self, what, fn, *args, t: float = float("nan"), **kw):
-        """Call an fmpy wrapper; turn any failure into SimulationFailure naming this FMU."""
+        """Call an fmpy wrapper; turn any failure into SimulationFailure naming this FMU
+        (a message logged with status Error or Fatal during the call is one too)."""
         try:
-            return fn(*args, **kw)
+            out = fn(*args, **kw)
         except Exception as exc:
             if getattr(exc, "status", self.api.OK) >= self.api.FATAL:
                 self.fatal = True
+            self.logged_errors.value = 0
             raise SimulationFailure(self.name, t, what, self._detail(str(exc))) from None
+        self.check_log(what, t)
+        return out
+
+    def check_log(self, what: str, t: float, status: int | None = None):
+        """SimulationFailure when the FMU logged an Error or Fatal message during the call
+        ``what`` (which returned ``status``, or raised nothing)."""
+        if self.logged_errors.value:
+            self.logged_errors.value = 0
+            said = "" if status is None else f"returned {self.api.status_name(status)} but "
+            raise SimulationFailure(self.name, t, what, self._detail(
+                f"{said}logged a message with status Error (a failed call, whatever it "
+                f"returned)"))
 
     def _detail(self, base: str) -> str:
         errs = ([m for s, m in self.messages if s >= self.api.ERROR]
@@ -350,8 +426,10 @@ class Slave:
         if status > self.api.WARNING:
             if status >= self.api.FATAL:
                 self.fatal = True
+            self.logged_errors.value = 0
             raise SimulationFailure(self.name, t, what, self._detail(
                 f"returned {self.api.status_name(status)}"))
+        self.check_log(what, t, status)
 
     # ------------------------------------------------------------ hot path
     def raw_ok(self) -> bool:
@@ -412,6 +490,7 @@ class Slave:
         try:
             status = self._do_step(t, h)
         except Exception as exc:
+            self.logged_errors.value = 0
             raise SimulationFailure(self.name, t, "doStep", self._detail(str(exc))) from None
         self.check(status, "doStep", t)
 
@@ -674,7 +753,7 @@ class Master:
         t = start_time
         try:
             if flag.requested:
-                raise Interrupted(t, "SIGINT before the run started")
+                raise Interrupted(t, f"{INTERRUPT.name} before the run started")
             for s in self.slaves:
                 s.instantiate(start_time, stop_time, logging_on)
             for s in self.slaves:
@@ -722,7 +801,7 @@ class Master:
                     break
                 # stop requests are honoured here, between steps, never inside an FMU call
                 if flag.count:
-                    raise Interrupted(t, SIGINT_STOP)
+                    raise Interrupted(t, stop_text())
                 if deadline is not None and not n & 63 and _time.perf_counter() > deadline:
                     raise TimedOut(t, "the wall-time limit was reached; the samples up to "
                                       "here are kept")
@@ -758,7 +837,7 @@ class Master:
     def _compiled_failure(self, f):
         """Raise what the Python loop raises for the failure the compiled loop reports."""
         if f.code == stepper.STOP:
-            raise Interrupted(f.t, SIGINT_STOP)
+            raise Interrupted(f.t, stop_text())
         s = self.order[f.slave]
         if f.code == stepper.SET:
             try:
@@ -788,6 +867,14 @@ class Master:
         for s, var in rec:
             if s.vars[var].causality == "output" and var not in outs[s.name]:
                 outs[s.name].append(var)
+        if self.algorithm == "jacobi":
+            # one consistent instant per recorded row: a feedthrough FMU's outputs change
+            # when its inputs are set, and Jacobi sets them before the sample is taken, so
+            # its recorded-only outputs are read with the connected ones, after its step
+            # (the values it sent), not after the next feed (docs/design.md, section 5)
+            for s in self.slaves:
+                if s.feedthrough:
+                    n_conn[s.name] = len(outs[s.name])
         for s in self.slaves:
             s.bind([c.dst_var for c in ins[s.name]], outs[s.name], n_conn[s.name])
         # per destination: (source buffer, source index) per input, in input order

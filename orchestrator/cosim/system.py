@@ -10,6 +10,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from fmu_runtime import experiment
 from orchestrator import values
 from orchestrator.errors import ConfigurationError, did_you_mean
 
@@ -33,6 +34,48 @@ DEFAULT_BOUNDS = {"controller.e1": E_BOUND, "controller.e2": E_BOUND,
                   "controller.tau1": TAU_BOUND, "controller.tau2": TAU_BOUND}
 
 
+# the inputs of each role that the loop drives from the other FMU (equal names): the other
+# role must have them as outputs
+DRIVEN_INPUTS = {"plant": ("tau1", "tau2"),
+                 "controller": ("q1", "q2", "dq1", "dq2", "dtheta1", "dtheta2")}
+
+
+def role_outputs() -> dict[str, list[str]]:
+    """{role: [output, ...]}: what an FMU must output to play ``role`` in the closed loop:
+    what the metrics and the divergence check read of it
+    (:data:`orchestrator.analysis.metrics.REQUIRED`, :data:`DEFAULT_BOUNDS`) and what
+    drives the other role's inputs (:data:`DRIVEN_INPUTS`)."""
+    from orchestrator.analysis.metrics import REQUIRED
+
+    out = {}
+    for role in DRIVEN_INPUTS:
+        other = next(r for r in DRIVEN_INPUTS if r != role)
+        names = [n.split(".", 1)[1] for n in (*REQUIRED, *DEFAULT_BOUNDS)
+                 if n.startswith(role + ".")] + list(DRIVEN_INPUTS[other])
+        out[role] = list(dict.fromkeys(names))
+    return out
+
+
+def check_roles(slaves) -> None:
+    """ConfigurationError naming the FMU, its file and the outputs it lacks when an FMU does
+    not have the outputs of its role (instance name 'plant' or 'controller',
+    :func:`role_outputs`), e.g. the controller FMU given as the plant: checked before
+    anything runs."""
+    problems = []
+    need = role_outputs()
+    for s in slaves:
+        if s.name not in need:
+            continue
+        gone = [n for n in need[s.name] if n not in s.vars or s.vars[n].causality != "output"]
+        if gone:
+            model = getattr(s.md, "modelName", "") or "?"
+            problems.append(f"{s.path} (model {model}) cannot be the {s.name} FMU: it has no "
+                            f"output(s) {', '.join(gone)}")
+    if problems:
+        raise ConfigurationError("; ".join(problems) + " (is the plant given as the "
+                                 "controller or the other way round?)")
+
+
 @dataclass
 class RunSettings:
     """How a closed-loop run is stepped and recorded: the one settings type of a run.
@@ -43,8 +86,8 @@ class RunSettings:
     ``base_step`` (default: both equal to it).
     """
 
-    stop_time: float = 20.0
-    base_step: float = 1e-3
+    stop_time: float = experiment.STOP_TIME
+    base_step: float = experiment.STEP_SIZE
     plant_step: float | None = None
     controller_step: float | None = None
     algorithm: str = "gauss-seidel"
@@ -169,6 +212,7 @@ def build_master(scenario: Scenario, build_dir=None, fmus: dict | None = None,
     ctrl = Slave(CONTROLLER, paths[CONTROLLER],
                  step_multiple=scenario.multiple(scenario.controller_step, "controller"))
     slaves = [plant, ctrl]
+    check_roles(slaves)
     routed = route_parameters(scenario.parameters, variable_catalogue(slaves))
     for s in slaves:
         s.parameters.update(routed[s.name])

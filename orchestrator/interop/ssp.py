@@ -49,6 +49,7 @@ import zipfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
+from fmu_runtime import experiment
 from orchestrator import values
 from orchestrator.cosim.master import Slave, default_connections
 from orchestrator.cosim.system import CONTROLLER, PLANT, fmu_paths, route_parameters, variable_catalogue
@@ -225,7 +226,8 @@ def ssd_document(slaves, connections, sources: dict, ssv_sources: dict, units: d
 
 
 # ---------------------------------------------------------------- export
-def export_ssp(out, build_dir, stop_time: float = 20.0, step: float = 1e-3,
+def export_ssp(out, build_dir, stop_time: float = experiment.STOP_TIME,
+               step: float = experiment.STEP_SIZE,
                parameters: dict | None = None, fmus: dict | None = None) -> Path:
     """Write the closed loop as an SSP 1.0 archive at ``out``; returns its path.
 
@@ -327,7 +329,7 @@ def validate_ssp(path) -> list[str]:
     from fmpy.ssp import ssd as fssd
     from lxml import etree
 
-    from orchestrator.checks import fmu_archive
+    from orchestrator.checks import archive_problems, fmu_archive
 
     path = Path(path)
     problems = []
@@ -335,6 +337,9 @@ def validate_ssp(path) -> list[str]:
         return [f"{path} is not a zip archive"]
     schema_dir = Path(fssd.__file__).parent / "schema"
     with zipfile.ZipFile(path) as z:
+        unsafe = archive_problems(z, path, "SSP archive")   # before anything is read out
+        if unsafe:
+            return unsafe
         names = set(z.namelist())
         if SSD_NAME not in names:
             return [f"{SSD_NAME} is missing"]
