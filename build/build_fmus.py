@@ -140,6 +140,7 @@ import warnings  # noqa: E402
 import zipfile  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+from . import default_build_dir  # noqa: E402
 from .archive import UNSHIPPED_BINARIES, binary_floors, install_fmu  # noqa: E402, F401
 from .common import (  # noqa: E402, F401  (the public names of the build)
     BUILD_DIR,
@@ -253,7 +254,7 @@ def build_all(out_dir: str | os.PathLike | None = None, *, shim: bool = True,
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", type=Path, default=BUILD_DIR,
+    parser.add_argument("--out", type=Path, default=default_build_dir(),
                         help="directory for the .fmu files (default: %(default)s)")
     parser.add_argument("--only", choices=sorted(PACKAGES),
                         help="build only this FMU")
