@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import html
 import importlib.metadata
+import os
 import re
+import sys
 from types import ModuleType
 
 from .common import DEFAULT_EXPERIMENT, BuildError
+from .elf_needs import ElfNeeds
 from .table import format_start
 from .targets import target
 
@@ -29,8 +32,37 @@ C_HOST_ENVIRONMENT = (
 )
 
 
-def external_dependencies(model_name: str, shim: bool = True, fmi_version: int = 2) -> str:
-    """Text of ``documentation/externalDependencies.txt``."""
+def build_python_text() -> str:
+    """Text of ``resources/build_python.txt``: the interpreter that builds the FMU
+    (``sys.executable`` as started, so a venv's python stays the venv's). A shim in a host
+    without Python tries it second (build/shim_python.h); empty if unknown."""
+    executable = sys.executable if sys.executable and "\n" not in sys.executable else ""
+    return f"{os.path.abspath(executable)}\n" if executable else "\n"
+
+
+def _floor_text(needs: ElfNeeds) -> str:
+    parts = [f"glibc {'.'.join(map(str, needs.highest('GLIBC') or (2, 2, 5)))}"]
+    if needs.highest("GLIBCXX"):
+        parts.append(f"libstdc++ with GLIBCXX_{'.'.join(map(str, needs.highest('GLIBCXX')))}")
+    return " and ".join(parts) + f" (NEEDED: {', '.join(needs.needed)})"
+
+
+def _what_binary(name: str, model_name: str, tool: str) -> str:
+    if name.endswith(f"/{model_name}.so"):
+        return "the project's FMI status shim, C"
+    if name.endswith(f"/{model_name}_{tool}.so"):
+        return f"{tool} {importlib.metadata.version(tool)}'s library"
+    if "/_kernel" in name:
+        return "optional compiled hot path, see below"
+    return "a library of the FMU"
+
+
+def external_dependencies(model_name: str, shim: bool = True, fmi_version: int = 2,
+                          floors: dict[str, ElfNeeds] | None = None) -> str:
+    """Text of ``documentation/externalDependencies.txt``; ``floors``: what each shipped
+    binary needs (archive.binary_floors), listed per file."""
+    from .shim import python_min_minor
+
     fmi = target(fmi_version)
     needs, tool, where = fmi.library_needs, fmi.tool, fmi.platform
     requirements = "\n".join(f"    {r}" for r in RUNTIME_REQUIREMENTS)
@@ -39,24 +71,51 @@ def external_dependencies(model_name: str, shim: bool = True, fmi_version: int =
               f"'s library {where}/{model_name}_{tool}.so")
     if not shim:
         binary = f"{where}/{model_name}.so is {tool}'s library"
+    c_hosts = [
+        "   - C/C++ hosts (libcosim, ecos, OMSimulator, fmusim, ...): nothing to set up. In a",
+        "     process without Python the FMU brings one up itself, the first usable of:",
+        "       1. the python executable named by $SPACEROBOT_PYTHON;",
+        "       2. the Python that built the FMU (resources/build_python.txt), if it still exists;",
+        "       3. python3 on PATH.",
+        f"     Usable: CPython 3.{python_min_minor()} or newer, not a debug or free-threaded build, with a",
+        "     shared libpython (built with --enable-shared; Debian/Ubuntu: package libpython3.X)",
+        "     and numpy. Its libpython is loaded into the process and initialised with that",
+        "     Python's home and module paths (a venv's site-packages included). If none is",
+        f"     usable, {fmi.instantiate} returns NULL and logs each candidate and why it was",
+        "     refused. A libpython already in the process is used as it is: to pin a host to",
+        "     one Python, start it with these three variables (the commands print the values",
+        "     for the python3 on your PATH, which must have numpy):",
+    ] if shim else [
+        "   - C/C++ hosts (libcosim, ecos, OMSimulator, ...): the Python library must be",
+        "     loaded into the host process and told where its standard library and",
+        "     packages are. Run the host with these three variables (the commands print",
+        "     the values for the python3 on your PATH, which must have numpy):",
+    ]
+    per_file = [f"     {name}\n       ({_what_binary(name, model_name, tool)}): {_floor_text(n)}"
+                for name, n in (floors or {}).items()]
     lines = [
         f"External dependencies of {model_name}.fmu",
         "=" * (26 + len(model_name)),
         "",
         f"This FMI {fmi.version}.0 FMU runs Python code (built with {tool}). needsExecutionTool is",
-        "false: no",
-        "separate tool is started, but the process that loads the FMU must provide:",
+        "false: no separate tool is started; the Python code runs inside the process that",
+        "loads the FMU. Install Python 3 with numpy; nothing else.",
         "",
         f"1. A CPython {PYTHON_REQUIREMENT} interpreter, 64-bit Linux (x86_64):",
         f"   - {binary}, which needs",
         f"     glibc {needs['GLIBC']} or newer and libstdc++ with GLIBCXX_{needs['GLIBCXX']}",
         *fmi.library_systems,
+        *(("   - Each binary of this FMU needs, read from its symbol versions and NEEDED",
+           "     entries at build time (before glibc 2.34 dlopen & co. are in libdl.so.2 and",
+           "     pthread_once in libpthread.so.0, which the shim therefore names):",
+           *per_file) if per_file else ()),
+        "   - Run here on Debian 12 (glibc 2.36) only; nothing was run on an older glibc.",
+        "   - Windows: no Windows binary is shipped (pythonfmu's DLL would have no status shim"
+        if shim else "   - Windows: the tool's DLL is shipped as it is, without the status shim",
+        "     in front of it); nothing of this FMU was run on Windows.",
         "   - Python hosts (fmpy, libcosimpy, ecospy, ...): the host's own interpreter",
         "     runs the FMU; nothing else to set up.",
-        "   - C/C++ hosts (libcosim, ecos, OMSimulator, ...): the Python library must be",
-        "     loaded into the host process and told where its standard library and",
-        "     packages are. Run the host with these three variables (the commands print",
-        "     the values for the python3 on your PATH, which must have numpy):",
+        *c_hosts,
         "",
         *(f"       {line}" for line in C_HOST_ENVIRONMENT),
         "",
@@ -74,8 +133,8 @@ def external_dependencies(model_name: str, shim: bool = True, fmi_version: int =
         "",
         "Optional: resources/<package>/_kernel.<ABI tag>.so (if present), the compiled hot",
         "path, is used when the interpreter has the ABI tag of the Python that built the FMU",
-        "(its name says which); any other interpreter runs the FMU's Python code instead,",
-        "with the same results.",
+        "(its name says which) and the platform has the glibc it needs (above); any other",
+        "interpreter runs the FMU's Python code instead, with the same results.",
     ]
     return "\n".join(lines) + "\n"
 

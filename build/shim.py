@@ -22,11 +22,32 @@ SHIM_SOURCE = BUILD_DIR / "fmi2_status_shim.c"
 SHIM3_SOURCE = BUILD_DIR / "fmi3_status_shim.c"
 #: C that both shims include (the parts that do not depend on the FMI version).
 SHIM_COMMON = BUILD_DIR / "shim_common.h"
+#: C that both shims include: bringing up a Python in a host that has none.
+SHIM_PYTHON = BUILD_DIR / "shim_python.h"
 
 
 #: Optimisation of the status shims: forwarding glue with a few checks per call, where
 #: -O1 compiles in about half the time of -O2 and runs as fast (docs/history.md).
 SHIM_OPT = ("-O1",)
+
+#: What the shims link. Before glibc 2.34 dlopen/dlsym/dladdr/dlerror/dlclose lived in
+#: libdl.so.2 and pthread_once in libpthread.so.0; the shims bind them to those old
+#: GLIBC_2.2.5 versions (.symver), and these flags name both libraries as NEEDED (on
+#: glibc 2.34+ they are empty stubs), so the symbols resolve on an old glibc too
+#: (tests/test_fmu_portability.py). A plain -ldl/-pthread links nothing on glibc 2.34+.
+SHIM_LIBS = ("-Wl,--push-state,--no-as-needed", "-l:libdl.so.2", "-l:libpthread.so.0",
+             "-Wl,--pop-state")
+
+
+def python_min_minor() -> int:
+    """The minor version of :data:`PYTHON_REQUIREMENT` (">=3.N"), compiled into the shims
+    (the oldest Python they bring up in a host without one, shim_python.h)."""
+    from .docs import PYTHON_REQUIREMENT  # here: docs imports targets, which imports us
+
+    match = re.fullmatch(r">=3\.(\d+)", PYTHON_REQUIREMENT)
+    if match is None:
+        raise BuildError(f"PYTHON_REQUIREMENT {PYTHON_REQUIREMENT!r} is not '>=3.N'")
+    return int(match.group(1))
 
 
 def c_compiler() -> list[str]:
@@ -49,7 +70,8 @@ def shim_compile_command(library: Path, guid: str, package: str, extra_flags=())
     return [*compiler, "-shared", "-fPIC", *SHIM_OPT, "-fvisibility=hidden", *extra_flags,
             f"-I{headers}", f"-DSHIM_MODEL_GUID={json.dumps(guid)}",
             f"-DSHIM_PY_MODULE={json.dumps(package + '.pythonfmu_compat')}",
-            "-o", str(library), str(SHIM_SOURCE), "-ldl", "-pthread"]
+            f"-DSHIM_PYTHON_MIN_MINOR={python_min_minor()}",
+            "-o", str(library), str(SHIM_SOURCE), *SHIM_LIBS]
 
 
 def compile_shim(library: Path, guid: str, package: str) -> Path:
@@ -138,7 +160,8 @@ FMI3_UNSUPPORTED = tuple(
 FMI3_HAND_WRITTEN = ("GetVersion", "SetDebugLogging", "InstantiateModelExchange",
                      "InstantiateCoSimulation", "InstantiateScheduledExecution", "FreeInstance",
                      "EnterInitializationMode", "DoStep", "GetFMUState",
-                     "SerializedFMUStateSize", "SerializeFMUState", "DeserializeFMUState")
+                     "SerializedFMUStateSize", "SerializeFMUState", "DeserializeFMUState",
+                     "UpdateDiscreteStates")
 _TYPEDEF = re.compile(r"typedef\s+fmi3Status\s+fmi3(\w+)TYPE\s*\((.*?)\)\s*;", re.S)
 
 
@@ -221,7 +244,8 @@ def shim3_compile_command(library: Path, token: str, forwarders_dir: Path,
     return [*compiler, "-shared", "-fPIC", *SHIM_OPT, "-fvisibility=hidden", *extra_flags,
             f"-I{fmi3_headers()}", f"-I{forwarders_dir}",
             f"-DSHIM_MODEL_TOKEN={json.dumps(token)}", f"-DSHIM_START_TIME_VR={start_time_vr}u",
-            "-o", str(library), str(SHIM3_SOURCE), "-ldl", "-pthread"]
+            f"-DSHIM_PYTHON_MIN_MINOR={python_min_minor()}",
+            "-o", str(library), str(SHIM3_SOURCE), *SHIM_LIBS]
 
 
 def start_time_vr() -> int:

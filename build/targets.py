@@ -10,8 +10,8 @@ from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
-from . import description, shim
-from .common import BUILD_DIR, BuildError, load_interface, package_dir
+from . import default_build_dir, description, shim
+from .common import BuildError, load_interface, package_dir
 
 #: Options passed to pythonfmu's ``FmuBuilder.build_FMU``.
 PYTHONFMU_OPTIONS = {
@@ -144,8 +144,9 @@ def slave_script(package: str | os.PathLike, fmi_version: int = 2) -> Path:
 def output_dir(out_dir: str | os.PathLike | None, fmi_version: int = 2) -> Path:
     """Where the FMUs of ``fmi_version`` go: ``out_dir`` (FMI 2.0) or ``out_dir/fmi3``.
 
-    ``out_dir`` defaults to the ``build/`` directory.
+    ``out_dir`` defaults to :func:`spacerobot_build.default_build_dir` (the repository's
+    ``build/`` in a source checkout, ``./build`` when installed: never site-packages).
     """
     subdir = target(fmi_version).subdir
-    base = Path(out_dir) if out_dir is not None else BUILD_DIR
+    base = Path(out_dir) if out_dir is not None else default_build_dir()
     return base / subdir if subdir else base

@@ -12,6 +12,7 @@ import functools
 import os
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path
 
 from fmu_runtime import native
@@ -286,8 +287,35 @@ def fmu_archive(path, what: str = "FMU", shown=None, interface: str = "co-simula
                 _SOUND.add(key)
             return problems
     except (OSError, zipfile.BadZipFile, EOFError, RuntimeError, NotImplementedError,
-            ValueError) as exc:     # also an encrypted member, an unknown compression method
-        return [f"{what} {p}: cannot read the archive: {exc}"]
+            ValueError, zlib.error) as exc:     # also an encrypted member, an unknown
+        return [f"{what} {p}: cannot read the archive: {exc}"]   # compression, a corrupt one
+
+
+def fmu_problems(path, what: str = "FMU") -> list[str]:
+    """Every problem found in an FMU archive of any origin (``spacerobot validate``):
+    :func:`fmu_archive`'s (checked for co-simulation if the FMU offers it, else for model
+    exchange) and fmpy.validation.validate_fmu's (schema, variables, structure). An
+    archive that is no readable zip gets only the first kind (fmpy cannot open it)."""
+    from fmpy.validation import validate_fmu
+
+    p = Path(path)
+    interface = "co-simulation"
+    try:
+        md = model_description(p)
+        if md.coSimulation is None and md.modelExchange is not None:
+            interface = "model exchange"
+    except Exception:  # noqa: BLE001 - fmu_archive below names what is wrong
+        md = None
+    problems = fmu_archive(p, what, interface=interface)
+    if md is None and problems:          # not an FMU fmpy can open: nothing more to check
+        return problems
+    if not problems:
+        problems = native_problems(p, what)
+    try:
+        found = validate_fmu(str(p))
+    except Exception as exc:  # noqa: BLE001 - fmpy raises many types on bad input
+        found = [f"fmpy.validation.validate_fmu failed: {type(exc).__name__}: {exc}"]
+    return problems + [f for f in found if f not in problems]
 
 
 def _manifest(z: zipfile.ZipFile, names) -> dict | None:

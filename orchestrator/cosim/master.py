@@ -44,6 +44,7 @@ import math
 import os
 import shutil
 import signal
+import sys
 import tempfile
 import threading
 import time as _time
@@ -64,6 +65,7 @@ from orchestrator.errors import (
     SimulationFailure,
     Stopped,
     TimedOut,
+    did_you_mean,
 )
 
 
@@ -169,6 +171,9 @@ def signal_name(signum) -> str:
 
 
 INTERRUPT = _InterruptFlag()
+
+# the FMU warnings already shown on stderr (once per process, see Slave.log)
+_WARNED: set = set()
 
 
 def stop_text() -> str:
@@ -330,6 +335,11 @@ class Slave:
         self.messages.append((int(status), text))
         if int(status) >= self.api.ERROR:
             self.logged_errors.value += 1
+        elif int(status) == self.api.WARNING and text not in _WARNED:
+            # a warning (e.g. a compiled kernel refused, the FMU runs its Python code) is
+            # shown once per process; the run goes on
+            _WARNED.add(text)
+            sys.stderr.write(f"spacerobot: warning: {self.name}: {text}\n")
 
     def initialize(self, t: float):
         self.api.enter_initialization(self, t, self.stop_time)
@@ -695,7 +705,9 @@ class Master:
             fmu, _, var = r.partition(".")
             s = self.by_name.get(fmu)
             if s is None or var not in s.vars:
-                raise ConfigurationError(f"cannot record '{r}': no such FMU variable")
+                known = [f"{x.name}.{n}" for x in self.slaves for n in x.vars]
+                raise ConfigurationError(f"cannot record '{r}': no such FMU variable"
+                                         f"{did_you_mean(r, known)}")
             rec.append((s, var))
         bounds = dict(bounds or {})
         for b in bounds:
