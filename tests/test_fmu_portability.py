@@ -160,7 +160,7 @@ def test_the_shims_bind_the_old_dl_and_pthread_once_versions(binaries):
 
 
 def test_external_dependencies_state_each_files_floor(binaries):
-    readme = (REPO / "README.md").read_text()
+    readme = (REPO / "docs" / "other-tools.md").read_text()    # the floors, for users
     for (fmi, _, name), (path, text, fmu) in binaries.items():
         needs = elf_needs(path.read_bytes())
         glibc = ".".join(map(str, needs.highest("GLIBC")))
