@@ -5,8 +5,8 @@ For README.md and every page under docs/:
 * every ```sh / ```bash / ```console and ```python block runs, in the page's order, in one
   temporary working folder per page (so a block may use what an earlier one wrote), with the
   venv's bin first on PATH and the session's FMUs as the default build folder
-  (``SPACEROBOT_BUILD_DIR``; ``build/`` in the folder is a link to them, ``benchmarks/`` one to
-  the repository's scripts), under a time limit. A block fails the test when it exits
+  (``SPACEROBOT_BUILD_DIR``: ``build/`` in the folder, a copy of them; ``benchmarks/`` is a link
+  to the repository's scripts), under a time limit. A block fails the test when it exits
   non-zero. A console block runs its ``$ `` lines.
 * HTML comments right before a block steer it (several may stack):
   - ``<!-- docs-test: skip (REASON) -->``: not run; the reason is printed and must be given.
@@ -28,6 +28,7 @@ from __future__ import annotations
 import os
 import re
 import shlex
+import shutil
 import subprocess
 import sys
 import time
@@ -147,7 +148,7 @@ def test_page_blocks_run(page, build_dir_both, tmp_path):
     work = tmp_path / "work"
     work.mkdir()
     build = work / "build"
-    build.symlink_to(build_dir_both, target_is_directory=True)
+    shutil.copytree(build_dir_both, build)       # a copy: a page's `spacerobot build` writes here
     (work / "benchmarks").symlink_to(REPO / "benchmarks", target_is_directory=True)
     env = _env(work, build)
     ran, skipped = [], []
