@@ -195,3 +195,17 @@ def pytest_collection_modifyitems(config, items):
         first.setdefault(_unit_of(item), order[id(item)])
     # longest unit first; a unit's tests stay together and in their own order
     items.sort(key=lambda it: (-unit_cost[_unit_of(it)], first[_unit_of(it)], order[id(it)]))
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    """The documentation blocks tests/test_docs.py does not run, each with its reason (a
+    block is never skipped silently), when the session includes that file."""
+    args = [str(a) for a in config.args]
+    if not any(a.rstrip("/").endswith(("tests", "test_docs.py")) or "test_docs.py::" in a
+               or a in (".", str(REPO_ROOT)) for a in args):
+        return
+    import test_docs
+
+    terminalreporter.section("documentation blocks not run")
+    for line in test_docs.not_run():
+        terminalreporter.write_line(line)

@@ -132,6 +132,18 @@ def _script(block: Block, page_text: str) -> tuple[str | None, str]:
     return text, ""
 
 
+def not_run() -> list[str]:
+    """'page:line: reason' of every block a skip marker keeps from running (printed at the end
+    of a test session that includes this file, see conftest.py)."""
+    out = []
+    for page in PAGES:
+        for block in blocks(page):
+            for marker in block.markers:
+                if marker.startswith("skip"):
+                    out.append(f"{block.where}: {marker[4:].strip().strip('()')}")
+    return out
+
+
 def _env(work: Path, build: Path) -> dict:
     env = dict(os.environ)
     env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env.get("PATH", "")
