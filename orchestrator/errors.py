@@ -64,11 +64,16 @@ class StopSignal(KeyboardInterrupt):
     orchestrator.cosim.master.INTERRUPT). The exit code is 128 + ``signum``."""
 
     def __init__(self, signum: int):
-        import signal
-
         self.signum = int(signum)
-        try:
-            self.name = signal.Signals(signum).name
-        except ValueError:
-            self.name = f"signal {signum}"
+        self.name = signal_name(signum)
         super().__init__(self.name)
+
+
+def signal_name(signum) -> str:
+    """'SIGTERM' for 15, ... ('signal N' for a number without a name)."""
+    import signal
+
+    try:
+        return signal.Signals(signum).name
+    except (ValueError, TypeError):
+        return f"signal {signum}"

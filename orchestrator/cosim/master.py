@@ -62,6 +62,7 @@ from orchestrator.errors import (
     SimulationFailure,
     Stopped,
     TimedOut,
+    signal_name,
 )
 
 
@@ -157,13 +158,6 @@ class _InterruptFlag:
                     signal.signal(s, prev)
                 self._prev = {}
         return False
-
-
-def signal_name(signum) -> str:
-    try:
-        return signal.Signals(signum).name
-    except (ValueError, TypeError):
-        return f"signal {signum}"
 
 
 INTERRUPT = _InterruptFlag()
