@@ -230,6 +230,22 @@ def test_a_closed_stdout_ends_quietly(build_dir, tmp_path, reader, command):
         assert (tmp_path / "report.md").exists() and (tmp_path / "tauf_on" / "tauf_on.csv").exists()
 
 
+def test_a_full_disk_is_exit_2_naming_the_file(cli, build_dir, tmp_path):
+    """ENOSPC (/dev/full stands for a full disk) while the results or the sweep table are
+    written: exit 2 naming the file, no traceback; a device is never read as a table."""
+    out = tmp_path / "full"
+    out.mkdir()
+    (out / "run.csv").symlink_to("/dev/full")
+    bad_input(cli("simulate", "--stop-time", "0.2", "--build-dir", build_dir, "--out", out),
+              str(out / "run.csv"), "No space left")
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    (sweep / "sweep.csv").symlink_to("/dev/zero")
+    bad_input(cli("sweep", "--grid", "m_payload=0,1", "--stop-time", "0.2", "--workers", 0,
+                  "--build-dir", build_dir, "--out", sweep, "--no-plots"),
+              str(sweep / "sweep.csv"), "not a regular file")
+
+
 # ================================================================ FMUs in the wrong role
 def test_fmus_in_the_wrong_role_are_refused_naming_what_is_missing(cli, build_dir_both,
                                                                    tmp_path):

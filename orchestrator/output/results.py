@@ -106,7 +106,7 @@ def read_result(csv_path) -> Result:
         units[n] = u.rstrip("]")
     meta = {}
     jp = csv_path.with_suffix(".json")
-    if jp.exists():
+    if jp.is_file():
         try:
             meta = json.loads(jp.read_text())
         except (ValueError, UnicodeDecodeError) as exc:

@@ -432,6 +432,9 @@ def check_resume(table_path: Path, meta_path: Path, rd: Design, fmus: dict, rows
         had = {r.get(name) for r in rows} - {want}
         if had:
             refuse(f"the fixed parameter {name} (--set)", sorted(had)[0], want)
+    if meta_path.exists() and not meta_path.is_file():
+        raise ConfigurationError(f"{meta_path} is not a regular file: the settings of the rows "
+                                 f"of {table_path} are unknown; {fix}")
     try:
         meta = json.loads(meta_path.read_bytes().decode("utf-8"))
         old = meta["design"]

@@ -48,8 +48,8 @@ def read(path) -> tuple[list[str], list[dict]]:
     path = Path(path)
     if not path.exists():
         return [], []
-    if path.is_dir():
-        raise ConfigurationError(f"{path} is a folder, not a sweep table")
+    if not path.is_file():          # a folder, a device (/dev/zero reads forever), a FIFO
+        raise ConfigurationError(f"{path} is not a regular file, not a sweep table")
     try:
         text = path.read_bytes().decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -80,7 +80,13 @@ class Table:
 
     def open(self):
         """Open for appending; write the header if the file is new; drop a cut last line."""
+        from orchestrator.checks import writing
+
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        with writing(self.path):
+            return self._open()
+
+    def _open(self):
         if self.path.exists() and self.path.stat().st_size:
             with open(self.path, "rb+") as f:
                 data = f.read()
