@@ -57,6 +57,17 @@
  *   missing numpy) makes fmi2Instantiate return NULL as well: the shim asks
  *   the new instance for zero String values, which delivers those messages.
  *
+ * The state machine (fmu_runtime/fmi_states.py, generated into fmi2_states.h;
+ * docs/design.md, section 14): every function first checks that the instance is in one of
+ * the states its table entry allows; a call outside them returns fmi2Error with the message
+ * "<function> is not allowed in <state> (allowed in: <states>)", changes nothing, and the
+ * instance stays usable. A call that returns fmi2OK or fmi2Warning moves the instance to
+ * the state its entry names (a failed call leaves it where it was: after a failed
+ * fmi2ExitInitializationMode it is still in InitializationMode). FMU states are checked
+ * against the ones this instance handed out (NULL, freed or foreign ones give fmi2Error)
+ * and fmi2SetFMUstate restores the state machine's state recorded with them. Output
+ * arguments (the status inquiries', the state size) are written on every return path.
+ *
  * After fmi2Fatal the inner instance is never called again, not even by
  * fmi2FreeInstance: pythonfmu 0.7.0 releases the instance's Python objects
  * when it reports fmi2Fatal and releases them a second time when the instance
@@ -95,6 +106,7 @@
 
 #include "fmi2Functions.h"
 #include "shim_common.h" /* shared with fmi3_status_shim.c */
+#include "fmi2_states.h" /* generated from fmu_runtime/fmi_states.py (state_table_header) */
 
 #ifndef SHIM_MODEL_GUID
 #error "compile with -DSHIM_MODEL_GUID='\"<guid of modelDescription.xml>\"'"
@@ -164,6 +176,8 @@ typedef struct {
     double last_successful_time;           /* fmi2LastSuccessfulTime and */
     int wants_to_terminate;                /* fmi2Terminated as pythonfmu keeps them
                                               (record_step, at every doStep) */
+    unsigned state;                        /* the state machine's (SHIM_STATE_...) */
+    StateRegistry saved;                   /* the FMU states handed out */
 } ShimComponent;
 
 /* pthread_once routine: open the inner library and resolve its functions. */
@@ -300,26 +314,50 @@ static fmi2Status null_array(fmi2Component c, const char *function)
     return fmi2Error;
 }
 
-/* The start of a call of FMI function `function` on instance `c`, as `s`: a NULL
- * instance gives fmi2Error, an instance that had fmi2Fatal is refused. */
-#define BEGIN_LIVE_CALL(s, c, function)                                        \
+/* A call outside the states its table entry allows (`allowed`): refused, nothing changes. */
+static fmi2Status refuse_state(const ShimComponent *s, const char *function,
+                               const char *allowed)
+{
+    char text[512];
+    snprintf(text, sizeof text, "%s is not allowed in %s (allowed in: %s)", function,
+             machine_state_name(s->state, shim_state_names, SHIM_N_MACHINE_STATES), allowed);
+    if (s->host_logger != NULL)
+        log_to_host(s->host_logger, s->host_environment, s->instance_name, fmi2Error,
+                    "logStatusError", text);
+    return fmi2Error;
+}
+
+/* The state check of FMI function `name` (a token, e.g. fmi2DoStep) on `s`. */
+#define CHECK_STATE(s, name)                                                   \
+    if (!(SHIM_MASK_##name##_CS & (s)->state))                                 \
+        return refuse_state(s, #name, SHIM_ALLOWED_##name##_CS)
+
+/* `status` of FMI function `name` on `s`, after its transition (if OK or Warning). */
+#define MOVE(s, name, status)                                                  \
+    ((fmi2Status)machine_move(&(s)->state, SHIM_TO_##name##_CS, (int)(status)))
+
+/* The start of a call of FMI function `name` (a token) on instance `c`, as `s`: a NULL
+ * instance gives fmi2Error, an instance that had fmi2Fatal is refused, a call outside
+ * its states (fmi2_states.h) is refused. */
+#define BEGIN_LIVE_CALL(s, c, name)                                            \
     ShimComponent *s = begin_call(c);                                          \
     if (s == NULL)                                                             \
         return fmi2Error;                                                      \
     if (s->dead)                                                               \
-        return refuse_dead(s, function)
+        return refuse_dead(s, #name);                                          \
+    CHECK_STATE(s, name)
 
 /* Forward FMI function `name` of instance `c`. */
 #define FORWARD(name, c, ...)                                                  \
     do {                                                                       \
-        BEGIN_LIVE_CALL(s_, c, "fmi2" #name);                                  \
-        return end_call(s_, inner_lib.name(s_->inner, __VA_ARGS__));           \
+        BEGIN_LIVE_CALL(s_, c, fmi2##name);                                    \
+        return MOVE(s_, fmi2##name, end_call(s_, inner_lib.name(s_->inner, __VA_ARGS__))); \
     } while (0)
 
 #define FORWARD0(name, c)                                                      \
     do {                                                                       \
-        BEGIN_LIVE_CALL(s_, c, "fmi2" #name);                                  \
-        return end_call(s_, inner_lib.name(s_->inner));                        \
+        BEGIN_LIVE_CALL(s_, c, fmi2##name);                                    \
+        return MOVE(s_, fmi2##name, end_call(s_, inner_lib.name(s_->inner)));  \
     } while (0)
 
 /* ---------------------------------------------------------------------------
@@ -638,13 +676,16 @@ static fmi2Status direct_do_step(ShimComponent *s, fmi2Real t, fmi2Real h)
     return record_step(s, ok ? fmi2OK : fmi2Discard, t, h);
 }
 
-/* Like FORWARD, with the direct call `call` when the instance has direct calls. */
-#define FORWARD_DIRECT(name, call, c, ...)                                     \
+/* Like FORWARD, with the direct call `call` when the instance has direct calls (neither
+ * moves the state machine); an array NULL with nvr > 0 is refused. */
+#define FORWARD_DIRECT(name, call, c, vr, nvr, value)                          \
     do {                                                                       \
-        BEGIN_LIVE_CALL(s_, c, "fmi2" #name);                                  \
+        BEGIN_LIVE_CALL(s_, c, fmi2##name);                                    \
+        if ((nvr) > 0 && ((vr) == NULL || (value) == NULL))                    \
+            return null_array(s_, "fmi2" #name);                               \
         if (s_->direct[0] != NULL)                                             \
-            return end_call(s_, call(s_, __VA_ARGS__));                        \
-        return end_call(s_, inner_lib.name(s_->inner, __VA_ARGS__));           \
+            return end_call(s_, call(s_, vr, nvr, value));                     \
+        return end_call(s_, inner_lib.name(s_->inner, vr, nvr, value));        \
     } while (0)
 
 /* ---------------------------------------------------------------------------
@@ -796,6 +837,7 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn,
     ShimComponent *s = (ShimComponent *)c;
     if (s == NULL)
         return fmi2Error;
+    CHECK_STATE(s, fmi2SetDebugLogging);
 
     char **copy = NULL;
     if (copy_categories(nCategories, categories, &copy) != 0)
@@ -882,6 +924,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
         s->error_logged = 0;
     }
     if (s->inner != NULL) {
+        s->state = SHIM_STATE_Instantiated;
         s->last_successful_time = __builtin_nan(""); /* as pythonfmu starts */
         s->instance_name = strdup(instanceName);
         if (s->instance_name == NULL) {
@@ -901,9 +944,10 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
 void fmi2FreeInstance(fmi2Component c)
 {
     ShimComponent *s = (ShimComponent *)c;
-    if (s == NULL)
+    if (s == NULL || !(SHIM_MASK_fmi2FreeInstance_CS & s->state)) /* (allowed in every state) */
         return;
     direct_release(s);
+    registry_free(&s->saved);
     if (!s->dead)
         inner_lib.FreeInstance(s->inner);
     free(s->instance_name);
@@ -934,8 +978,8 @@ fmi2Status fmi2Terminate(fmi2Component c) { FORWARD0(Terminate, c); }
 
 fmi2Status fmi2Reset(fmi2Component c)
 {
-    BEGIN_LIVE_CALL(s, c, "fmi2Reset");
-    fmi2Status status = end_call(s, inner_lib.Reset(s->inner));
+    BEGIN_LIVE_CALL(s, c, fmi2Reset);
+    fmi2Status status = MOVE(s, fmi2Reset, end_call(s, inner_lib.Reset(s->inner)));
     if (s->dead)
         direct_release(s);
     else
@@ -946,8 +990,6 @@ fmi2Status fmi2Reset(fmi2Component c)
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[],
                        size_t nvr, fmi2Real value[])
 {
-    if (nvr > 0 && (vr == NULL || value == NULL))
-        return null_array(c, "fmi2GetReal");
     FORWARD_DIRECT(GetReal, direct_get_real, c, vr, nvr, value);
 }
 
@@ -972,8 +1014,6 @@ fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[],
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[],
                        size_t nvr, const fmi2Real value[])
 {
-    if (nvr > 0 && (vr == NULL || value == NULL))
-        return null_array(c, "fmi2SetReal");
     FORWARD_DIRECT(SetReal, direct_set_real, c, vr, nvr, value);
 }
 
@@ -995,19 +1035,75 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[],
     FORWARD(SetString, c, vr, nvr, value);
 }
 
+/* An FMU-state argument that is not a state this instance handed out: refused. */
+static fmi2Status foreign_state(const ShimComponent *s, const char *function, const void *state)
+{
+    char text[512];
+    snprintf(text, sizeof text, "%s refused: FMUstate %s", function, state == NULL
+             ? "is NULL" : "is not an FMU state of this instance (not from its "
+             "fmi2GetFMUstate / fmi2DeSerializeFMUstate, or already freed)");
+    if (s->host_logger != NULL)
+        log_to_host(s->host_logger, s->host_environment, s->instance_name, fmi2Error,
+                    "logStatusError", text);
+    return fmi2Error;
+}
+
+/* fmi2Error with the message `text`. */
+static fmi2Status shim_error(const ShimComponent *s, const char *text)
+{
+    if (s->host_logger != NULL)
+        log_to_host(s->host_logger, s->host_environment, s->instance_name, fmi2Error,
+                    "logStatusError", text);
+    return fmi2Error;
+}
+
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
 {
-    FORWARD(GetFMUstate, c, FMUstate);
+    BEGIN_LIVE_CALL(s, c, fmi2GetFMUstate);
+    if (FMUstate == NULL)
+        return foreign_state(s, "fmi2GetFMUstate", NULL);
+    fmi2FMUstate reused = *FMUstate;
+    if (reused != NULL && registry_find(&s->saved, reused) == NULL)
+        return foreign_state(s, "fmi2GetFMUstate", reused);
+    fmi2Status status = end_call(s, inner_lib.GetFMUstate(s->inner, FMUstate));
+    if (status > fmi2Warning)
+        return status;
+    if (*FMUstate != reused)
+        registry_drop(&s->saved, reused);
+    if (registry_put(&s->saved, *FMUstate, s->state) != 0)
+        return shim_error(s, "fmi2GetFMUstate: out of memory");
+    return status;
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
 {
-    FORWARD(SetFMUstate, c, FMUstate);
+    BEGIN_LIVE_CALL(s, c, fmi2SetFMUstate);
+    SavedState *saved = registry_find(&s->saved, FMUstate);
+    if (saved == NULL)
+        return foreign_state(s, "fmi2SetFMUstate", FMUstate);
+    unsigned machine = saved->machine;
+    fmi2Status status = end_call(s, inner_lib.SetFMUstate(s->inner, FMUstate));
+    if (status <= fmi2Warning) /* SHIM_TO_fmi2SetFMUstate_CS: the recorded state */
+        s->state = machine;
+    return status;
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
 {
-    FORWARD(FreeFMUstate, c, FMUstate);
+    BEGIN_LIVE_CALL(s, c, fmi2FreeFMUstate);
+    if (FMUstate == NULL)
+        return foreign_state(s, "fmi2FreeFMUstate", NULL);
+    if (*FMUstate == NULL)
+        return fmi2OK; /* nothing to free */
+    if (registry_find(&s->saved, *FMUstate) == NULL)
+        return foreign_state(s, "fmi2FreeFMUstate", *FMUstate);
+    fmi2FMUstate state = *FMUstate;
+    fmi2Status status = end_call(s, inner_lib.FreeFMUstate(s->inner, FMUstate));
+    if (status <= fmi2Warning) {
+        registry_drop(&s->saved, state);
+        *FMUstate = NULL;
+    }
+    return status;
 }
 
 /* ---------------------------------------------------------------------------
@@ -1021,7 +1117,8 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
  * good one. So the shim frames what the inner serializes:
  *
  *   bytes 0-7    "SRFMUST1"
- *   bytes 8-15   payload size (little endian)
+ *   bytes 8-14   payload size (little endian)
+ *   byte  15     the state machine's state recorded with the FMU state
  *   bytes 16-19  CRC-32 of the payload (little endian)
  *   bytes 20-23  CRC-32 of the model identifier (this library's file name)
  *   bytes 24-    the inner's serialized state
@@ -1045,9 +1142,13 @@ static fmi2Status state_error(const ShimComponent *s, const char *model, const c
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate,
                                       size_t *size)
 {
-    ShimComponent *s = begin_call(c);
-    if (s == NULL || size == NULL)
-        return fmi2Error;
+    if (size != NULL)
+        *size = 0;
+    BEGIN_LIVE_CALL(s, c, fmi2SerializedFMUstateSize);
+    if (size == NULL)
+        return shim_error(s, "fmi2SerializedFMUstateSize refused: size is NULL");
+    if (registry_find(&s->saved, FMUstate) == NULL)
+        return foreign_state(s, "fmi2SerializedFMUstateSize", FMUstate);
     fmi2Status status = end_call(s, inner_lib.SerializedFMUstateSize(s->inner, FMUstate, size));
     if (status == fmi2OK || status == fmi2Warning)
         *size += STATE_HEADER;
@@ -1058,9 +1159,11 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
                                  fmi2Byte serializedState[], size_t size)
 {
     char model[256];
-    ShimComponent *s = begin_call(c);
-    if (s == NULL)
-        return fmi2Error;
+    BEGIN_LIVE_CALL(s, c, fmi2SerializeFMUstate);
+    SavedState *saved = registry_find(&s->saved, FMUstate);
+    if (saved == NULL)
+        return foreign_state(s, "fmi2SerializeFMUstate", FMUstate);
+    unsigned machine = saved->machine;
     if (serializedState == NULL || size < STATE_HEADER)
         return state_error(s, state_model_identifier(model, sizeof model),
                            "fmi2SerializeFMUstate: the buffer is smaller than "
@@ -1070,7 +1173,8 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
         s->inner, FMUstate, serializedState + STATE_HEADER, size - STATE_HEADER));
     if (status != fmi2OK && status != fmi2Warning)
         return status;
-    write_state_frame(frame, size, STATE_MAGIC, state_model_identifier(model, sizeof model));
+    write_state_frame(frame, size, STATE_MAGIC, state_model_identifier(model, sizeof model),
+                      machine);
     return status;
 }
 
@@ -1079,21 +1183,30 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c,
                                    size_t size, fmi2FMUstate *FMUstate)
 {
     char model[256];
-    ShimComponent *s = begin_call(c);
-    if (s == NULL)
-        return fmi2Error;
+    BEGIN_LIVE_CALL(s, c, fmi2DeSerializeFMUstate);
     state_model_identifier(model, sizeof model);
     const unsigned char *frame = (const unsigned char *)serializedState;
     if (FMUstate == NULL)
         return state_error(s, model, "fmi2DeSerializeFMUstate: FMUstate is NULL");
-    const char *problem = state_frame_problem(frame, size, STATE_MAGIC, model);
+    const char *problem = state_frame_problem(frame, size, STATE_MAGIC, model,
+                                              SHIM_N_MACHINE_STATES);
     if (problem != NULL) {
         char text[256];
         snprintf(text, sizeof text, "fmi2DeSerializeFMUstate refused: %s", problem);
         return state_error(s, model, text);
     }
-    return end_call(s, inner_lib.DeSerializeFMUstate(s->inner, serializedState + STATE_HEADER,
-                                                     size - STATE_HEADER, FMUstate));
+    fmi2FMUstate reused = *FMUstate;
+    if (reused != NULL && registry_find(&s->saved, reused) == NULL)
+        return foreign_state(s, "fmi2DeSerializeFMUstate", reused);
+    fmi2Status status = end_call(s, inner_lib.DeSerializeFMUstate(
+        s->inner, serializedState + STATE_HEADER, size - STATE_HEADER, FMUstate));
+    if (status > fmi2Warning)
+        return status;
+    if (*FMUstate != reused)
+        registry_drop(&s->saved, reused);
+    if (registry_put(&s->saved, *FMUstate, state_frame_machine(frame)) != 0)
+        return shim_error(s, "fmi2DeSerializeFMUstate: out of memory");
+    return status;
 }
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c,
@@ -1132,7 +1245,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                       fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint)
 {
-    BEGIN_LIVE_CALL(s, c, "fmi2DoStep");
+    BEGIN_LIVE_CALL(s, c, fmi2DoStep);
     if (s->direct[0] != NULL)
         return end_call(s, direct_do_step(s, currentCommunicationPoint, communicationStepSize));
     return end_call(s, record_step(s, inner_lib.DoStep(s->inner, currentCommunicationPoint,
@@ -1143,42 +1256,59 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
 
 fmi2Status fmi2CancelStep(fmi2Component c) { FORWARD0(CancelStep, c); }
 
+/* The status inquiries write *value on every return path: a defined value first (OK,
+ * 0, fmi2False, ""), then what the shim or the inner answers. */
+#define STATUS_INQUIRY(name, c, kind, value, preset)                           \
+    do {                                                                       \
+        if ((value) != NULL)                                                   \
+            *(value) = (preset);                                               \
+        BEGIN_LIVE_CALL(s_, c, fmi2##name);                                    \
+        if ((value) == NULL)                                                   \
+            return shim_error(s_, "fmi2" #name " refused: value is NULL");     \
+        SHIM_ANSWER                                                            \
+        return end_call(s_, inner_lib.name(s_->inner, kind, value));           \
+    } while (0)
+
+#define SHIM_ANSWER
 fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s,
                          fmi2Status *value)
 {
-    FORWARD(GetStatus, c, s, value);
-}
-
-fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s,
-                             fmi2Real *value)
-{
-    ShimComponent *sc = (ShimComponent *)c;
-    if (sc != NULL && !sc->dead && s == fmi2LastSuccessfulTime && value != NULL) {
-        *value = sc->last_successful_time;
-        return fmi2OK;
-    }
-    FORWARD(GetRealStatus, c, s, value);
+    STATUS_INQUIRY(GetStatus, c, s, value, fmi2OK);
 }
 
 fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s,
                                 fmi2Integer *value)
 {
-    FORWARD(GetIntegerStatus, c, s, value);
-}
-
-fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s,
-                                fmi2Boolean *value)
-{
-    ShimComponent *sc = (ShimComponent *)c;
-    if (sc != NULL && !sc->dead && s == fmi2Terminated && value != NULL) {
-        *value = sc->wants_to_terminate ? fmi2True : fmi2False;
-        return fmi2OK;
-    }
-    FORWARD(GetBooleanStatus, c, s, value);
+    STATUS_INQUIRY(GetIntegerStatus, c, s, value, 0);
 }
 
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s,
                                fmi2String *value)
 {
-    FORWARD(GetStringStatus, c, s, value);
+    STATUS_INQUIRY(GetStringStatus, c, s, value, "");
 }
+#undef SHIM_ANSWER
+
+#define SHIM_ANSWER                                                            \
+    if (s == fmi2LastSuccessfulTime) {                                         \
+        *value = s_->last_successful_time;                                     \
+        return fmi2OK;                                                         \
+    }
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s,
+                             fmi2Real *value)
+{
+    STATUS_INQUIRY(GetRealStatus, c, s, value, 0.0);
+}
+#undef SHIM_ANSWER
+
+#define SHIM_ANSWER                                                            \
+    if (s == fmi2Terminated) {                                                 \
+        *value = s_->wants_to_terminate ? fmi2True : fmi2False;                \
+        return fmi2OK;                                                         \
+    }
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s,
+                                fmi2Boolean *value)
+{
+    STATUS_INQUIRY(GetBooleanStatus, c, s, value, fmi2False);
+}
+#undef SHIM_ANSWER

@@ -45,6 +45,22 @@
  *     then forwards the call. fmi3DoStep sets the output flags it cannot rely on the
  *     inner to write (eventHandlingNeeded, earlyReturn, terminateSimulation) to
  *     fmi3False first. fmi3GetFMUState frees the state a host passes for reuse.
+ *   - The state machine (fmu_runtime/fmi_states.py, generated into fmi3_states.h;
+ *     docs/design.md, section 14): every function first checks that the instance is in
+ *     one of the states its table entry allows for the instance's kind (Co-Simulation or
+ *     Model Exchange); a call outside them returns fmi3Error with the message
+ *     "<function> is not allowed in <state> (allowed in: <states>)", changes nothing, and
+ *     the instance stays usable. A call that returns fmi3OK or fmi3Warning moves the
+ *     instance to the state its entry names; a failed call leaves it where it was (after
+ *     a failed fmi3ExitInitializationMode it is still in InitializationMode).
+ *     fmi3InstantiateModelExchange returns NULL unless the FMU declares Model Exchange
+ *     (SHIM_MODEL_EXCHANGE, compiled in from modelDescription.xml).
+ *   - FMU states are checked against the ones this instance handed out (fmi3GetFMUState,
+ *     fmi3DeserializeFMUState): NULL, freed or foreign pointers give fmi3Error before
+ *     pythonfmu3 sees them; fmi3SetFMUState restores the state machine's state recorded
+ *     with the FMU state (also through serialization: byte 15 of the frame).
+ *   - Scalar output arguments are written on every return path (a defined value first:
+ *     fmi3False / 0, the communication point for lastSuccessfulTime).
  *   - Serialized states are framed (magic "SRFMUST3", payload size, CRC-32 of the
  *     payload and of the model identifier) and fmi3DeserializeFMUState refuses
  *     truncated, corrupted or foreign bytes with fmi3Error before pythonfmu3 sees them.
@@ -94,6 +110,9 @@
 #ifndef SHIM_START_TIME_VR
 #error "compile with -DSHIM_START_TIME_VR=<value reference>u (pythonfmu_compat.START_TIME_VR)"
 #endif
+#ifndef SHIM_MODEL_EXCHANGE
+#error "compile with -DSHIM_MODEL_EXCHANGE=<1 if modelDescription.xml declares Model Exchange, else 0>"
+#endif
 
 #if defined(__GLIBC__) && defined(__x86_64__)
 __asm__(".symver dlopen,dlopen@GLIBC_2.2.5");
@@ -107,6 +126,7 @@ __asm__(".symver pthread_once,pthread_once@GLIBC_2.2.5");
 #define INNER_SUFFIX "_pythonfmu3.so"
 
 #include "fmi3_forwarders.h" /* SHIM_INNER_FUNCTIONS: the functions used in the inner */
+#include "fmi3_states.h"     /* generated from fmu_runtime/fmi_states.py (state_table_header) */
 
 static struct {
     void *handle; /* NULL if loading failed; then `error` says why */
@@ -130,6 +150,9 @@ typedef struct {
     int dead;                           /* the inner returned fmi3Fatal */
     size_t n_states, n_event_indicators;
     char *link_dir;                     /* private folder of the "resources" symlink, or NULL */
+    int model_exchange;                 /* the kind: 1 Model Exchange, 0 Co-Simulation */
+    unsigned state;                     /* the state machine's (SHIM_STATE_...) */
+    StateRegistry saved;                /* the FMU states handed out */
 } ShimInstance;
 
 static void load_inner(void)
@@ -216,30 +239,60 @@ static fmi3Status refuse_dead(const ShimInstance *s, const char *function)
                         "fatal error (fmi3Fatal) and can only be freed", function);
 }
 
-/* Start of every function of an instance: s_ (NULL: fmi3Error; dead: refused), fn_. */
-#define SHIM_BEGIN(instance, function)                                         \
+/* A call outside the states its table entry allows (`allowed`): refused, nothing changes. */
+static fmi3Status refuse_state(const ShimInstance *s, const char *function, const char *allowed)
+{
+    return shim_message(s, fmi3Error, "%s is not allowed in %s (allowed in: %s)", function,
+                        machine_state_name(s->state, shim_state_names, SHIM_N_MACHINE_STATES),
+                        allowed);
+}
+
+/* The table entry of FMI function `name` (a token) for the kind of instance `s`. */
+#define SHIM_MASK(s, name) ((s)->model_exchange ? SHIM_MASK_##name##_ME : SHIM_MASK_##name##_CS)
+#define SHIM_TO(s, name) ((s)->model_exchange ? SHIM_TO_##name##_ME : SHIM_TO_##name##_CS)
+#define SHIM_ALLOWED(s, name)                                                  \
+    ((s)->model_exchange ? SHIM_ALLOWED_##name##_ME : SHIM_ALLOWED_##name##_CS)
+
+/* The state check of FMI function `name` on `s`. */
+#define SHIM_CHECK_STATE(s, name)                                              \
+    if (!(SHIM_MASK(s, name) & (s)->state))                                    \
+        return refuse_state(s, #name, SHIM_ALLOWED(s, name));
+
+/* `status` of FMI function `name` on s_, after its transition (if OK or Warning). */
+#define SHIM_MOVE(name, status)                                                \
+    ((fmi3Status)machine_move(&s_->state, SHIM_TO(s_, name), (int)(status)))
+
+/* Start of every function of an instance: s_ (NULL: fmi3Error; dead: refused; outside its
+ * states: refused), fn_, for FMI function `name` (a token, e.g. fmi3DoStep). */
+#define SHIM_BEGIN(instance, name)                                             \
     ShimInstance *s_ = begin_call(instance);                                   \
-    const char *fn_ = function;                                                \
+    const char *fn_ = #name;                                                   \
     (void)fn_;                                                                 \
     if (s_ == NULL)                                                            \
         return fmi3Error;                                                      \
     if (s_->dead)                                                              \
-        return refuse_dead(s_, fn_);
+        return refuse_dead(s_, fn_);                                           \
+    SHIM_CHECK_STATE(s_, name)
 
 /* Macros of the generated forwarders (fmi3_forwarders.h). */
-#define SHIM_FORWARD(instance, function, checks, call)                         \
+#define SHIM_FORWARD(instance, name, checks, call)                             \
     do {                                                                       \
-        SHIM_BEGIN(instance, function)                                         \
+        SHIM_BEGIN(instance, name)                                             \
         checks                                                                 \
-        return end_call(s_, call);                                             \
+        return SHIM_MOVE(name, end_call(s_, call));                            \
     } while (0)
 
-#define SHIM_UNSUPPORTED(instance, function)                                   \
+#define SHIM_UNSUPPORTED(instance, name)                                       \
     do {                                                                       \
-        ShimInstance *s_ = (ShimInstance *)(instance);                         \
+        SHIM_BEGIN(instance, name)                                             \
         return shim_message(s_, fmi3Error, "%s is not supported by this FMU "  \
-                            "(pythonfmu3 0.3.4 does not implement it)", function); \
+                            "(pythonfmu3 0.3.4 does not implement it)", fn_);  \
     } while (0)
+
+/* An output argument written on every return path: a defined value first. */
+#define SHIM_PRESET(pointer)                                                   \
+    if ((pointer) != NULL)                                                     \
+        *(pointer) = 0;
 
 #define SHIM_CHECK_VALUES(n_refs, n_values)                                    \
     if ((n_values) != (n_refs))                                                \
@@ -388,6 +441,7 @@ static ShimInstance *finish_instance(ShimInstance *s)
         free(s);
         return NULL;
     }
+    s->state = SHIM_STATE_Instantiated;
     return s;
 }
 
@@ -396,11 +450,21 @@ FMI3_Export fmi3Instance fmi3InstantiateModelExchange(
     fmi3Boolean visible, fmi3Boolean loggingOn, fmi3InstanceEnvironment instanceEnvironment,
     fmi3LogMessageCallback logMessage)
 {
+    if (!SHIM_MODEL_EXCHANGE) {
+        ShimInstance probe = {0};
+        probe.host_logger = logMessage;
+        probe.host_environment = instanceEnvironment;
+        shim_message(&probe, fmi3Error, "%s: fmi3InstantiateModelExchange: this FMU supports "
+                     "Co-Simulation only (its modelDescription.xml has no <ModelExchange>)",
+                     instanceName != NULL ? instanceName : "(null)");
+        return NULL;
+    }
     char path[SHIM_PATH_MAX + 64];
     ShimInstance *s = new_instance(instanceName, instantiationToken, resourcePath, loggingOn,
                                    instanceEnvironment, logMessage, path, sizeof path);
     if (s == NULL)
         return NULL;
+    s->model_exchange = 1;
     s->inner = inner_lib.InstantiateModelExchange(instanceName, instantiationToken, path,
                                                   visible, fmi3True, s, shim_logger);
     return finish_instance(s);
@@ -449,10 +513,11 @@ FMI3_Export fmi3Instance fmi3InstantiateScheduledExecution(
 FMI3_Export void fmi3FreeInstance(fmi3Instance instance)
 {
     ShimInstance *s = (ShimInstance *)instance;
-    if (s == NULL)
+    if (s == NULL || !(SHIM_MASK(s, fmi3FreeInstance) & s->state)) /* (allowed in every state) */
         return;
     if (!s->dead)
         inner_lib.FreeInstance(s->inner);
+    registry_free(&s->saved);
     remove_private_link(&s->link_dir);
     free_category_list(&s->categories, &s->n_categories);
     free(s);
@@ -470,6 +535,7 @@ FMI3_Export fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean lo
     ShimInstance *s = (ShimInstance *)instance;
     if (s == NULL)
         return fmi3Error;
+    SHIM_CHECK_STATE(s, fmi3SetDebugLogging)
     if (nCategories > 0 && categories == NULL)
         return shim_message(s, fmi3Error, "fmi3SetDebugLogging: categories is NULL "
                             "(nCategories = %zu)", nCategories);
@@ -489,14 +555,16 @@ FMI3_Export fmi3Status fmi3EnterInitializationMode(fmi3Instance instance,
                                                    fmi3Boolean stopTimeDefined,
                                                    fmi3Float64 stopTime)
 {
-    SHIM_BEGIN(instance, "fmi3EnterInitializationMode")
+    SHIM_BEGIN(instance, fmi3EnterInitializationMode)
     const fmi3ValueReference vr = SHIM_START_TIME_VR;
     fmi3Status status = end_call(s_, inner_lib.SetFloat64(s_->inner, &vr, 1, &startTime, 1));
     if (status > fmi3Warning)
         return status;
     s_->error_logged = 0;
-    return end_call(s_, inner_lib.EnterInitializationMode(s_->inner, toleranceDefined, tolerance,
-                                                          startTime, stopTimeDefined, stopTime));
+    return SHIM_MOVE(fmi3EnterInitializationMode,
+                     end_call(s_, inner_lib.EnterInitializationMode(
+                         s_->inner, toleranceDefined, tolerance, startTime, stopTimeDefined,
+                         stopTime)));
 }
 
 FMI3_Export fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoint,
@@ -506,32 +574,91 @@ FMI3_Export fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentComm
                                   fmi3Boolean *terminateSimulation, fmi3Boolean *earlyReturn,
                                   fmi3Float64 *lastSuccessfulTime)
 {
-    SHIM_BEGIN(instance, "fmi3DoStep")
+    SHIM_PRESET(eventHandlingNeeded)
+    SHIM_PRESET(terminateSimulation)
+    SHIM_PRESET(earlyReturn)
+    if (lastSuccessfulTime != NULL)
+        *lastSuccessfulTime = currentCommunicationPoint;
+    SHIM_BEGIN(instance, fmi3DoStep)
     SHIM_CHECK_POINTER(eventHandlingNeeded)
     SHIM_CHECK_POINTER(terminateSimulation)
     SHIM_CHECK_POINTER(earlyReturn)
     SHIM_CHECK_POINTER(lastSuccessfulTime)
-    *eventHandlingNeeded = fmi3False;
-    *terminateSimulation = fmi3False;
-    *earlyReturn = fmi3False;
-    *lastSuccessfulTime = currentCommunicationPoint;
     return end_call(s_, inner_lib.DoStep(s_->inner, currentCommunicationPoint,
                                          communicationStepSize,
                                          noSetFMUStatePriorToCurrentPoint, eventHandlingNeeded,
                                          terminateSimulation, earlyReturn, lastSuccessfulTime));
 }
 
+/* An FMU-state argument that is not a state this instance handed out: refused. */
+static fmi3Status foreign_state(const ShimInstance *s, const char *function, const void *state)
+{
+    return shim_message(s, fmi3Error, "%s refused: FMUState %s", function, state == NULL
+                        ? "is NULL" : "is not an FMU state of this instance (not from its "
+                        "fmi3GetFMUState / fmi3DeserializeFMUState, or already freed)");
+}
+
+/* Record the FMU state *FMUState that the inner has just handed out for `reused` (the
+ * host's pointer before the call); `status` or fmi3Error (out of memory). */
+static fmi3Status register_state(ShimInstance *s, fmi3FMUState reused, fmi3FMUState state,
+                                 unsigned machine, fmi3Status status)
+{
+    if (status > fmi3Warning)
+        return status;
+    if (state != reused)
+        registry_drop(&s->saved, reused);
+    if (registry_put(&s->saved, state, machine) != 0)
+        return shim_message(s, fmi3Error, "fmi3_status_shim: out of memory");
+    return status;
+}
+
 FMI3_Export fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
 {
-    SHIM_BEGIN(instance, "fmi3GetFMUState")
+    SHIM_BEGIN(instance, fmi3GetFMUState)
     SHIM_CHECK_POINTER(FMUState)
     if (*FMUState != NULL) { /* a state to reuse: pythonfmu3 would leak it */
+        fmi3FMUState reused = *FMUState;
+        if (registry_find(&s_->saved, reused) == NULL)
+            return foreign_state(s_, fn_, reused);
         fmi3Status status = end_call(s_, inner_lib.FreeFMUState(s_->inner, FMUState));
         if (status > fmi3Warning)
             return status;
+        registry_drop(&s_->saved, reused);
+        *FMUState = NULL;
+        s_->error_logged = 0;
+    }
+    fmi3Status status = end_call(s_, inner_lib.GetFMUState(s_->inner, FMUState));
+    return register_state(s_, NULL, *FMUState, s_->state, status);
+}
+
+FMI3_Export fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState)
+{
+    SHIM_BEGIN(instance, fmi3SetFMUState)
+    SavedState *saved = registry_find(&s_->saved, FMUState);
+    if (saved == NULL)
+        return foreign_state(s_, fn_, FMUState);
+    unsigned machine = saved->machine;
+    fmi3Status status = end_call(s_, inner_lib.SetFMUState(s_->inner, FMUState));
+    if (status <= fmi3Warning) /* SHIM_TO_fmi3SetFMUState: the recorded state */
+        s_->state = machine;
+    return status;
+}
+
+FMI3_Export fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
+{
+    SHIM_BEGIN(instance, fmi3FreeFMUState)
+    SHIM_CHECK_POINTER(FMUState)
+    if (*FMUState == NULL)
+        return fmi3OK; /* nothing to free */
+    fmi3FMUState state = *FMUState;
+    if (registry_find(&s_->saved, state) == NULL)
+        return foreign_state(s_, fn_, state);
+    fmi3Status status = end_call(s_, inner_lib.FreeFMUState(s_->inner, FMUState));
+    if (status <= fmi3Warning) {
+        registry_drop(&s_->saved, state);
         *FMUState = NULL;
     }
-    return end_call(s_, inner_lib.GetFMUState(s_->inner, FMUState));
+    return status;
 }
 
 /* ---------------------------------------------------------------------------
@@ -544,9 +671,11 @@ FMI3_Export fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUS
 FMI3_Export fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState,
                                                   size_t *size)
 {
-    SHIM_BEGIN(instance, "fmi3SerializedFMUStateSize")
+    SHIM_PRESET(size)
+    SHIM_BEGIN(instance, fmi3SerializedFMUStateSize)
     SHIM_CHECK_POINTER(size)
-    SHIM_CHECK_POINTER(FMUState)
+    if (registry_find(&s_->saved, FMUState) == NULL)
+        return foreign_state(s_, fn_, FMUState);
     fmi3Status status = end_call(s_, inner_lib.SerializedFMUStateSize(s_->inner, FMUState, size));
     if (status == fmi3OK || status == fmi3Warning)
         *size += STATE_HEADER;
@@ -557,8 +686,11 @@ FMI3_Export fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState
                                              fmi3Byte serializedState[], size_t size)
 {
     char model[256];
-    SHIM_BEGIN(instance, "fmi3SerializeFMUState")
-    SHIM_CHECK_POINTER(FMUState)
+    SHIM_BEGIN(instance, fmi3SerializeFMUState)
+    SavedState *saved = registry_find(&s_->saved, FMUState);
+    if (saved == NULL)
+        return foreign_state(s_, fn_, FMUState);
+    unsigned machine = saved->machine;
     state_model_identifier(model, sizeof model);
     if (serializedState == NULL || size < STATE_HEADER)
         return shim_message(s_, fmi3Error, "%s: fmi3SerializeFMUState: the buffer is smaller "
@@ -578,7 +710,7 @@ FMI3_Export fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState
         s_->inner, FMUState, serializedState + STATE_HEADER, size - STATE_HEADER));
     if (status != fmi3OK && status != fmi3Warning)
         return status;
-    write_state_frame(frame, size, STATE_MAGIC, model);
+    write_state_frame(frame, size, STATE_MAGIC, model, machine);
     return status;
 }
 
@@ -587,14 +719,19 @@ FMI3_Export fmi3Status fmi3DeserializeFMUState(fmi3Instance instance,
                                                fmi3FMUState *FMUState)
 {
     char model[256];
-    SHIM_BEGIN(instance, "fmi3DeserializeFMUState")
+    SHIM_BEGIN(instance, fmi3DeserializeFMUState)
     state_model_identifier(model, sizeof model);
     const unsigned char *frame = (const unsigned char *)serializedState;
     if (FMUState == NULL)
         return shim_message(s_, fmi3Error, "%s: %s: FMUState is NULL", model, fn_);
-    const char *problem = state_frame_problem(frame, size, STATE_MAGIC, model);
+    const char *problem = state_frame_problem(frame, size, STATE_MAGIC, model,
+                                              SHIM_N_MACHINE_STATES);
     if (problem != NULL)
         return shim_message(s_, fmi3Error, "%s: %s refused: %s", model, fn_, problem);
-    return end_call(s_, inner_lib.DeserializeFMUState(s_->inner, serializedState + STATE_HEADER,
-                                                      size - STATE_HEADER, FMUState));
+    fmi3FMUState reused = *FMUState;
+    if (reused != NULL && registry_find(&s_->saved, reused) == NULL)
+        return foreign_state(s_, fn_, reused);
+    fmi3Status status = end_call(s_, inner_lib.DeserializeFMUState(
+        s_->inner, serializedState + STATE_HEADER, size - STATE_HEADER, FMUState));
+    return register_state(s_, reused, *FMUState, state_frame_machine(frame), status);
 }

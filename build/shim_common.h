@@ -239,7 +239,9 @@ static void remove_private_link(char **link_dir)
  * Serialized FMU states: a frame checked before the inner library sees the bytes
  *
  *   bytes 0-7    the magic of the shim's FMI version ("SRFMUST1" / "SRFMUST3")
- *   bytes 8-15   payload size (little endian)
+ *   bytes 8-14   payload size (little endian)
+ *   byte  15     the state machine's state recorded with the FMU state (1 + the index of
+ *                the state in the generated fmi<2|3>_states.h; fmu_runtime/fmi_states.py)
  *   bytes 16-19  CRC-32 of the payload (little endian)
  *   bytes 20-23  CRC-32 of the model identifier (this library's file name)
  *   bytes 24-    the inner's serialized state
@@ -288,29 +290,125 @@ static uint64_t get_le(const unsigned char *p, int nbytes)
     return v;
 }
 
-/* Write the header of a frame of `size` bytes whose payload the inner has written. */
+/* Write the header of a frame of `size` bytes whose payload the inner has written;
+ * `machine` is the bit of the state machine's state recorded with the FMU state. */
 static void write_state_frame(unsigned char *frame, size_t size, const char *magic,
-                              const char *model)
+                              const char *model, unsigned machine)
 {
     memcpy(frame, magic, 8);
-    put_le(frame + 8, (uint64_t)(size - STATE_HEADER), 8);
+    put_le(frame + 8, (uint64_t)(size - STATE_HEADER), 7);
+    frame[15] = (unsigned char)(1 + __builtin_ctz(machine));
     put_le(frame + 16, crc32_of(frame + STATE_HEADER, size - STATE_HEADER), 4);
     put_le(frame + 20, crc32_of((const unsigned char *)model, strlen(model)), 4);
 }
 
-/* Why `frame` is not a serialized state of `model` (NULL if it is one). */
+/* Why `frame` is not a serialized state of `model` (NULL if it is one); the state
+ * machine has `n_machine_states` states. */
 static const char *state_frame_problem(const unsigned char *frame, size_t size,
-                                       const char *magic, const char *model)
+                                       const char *magic, const char *model,
+                                       int n_machine_states)
 {
     if (frame == NULL || size < STATE_HEADER || memcmp(frame, magic, 8) != 0)
         return "not a serialized FMU state of this model (no state header)";
-    if (get_le(frame + 8, 8) != (uint64_t)(size - STATE_HEADER))
+    if (get_le(frame + 8, 7) != (uint64_t)(size - STATE_HEADER))
         return "the serialized state is truncated or has extra bytes";
+    if (frame[15] < 1 || frame[15] > n_machine_states)
+        return "the serialized state is corrupted (no state machine state)";
     if (get_le(frame + 20, 4) != crc32_of((const unsigned char *)model, strlen(model)))
         return "the serialized state belongs to another model";
     if (get_le(frame + 16, 4) != crc32_of(frame + STATE_HEADER, size - STATE_HEADER))
         return "the serialized state is corrupted (checksum mismatch)";
     return NULL;
+}
+
+/* The state machine's state (a bit) recorded in a frame that passed state_frame_problem. */
+static unsigned state_frame_machine(const unsigned char *frame)
+{
+    return 1u << (frame[15] - 1);
+}
+
+/* ---------------------------------------------------------------------------
+ * The FMI state machine (fmu_runtime/fmi_states.py; docs/design.md, section 14)
+ *
+ * The generated fmi<2|3>_states.h gives each state a bit (SHIM_STATE_<name>) and each
+ * function and instance kind the mask of its allowed states (SHIM_MASK_<function>_<kind>),
+ * the state after it succeeded (SHIM_TO_..., 0: unchanged, -1: the restored FMU state's)
+ * and the allowed states as text (SHIM_ALLOWED_...). The shims check the mask at the entry
+ * of every function and apply SHIM_TO after an OK or Warning.
+ * ------------------------------------------------------------------------- */
+
+/* The name of the state `bit` among `names` (the generated shim_state_names). */
+static const char *machine_state_name(unsigned bit, const char *const names[], int n)
+{
+    for (int i = 0; i < n; ++i)
+        if (bit == 1u << i)
+            return names[i];
+    return "an unknown state";
+}
+
+/* `status` (an FMI status as int); the instance moves to `to` (> 0) if it is OK or Warning. */
+static int machine_move(unsigned *state, int to, int status)
+{
+    if (to > 0 && status <= 1)
+        *state = (unsigned)to;
+    return status;
+}
+
+/* The FMU states an instance handed out (fmi*GetFMUState, fmi*DeSerializeFMUState), each
+ * with the state machine's state it records: a pointer that is not among them (NULL, freed,
+ * another instance's) is refused with Error before the inner library sees it. */
+typedef struct {
+    void *state;
+    unsigned machine;
+} SavedState;
+
+typedef struct {
+    SavedState *items;
+    size_t n, capacity;
+} StateRegistry;
+
+static SavedState *registry_find(StateRegistry *r, const void *state)
+{
+    for (size_t i = 0; state != NULL && i < r->n; ++i)
+        if (r->items[i].state == state)
+            return &r->items[i];
+    return NULL;
+}
+
+/* Record `state` (or update its entry); 0, or -1 (out of memory). */
+static int registry_put(StateRegistry *r, void *state, unsigned machine)
+{
+    SavedState *found = registry_find(r, state);
+    if (found != NULL) {
+        found->machine = machine;
+        return 0;
+    }
+    if (r->n == r->capacity) {
+        size_t capacity = r->capacity ? 2 * r->capacity : 8;
+        SavedState *items = realloc(r->items, capacity * sizeof *items);
+        if (items == NULL)
+            return -1;
+        r->items = items;
+        r->capacity = capacity;
+    }
+    r->items[r->n].state = state;
+    r->items[r->n].machine = machine;
+    r->n++;
+    return 0;
+}
+
+static void registry_drop(StateRegistry *r, const void *state)
+{
+    SavedState *found = registry_find(r, state);
+    if (found != NULL)
+        *found = r->items[--r->n];
+}
+
+static void registry_free(StateRegistry *r)
+{
+    free(r->items);
+    r->items = NULL;
+    r->n = r->capacity = 0;
 }
 
 #endif /* SHIM_COMMON_H */
