@@ -199,12 +199,13 @@ def test_me_bad_states_and_counts_are_refused(fmi3_fmus):
 # ------------------------------------------------------------------ errors
 def test_plant_errors_name_the_variable_and_leave_the_instance_usable(fmi3_fmus):
     with FmuHost(fmi3_fmus["plant"]) as p:
-        assert "exitInitializationMode" in p.error(p.fmu.exitInitializationMode)   # out of order
+        assert "fmi3ExitInitializationMode is not allowed in Instantiated" in \
+            p.error(p.fmu.exitInitializationMode)                                # out of order
         p.enter_init()
         p.set(m0=-1.0)
         assert "m0" in p.error(p.fmu.exitInitializationMode)
         with FmuHost(fmi3_fmus["plant"]) as q:
-            assert "not initialised" in q.error(q.step, 0.0, 1e-3)
+            assert "fmi3DoStep is not allowed in Instantiated" in q.error(q.step, 0.0, 1e-3)
             q.init()
             q.set(tau1=0.1)
             assert "tau1" in q.error(q.set, tau1=math.nan)
@@ -223,7 +224,7 @@ def test_plant_errors_name_the_variable_and_leave_the_instance_usable(fmi3_fmus)
             q.step(0.0, 1e-3)                              # still usable
             assert q.value("time") == 1e-3 and not q.errors(n)
             q.fmu.terminate()
-            assert "terminated" in q.error(q.step, 1e-3, 1e-3)
+            assert "fmi3DoStep is not allowed in Terminated" in q.error(q.step, 1e-3, 1e-3)
 
 
 def test_controller_errors_name_the_variable(fmi3_fmus):
@@ -266,6 +267,7 @@ def test_instantiation_checks_token_and_resource_path(fmi3_fmus, tmp_path):
     with pytest.raises(Exception, match="Failed to instantiate"):
         FmuHost(fmi3_fmus["plant"], tmp_path / "a2", guid="x")
     host2.instantiate()                                     # a good one still works after
+    host2.init()
     host2.close()
 
 

@@ -92,22 +92,28 @@ def test_controller_wrong_types_give_error(built_fmus, tmp_path):
 @pytest.mark.parametrize("key", ["plant", "controller"])
 def test_calls_in_the_wrong_state_give_error(built_fmus, key, tmp_path):
     with instance(built_fmus[key], tmp_path) as (slave, md, messages):
-        fails(lambda: slave.exitInitializationMode(), messages, "exitInitializationMode",
-              "instantiated")
-        fails(lambda: slave.doStep(0.0, 1e-3), messages, "doStep")
+        # the status shim's state table (fmu_runtime/fmi_states.py) refuses them, naming the
+        # call and the state
+        fails(lambda: slave.exitInitializationMode(), messages,
+              "fmi2ExitInitializationMode is not allowed in Instantiated")
+        fails(lambda: slave.doStep(0.0, 1e-3), messages,
+              "fmi2DoStep is not allowed in Instantiated")
         slave.setupExperiment(startTime=0.0)
         slave.enterInitializationMode()
-        fails(lambda: slave.enterInitializationMode(), messages, "enterInitializationMode",
-              "initialization")
-        fails(lambda: slave.setupExperiment(startTime=0.0), messages, "setupExperiment")
+        fails(lambda: slave.enterInitializationMode(), messages,
+              "fmi2EnterInitializationMode is not allowed in InitializationMode")
+        fails(lambda: slave.setupExperiment(startTime=0.0), messages,
+              "fmi2SetupExperiment is not allowed in InitializationMode")
         slave.exitInitializationMode()
-        fails(lambda: slave.exitInitializationMode(), messages, "exitInitializationMode",
-              "step")
-        fails(lambda: slave.enterInitializationMode(), messages, "enterInitializationMode")
+        fails(lambda: slave.exitInitializationMode(), messages,
+              "fmi2ExitInitializationMode is not allowed in StepComplete")
+        fails(lambda: slave.enterInitializationMode(), messages,
+              "fmi2EnterInitializationMode is not allowed in StepComplete")
         # the instance still steps normally, and fmi2Reset starts the sequence again
         slave.doStep(0.0, 1e-3)                 # raises unless fmi2OK
         slave.reset()
-        fails(lambda: slave.doStep(0.0, 1e-3), messages, "doStep")
+        fails(lambda: slave.doStep(0.0, 1e-3), messages,
+              "fmi2DoStep is not allowed in Instantiated")
         initialize(slave)
         slave.doStep(0.0, 1e-3)
 
@@ -128,7 +134,7 @@ def test_every_logged_category_is_declared(built_fmus, key, tmp_path):
                 call()
         seen = {category for _, category, _ in log}
         with contextlib.suppress(FMICallException):
-            slave.setFMUstate(None)               # pythonfmu's own (C++) error message
+            slave.setFMUstate(None)               # the status shim's refusal of a NULL state
         seen |= {category for _, category, _ in log}
     declared = {c.name for c in md.logCategories}
     assert "logStatusError" in seen
@@ -158,13 +164,25 @@ AFTER_FATAL = textwrap.dedent('''
         s.enterInitializationMode()
         s.exitInitializationMode()
         return s
+    def fatal_terminate(self):             # not an Exception: the slave cores catch those
+        raise KeyboardInterrupt("raised in terminate")
     for k in range(5):
         s = make(f"f{k}")
-        for call in (lambda: s.setFMUstate(None), lambda: s.doStep(0.0, 1e-3)):
+        classes = [o for o in gc.get_objects() if isinstance(o, type)
+                   and o.__name__ == md.coSimulation.modelIdentifier]
+        saved = [c.__dict__.get("terminate") for c in classes]
+        for c in classes:                  # pythonfmu calls terminate by name: fmi2Fatal
+            c.terminate = fatal_terminate
+        for call in (s.terminate, lambda: s.doStep(0.0, 1e-3)):
             try:
                 call()
             except FMICallException as exc:
                 print("status", exc.status)
+        for c, method in zip(classes, saved):
+            if method is None:
+                del c.terminate
+            else:
+                c.terminate = method
         s.freeInstance()
         gc.collect()
     print("refused" if any("fmi2DoStep refused" in m and "fatal" in m for m in messages) else "")

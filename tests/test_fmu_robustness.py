@@ -72,7 +72,8 @@ def test_plant_refuses_a_substep_below_the_minimum(make, h):
     msg = p.error(p.fmu.exitInitializationMode)
     assert "max_substep" in msg and f"{plant_itf.MIN_SUBSTEP:g}" in msg
     t0 = time.perf_counter()
-    assert "not initialised" in p.error(p.fmu.doStep, 0.0, H)
+    # a failed exit stays in InitializationMode (the status shim's state table)
+    assert "fmi2DoStep is not allowed in InitializationMode" in p.error(p.fmu.doStep, 0.0, H)
     assert time.perf_counter() - t0 < 1.0
 
 
@@ -148,8 +149,8 @@ def test_calls_after_terminate_are_refused(make, kind, inputs):
     s.fmu.terminate()
     probe = PLANT_OUT if kind == "plant" else CTRL_OUT
     before = s.get(*probe)                                    # getters are allowed
-    assert "terminated" in s.error(s.fmu.doStep, H, H)
-    assert "terminate" in s.error(s.set, **inputs)
+    assert "fmi2DoStep is not allowed in Terminated" in s.error(s.fmu.doStep, H, H)
+    assert "fmi2SetReal is not allowed in Terminated" in s.error(s.set, **inputs)
     assert s.get(*probe) == before
 
 

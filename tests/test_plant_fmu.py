@@ -123,9 +123,11 @@ def test_invalid_parameter_fails_initialisation_naming_it(plant_fmu, name, value
         p.init()
     assert ei.value.status == FMI2_ERROR
     assert any(name in m for s, m in p.messages if s == FMI2_ERROR), p.messages
-    with pytest.raises(FMICallException):
-        p.fmu.doStep(0.0, 1e-3)                              # refuses to step
-    p.close()
+    # refuses to step: the failed exit stays in InitializationMode (the status shim's state
+    # table), where fmi2Terminate is not allowed either; the instance is freed as it is
+    assert "fmi2DoStep is not allowed in InitializationMode" in p.error(p.fmu.doStep, 0.0, 1e-3)
+    assert "fmi2Terminate is not allowed in InitializationMode" in p.error(p.fmu.terminate)
+    p.close(terminate=False)
 
 
 @pytest.mark.parametrize("h", [0.0, -1e-3])
