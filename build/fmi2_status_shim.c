@@ -85,8 +85,9 @@
  * inner library handle and its function pointers, written once under
  * pthread_once and read-only afterwards.
  *
- * Build (done by build_fmus.py; the FMI headers are the ones shipped by fmpy):
- *   cc -shared -fPIC -O2 -fvisibility=hidden -I<fmpy>/c-code \
+ * Build (done by build_fmus.py; the FMI headers are the ones shipped by fmpy; <generated>
+ * holds fmi2_states.h, build_fmus.state_table_header):
+ *   cc -shared -fPIC -O2 -fvisibility=hidden -I<fmpy>/c-code -I<generated> \
  *      '-DSHIM_MODEL_GUID="<guid>"' -o <MODEL_NAME>.so fmi2_status_shim.c \
  *      -ldl -pthread
  */

@@ -85,8 +85,9 @@
  *
  * Build (build_fmus.shim3_compile_command):
  *   cc -shared -fPIC -O2 -fvisibility=hidden -I<fmpy>/c-code -I<generated> \
- *      '-DSHIM_MODEL_TOKEN="<token>"' -DSHIM_START_TIME_VR=<vr>u \
+ *      '-DSHIM_MODEL_TOKEN="<token>"' -DSHIM_START_TIME_VR=<vr>u -DSHIM_MODEL_EXCHANGE=<0|1> \
  *      -o <MODEL_NAME>.so fmi3_status_shim.c -ldl -pthread
+ * (<generated>: fmi3_forwarders.h and fmi3_states.h, written by the build.)
  */
 
 #define _GNU_SOURCE /* dladdr */
