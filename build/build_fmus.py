@@ -516,7 +516,7 @@ def state_table_header(fmi_version: int) -> str:
     and instance kind (FMI 2.0: ``CS``; FMI 3.0: ``CS`` and ``ME``) the mask of its allowed
     states ``SHIM_MASK_<function>_<kind>``, the state after success ``SHIM_TO_...`` (0:
     unchanged, -1: the restored FMU state's) and ``SHIM_ALLOWED_...``, the allowed states as
-    the refusal message names them (docs/design.md, section 14).
+    the refusal message names them (docs/design.md, section 15).
     """
     fs = _fmi_states()
     states = fs.states(fmi_version)

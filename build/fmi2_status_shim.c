@@ -58,7 +58,7 @@
  *   the new instance for zero String values, which delivers those messages.
  *
  * The state machine (fmu_runtime/fmi_states.py, generated into fmi2_states.h;
- * docs/design.md, section 14): every function first checks that the instance is in one of
+ * docs/design.md, section 15): every function first checks that the instance is in one of
  * the states its table entry allows; a call outside them returns fmi2Error with the message
  * "<function> is not allowed in <state> (allowed in: <states>)", changes nothing, and the
  * instance stays usable. A call that returns fmi2OK or fmi2Warning moves the instance to

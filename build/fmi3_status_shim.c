@@ -46,7 +46,7 @@
  *     inner to write (eventHandlingNeeded, earlyReturn, terminateSimulation) to
  *     fmi3False first. fmi3GetFMUState frees the state a host passes for reuse.
  *   - The state machine (fmu_runtime/fmi_states.py, generated into fmi3_states.h;
- *     docs/design.md, section 14): every function first checks that the instance is in
+ *     docs/design.md, section 15): every function first checks that the instance is in
  *     one of the states its table entry allows for the instance's kind (Co-Simulation or
  *     Model Exchange); a call outside them returns fmi3Error with the message
  *     "<function> is not allowed in <state> (allowed in: <states>)", changes nothing, and

@@ -328,7 +328,7 @@ static unsigned state_frame_machine(const unsigned char *frame)
 }
 
 /* ---------------------------------------------------------------------------
- * The FMI state machine (fmu_runtime/fmi_states.py; docs/design.md, section 14)
+ * The FMI state machine (fmu_runtime/fmi_states.py; docs/design.md, section 15)
  *
  * The generated fmi<2|3>_states.h gives each state a bit (SHIM_STATE_<name>) and each
  * function and instance kind the mask of its allowed states (SHIM_MASK_<function>_<kind>),

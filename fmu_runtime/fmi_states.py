@@ -1,5 +1,5 @@
 """The FMI state machine of both FMUs and both FMI versions, as one table (docs/design.md,
-section 14).
+section 15).
 
 For every function of the FMI 2.0 Co-Simulation API and of the FMI 3.0 Co-Simulation and
 Model Exchange APIs that takes an instance: the states in which it may be called and the

@@ -1,5 +1,5 @@
 """The FMI state machine of the status shims, tested from its one table
-(fmu_runtime/fmi_states.py; docs/design.md, section 14).
+(fmu_runtime/fmi_states.py; docs/design.md, section 15).
 
 Generated from the table: every function x every state an instance can reach x both FMUs x
 FMI 2.0 and 3.0 (and, for FMI 3.0, Co-Simulation and Model Exchange instances of the plant).
