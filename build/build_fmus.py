@@ -461,13 +461,16 @@ def shim_compile_command(library: Path, guid: str, package: str, extra_flags=(),
     """The command that compiles the FMI status shim for an FMU of GUID ``guid``.
 
     ``package`` is the FMU's (staged) Python package; the shim's direct calls take the
-    slave from its ``pythonfmu_compat`` (docs/design.md, section 9). ``states_dir`` holds
-    the generated ``fmi2_states.h`` (:func:`write_state_table_header`; default: the
-    folder of ``library``).
+    slave from its ``pythonfmu_compat`` (docs/design.md, section 9). ``states_dir`` gets
+    the generated ``fmi2_states.h`` (:func:`write_state_table_header`) and
+    ``fmi2_forwarders.h`` (:func:`fmi2_forwarders`; default: beside ``library``).
     """
     compiler = shlex.split(os.environ.get("CC", "cc"))
     headers = Path(fmpy.__file__).parent / "c-code"  # the official FMI 2.0 headers
     states_dir = write_state_table_header(2, states_dir or Path(library).parent)
+    (states_dir / "fmi2_forwarders.h").write_text(
+        fmi2_forwarders((headers / "fmi2FunctionTypes.h").read_text(encoding="utf-8")),
+        encoding="utf-8")
     return [*compiler, "-shared", "-fPIC", *SHIM_OPT, "-fvisibility=hidden", *extra_flags,
             f"-I{headers}", f"-I{states_dir}", f"-DSHIM_MODEL_GUID={json.dumps(guid)}",
             f"-DSHIM_PY_MODULE={json.dumps(package + '.pythonfmu_compat')}",
@@ -563,7 +566,93 @@ FMI3_HAND_WRITTEN = ("GetVersion", "SetDebugLogging", "InstantiateModelExchange"
                      "EnterInitializationMode", "DoStep", "GetFMUState", "SetFMUState",
                      "FreeFMUState", "SerializedFMUStateSize", "SerializeFMUState",
                      "DeserializeFMUState")
-_TYPEDEF = re.compile(r"typedef\s+fmi3Status\s+fmi3(\w+)TYPE\s*\((.*?)\)\s*;", re.S)
+
+
+#: FMI 2.0 functions written by hand in build/fmi2_status_shim.c (the others of
+#: fmi2FunctionTypes.h that return an fmi2Status are generated, :func:`fmi2_forwarders`).
+FMI2_HAND_WRITTEN = ("SetDebugLogging", "Reset", "GetReal", "SetReal", "GetFMUstate",
+                     "SetFMUstate", "FreeFMUstate", "SerializedFMUstateSize",
+                     "SerializeFMUstate", "DeSerializeFMUstate", "DoStep", "GetStatus",
+                     "GetRealStatus", "GetIntegerStatus", "GetBooleanStatus", "GetStringStatus")
+#: The FMI 2.0 Model Exchange functions: not exported (the FMUs are Co-Simulation only).
+FMI2_MODEL_EXCHANGE = ("EnterEventMode", "NewDiscreteStates", "EnterContinuousTimeMode",
+                       "CompletedIntegratorStep", "SetTime", "SetContinuousStates",
+                       "GetDerivatives", "GetEventIndicators", "GetContinuousStates",
+                       "GetNominalsOfContinuousStates")
+#: The count of an FMI 2.0 array argument that is neither followed nor preceded by it.
+_FMI2_COUNTS = {"dvKnown": "nKnown", "dvUnknown": "nUnknown"}
+
+
+def _function_types(header: str, fmi_version: int) -> list[tuple[str, list]]:
+    """The functions of fmi<version>FunctionTypes.h that return a status and take an
+    instance first: (name without prefix, [(declaration, C type, name, is an array)])."""
+    prefix, instance = f"fmi{fmi_version}", ("fmi2Component" if fmi_version == 2
+                                             else "fmi3Instance")
+    typedef = re.compile(rf"typedef\s+{prefix}Status\s+{prefix}(\w+)TYPE\s*\((.*?)\)\s*;", re.S)
+    source = re.sub(r"/\*.*?\*/", "", header, flags=re.S)
+    functions = []
+    for name, params in typedef.findall(source):
+        parsed = []
+        for param in (" ".join(p.split()) for p in params.split(",")):
+            match = re.fullmatch(r"(.*?)\s*(\w+)\s*(\[\])?", param)
+            if match is None:
+                raise BuildError(f"{prefix}FunctionTypes.h: cannot read {param!r} of {prefix}{name}")
+            ctype, arg, array = match.groups()
+            if not ctype:                  # "fmi2Byte[]": a parameter without a name
+                ctype, arg = arg, f"arg{len(parsed)}"
+                param = f"{ctype} {arg}[]"
+            parsed.append((param, ctype, arg, bool(array)))
+        if not parsed[0][1].startswith(instance):
+            raise BuildError(f"{prefix}FunctionTypes.h: {prefix}{name} does not take an "
+                             f"instance first")
+        functions.append((name, parsed))
+    return functions
+
+
+def fmi2_forwarders(header: str) -> str:
+    """C of the plain FMI 2.0 functions of the shim, generated from fmi2FunctionTypes.h
+    the same way as :func:`fmi3_forwarders`.
+
+    Two parts, chosen by ``SHIM_FORWARDERS``: the list ``SHIM_INNER_FUNCTIONS`` of every
+    function the shim resolves in pythonfmu's library, and per plain function (the
+    Co-Simulation and common functions not in :data:`FMI2_HAND_WRITTEN`) its forwarder
+    (``SHIM_FORWARD``: the state check of the FMI state table first, the transition after)
+    with the check pythonfmu does not make: an array with a count must not be NULL when
+    the count is not 0 (``SHIM_CHECK_ARRAY``).
+    """
+    functions = [(n, p) for n, p in _function_types(header, 2) if n not in FMI2_MODEL_EXCHANGE]
+    names = {name for name, _ in functions}
+    missing = set(FMI2_HAND_WRITTEN + ("SetupExperiment", "GetString", "Terminate")) - names
+    if missing:
+        raise BuildError(f"fmi2FunctionTypes.h: unexpected content (missing {sorted(missing)})")
+    inner = [n for n, _ in functions if n != "SetDebugLogging"] + ["Instantiate", "FreeInstance"]
+    out = ["/* Generated by build/build_fmus.py (fmi2_forwarders) from fmi2FunctionTypes.h. */",
+           "#ifndef SHIM_FORWARDERS",
+           "#define SHIM_INNER_FUNCTIONS(X) \\",
+           " \\\n".join(f"    X({n})" for n in inner), "", "#else", ""]
+    for name, parsed in functions:
+        if name in FMI2_HAND_WRITTEN:
+            continue
+        args = [arg for _, _, arg, _ in parsed]
+        counts = [k for k, (_, ctype, _, _) in enumerate(parsed) if ctype == "size_t"]
+        checks = []
+        for k, (_, _, arg, array) in enumerate(parsed):
+            if not array:
+                continue
+            after = [i for i in counts if i > k]
+            before = [i for i in counts if i < k]
+            count = (_FMI2_COUNTS.get(arg) or (parsed[k + 1][2] if k + 1 in counts else None)
+                     or (parsed[before[-1]][2] if before else None)
+                     or (parsed[after[0]][2] if after else None))
+            if count is not None:
+                checks.append(f"SHIM_CHECK_ARRAY({arg}, {count})")
+        body = "".join(f"        {c}\n" for c in checks)
+        signature = f"FMI2_Export fmi2Status fmi2{name}({', '.join(p for p, _, _, _ in parsed)})"
+        call = ", ".join(["s_->inner", *args[1:]])
+        out.append(f"{signature}\n{{\n    SHIM_FORWARD({args[0]}, fmi2{name}, {{\n{body}"
+                   f"    }}, inner_lib.{name}({call}));\n}}\n")
+    out.append("#endif")
+    return "\n".join(out) + "\n"
 
 
 def fmi3_forwarders(header: str) -> str:
@@ -580,19 +669,7 @@ def fmi3_forwarders(header: str) -> str:
     arguments (``fmi3Boolean *``, ``size_t *``, ...) are set to 0 / fmi3False on entry, so
     every return path writes them (pythonfmu3 0.3.4 leaves some unwritten).
     """
-    source = re.sub(r"/\*.*?\*/", "", header, flags=re.S)
-    functions = []
-    for name, params in _TYPEDEF.findall(source):
-        parsed = []
-        for param in (" ".join(p.split()) for p in params.split(",")):
-            match = re.fullmatch(r"(.*?)\s*(\w+)\s*(\[\])?", param)
-            if match is None:
-                raise BuildError(f"fmi3FunctionTypes.h: cannot read {param!r} of fmi3{name}")
-            ctype, arg, array = match.groups()
-            parsed.append((param, ctype, arg, bool(array)))
-        if not parsed[0][1].startswith("fmi3Instance"):
-            raise BuildError(f"fmi3FunctionTypes.h: fmi3{name} does not take an instance first")
-        functions.append((name, parsed))
+    functions = _function_types(header, 3)
     names = {name for name, _ in functions}
     missing = set(FMI3_HAND_WRITTEN[6:] + ("GetString", "SetFloat64", "FreeFMUState",
                                            "GetNumberOfContinuousStates",

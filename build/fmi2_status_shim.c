@@ -12,7 +12,9 @@
  *
  * The shim exports the complete FMI 2.0 co-simulation API and forwards every
  * call to the inner library next to itself (found with dladdr, opened once with
- * RTLD_NOW | RTLD_LOCAL). The inner instance is created with its own logger
+ * RTLD_NOW | RTLD_LOCAL). The plain forwarders are generated at build time from fmpy's
+ * fmi2FunctionTypes.h (build_fmus.fmi2_forwarders, included below as fmi2_forwarders.h,
+ * never stored); the functions with rules of their own are written here. The inner instance is created with its own logger
  * callback (shim_logger, componentEnvironment = the shim's per-instance
  * ShimComponent) and always with loggingOn = fmi2True, because pythonfmu only
  * passes the messages of Fmi2Slave.log() on when logging is on.
@@ -127,19 +129,11 @@ __asm__(".symver pthread_once,pthread_once@GLIBC_2.2.5");
 /* Suffix that turns this library's file name into the inner library's. */
 #define INNER_SUFFIX "_pythonfmu.so"
 
-/* FMI functions forwarded to the inner library. Not in the list:
- * fmi2GetTypesPlatform and fmi2GetVersion (answered from the FMI 2.0 headers)
- * and fmi2SetDebugLogging (recorded by the shim, never forwarded). */
-#define SHIM_INNER_FUNCTIONS(X)                                                \
-    X(Instantiate) X(FreeInstance) X(SetupExperiment)                          \
-    X(EnterInitializationMode) X(ExitInitializationMode) X(Terminate) X(Reset) \
-    X(GetReal) X(GetInteger) X(GetBoolean) X(GetString)                        \
-    X(SetReal) X(SetInteger) X(SetBoolean) X(SetString)                        \
-    X(GetFMUstate) X(SetFMUstate) X(FreeFMUstate) X(SerializedFMUstateSize)    \
-    X(SerializeFMUstate) X(DeSerializeFMUstate) X(GetDirectionalDerivative)    \
-    X(SetRealInputDerivatives) X(GetRealOutputDerivatives) X(DoStep)           \
-    X(CancelStep) X(GetStatus) X(GetRealStatus) X(GetIntegerStatus)            \
-    X(GetBooleanStatus) X(GetStringStatus)
+/* SHIM_INNER_FUNCTIONS: the FMI functions forwarded to the inner library, generated from
+ * fmpy's fmi2FunctionTypes.h (build_fmus.fmi2_forwarders; never stored). Not in the list:
+ * fmi2GetTypesPlatform and fmi2GetVersion (answered from the FMI 2.0 headers), fmi2SetDebugLogging
+ * (recorded by the shim, never forwarded) and the Model Exchange functions. */
+#include "fmi2_forwarders.h"
 
 static struct {
     void *handle; /* NULL if loading failed; then `error` says why */
@@ -315,6 +309,19 @@ static fmi2Status null_array(fmi2Component c, const char *function)
     return fmi2Error;
 }
 
+/* A call with a NULL `array` of `n` > 0 elements (pythonfmu would read through it): refused. */
+static fmi2Status null_argument(const ShimComponent *s, const char *function, const char *array,
+                                const char *count, size_t n)
+{
+    char text[256];
+    snprintf(text, sizeof text, "fmi2_status_shim: %s refused: %s is NULL (%s = %zu)",
+             function, array, count, n);
+    if (s->host_logger != NULL)
+        log_to_host(s->host_logger, s->host_environment, s->instance_name, fmi2Error,
+                    "logStatusError", text);
+    return fmi2Error;
+}
+
 /* A call outside the states its table entry allows (`allowed`): refused, nothing changes. */
 static fmi2Status refuse_state(const ShimComponent *s, const char *function,
                                const char *allowed)
@@ -348,18 +355,24 @@ static fmi2Status refuse_state(const ShimComponent *s, const char *function,
         return refuse_dead(s, #name);                                          \
     CHECK_STATE(s, name)
 
-/* Forward FMI function `name` of instance `c`. */
-#define FORWARD(name, c, ...)                                                  \
+/* Macros of the generated forwarders (fmi2_forwarders.h): FMI function `name` (a token)
+ * of instance `c`, its `checks`, then `call` to the inner and the state transition. */
+#define SHIM_FORWARD(c, name, checks, call)                                    \
     do {                                                                       \
-        BEGIN_LIVE_CALL(s_, c, fmi2##name);                                    \
-        return MOVE(s_, fmi2##name, end_call(s_, inner_lib.name(s_->inner, __VA_ARGS__))); \
+        BEGIN_LIVE_CALL(s_, c, name);                                          \
+        const char *fn_ = #name;                                               \
+        (void)fn_;                                                             \
+        checks                                                                 \
+        return MOVE(s_, name, end_call(s_, call));                             \
     } while (0)
 
-#define FORWARD0(name, c)                                                      \
-    do {                                                                       \
-        BEGIN_LIVE_CALL(s_, c, fmi2##name);                                    \
-        return MOVE(s_, fmi2##name, end_call(s_, inner_lib.name(s_->inner)));  \
-    } while (0)
+/* An array with a count > 0 must not be NULL (pythonfmu would read through it). */
+#define SHIM_CHECK_ARRAY(array, n)                                             \
+    if ((array) == NULL && (n) > 0)                                            \
+        return null_argument(s_, fn_, #array, #n, n);
+
+#define SHIM_FORWARDERS
+#include "fmi2_forwarders.h" /* the plain functions */
 
 /* ---------------------------------------------------------------------------
  * Direct calls: fmi2SetReal, fmi2GetReal and fmi2DoStep without pythonfmu's C++
@@ -677,7 +690,7 @@ static fmi2Status direct_do_step(ShimComponent *s, fmi2Real t, fmi2Real h)
     return record_step(s, ok ? fmi2OK : fmi2Discard, t, h);
 }
 
-/* Like FORWARD, with the direct call `call` when the instance has direct calls (neither
+/* Like SHIM_FORWARD, with the direct call `call` when the instance has direct calls (neither
  * moves the state machine); an array NULL with nvr > 0 is refused. */
 #define FORWARD_DIRECT(name, call, c, vr, nvr, value)                          \
     do {                                                                       \
@@ -957,25 +970,9 @@ void fmi2FreeInstance(fmi2Component c)
     free(s);
 }
 
-fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
-                               fmi2Real tolerance, fmi2Real startTime,
-                               fmi2Boolean stopTimeDefined, fmi2Real stopTime)
-{
-    FORWARD(SetupExperiment, c, toleranceDefined, tolerance, startTime,
-            stopTimeDefined, stopTime);
-}
 
-fmi2Status fmi2EnterInitializationMode(fmi2Component c)
-{
-    FORWARD0(EnterInitializationMode, c);
-}
 
-fmi2Status fmi2ExitInitializationMode(fmi2Component c)
-{
-    FORWARD0(ExitInitializationMode, c);
-}
 
-fmi2Status fmi2Terminate(fmi2Component c) { FORWARD0(Terminate, c); }
 
 fmi2Status fmi2Reset(fmi2Component c)
 {
@@ -994,23 +991,8 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[],
     FORWARD_DIRECT(GetReal, direct_get_real, c, vr, nvr, value);
 }
 
-fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[],
-                          size_t nvr, fmi2Integer value[])
-{
-    FORWARD(GetInteger, c, vr, nvr, value);
-}
 
-fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[],
-                          size_t nvr, fmi2Boolean value[])
-{
-    FORWARD(GetBoolean, c, vr, nvr, value);
-}
 
-fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[],
-                         size_t nvr, fmi2String value[])
-{
-    FORWARD(GetString, c, vr, nvr, value);
-}
 
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[],
                        size_t nvr, const fmi2Real value[])
@@ -1018,23 +1000,8 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[],
     FORWARD_DIRECT(SetReal, direct_set_real, c, vr, nvr, value);
 }
 
-fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[],
-                          size_t nvr, const fmi2Integer value[])
-{
-    FORWARD(SetInteger, c, vr, nvr, value);
-}
 
-fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[],
-                          size_t nvr, const fmi2Boolean value[])
-{
-    FORWARD(SetBoolean, c, vr, nvr, value);
-}
 
-fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[],
-                         size_t nvr, const fmi2String value[])
-{
-    FORWARD(SetString, c, vr, nvr, value);
-}
 
 /* An FMU-state argument that is not a state this instance handed out: refused. */
 static fmi2Status foreign_state(const ShimComponent *s, const char *function, const void *state)
@@ -1210,37 +1177,12 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c,
     return status;
 }
 
-fmi2Status fmi2GetDirectionalDerivative(fmi2Component c,
-                                        const fmi2ValueReference vUnknown_ref[],
-                                        size_t nUnknown,
-                                        const fmi2ValueReference vKnown_ref[],
-                                        size_t nKnown,
-                                        const fmi2Real dvKnown[],
-                                        fmi2Real dvUnknown[])
-{
-    FORWARD(GetDirectionalDerivative, c, vUnknown_ref, nUnknown, vKnown_ref,
-            nKnown, dvKnown, dvUnknown);
-}
 
 /* ---------------------------------------------------------------------------
  * Co-simulation functions
  * ------------------------------------------------------------------------- */
 
-fmi2Status fmi2SetRealInputDerivatives(fmi2Component c,
-                                       const fmi2ValueReference vr[], size_t nvr,
-                                       const fmi2Integer order[],
-                                       const fmi2Real value[])
-{
-    FORWARD(SetRealInputDerivatives, c, vr, nvr, order, value);
-}
 
-fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c,
-                                        const fmi2ValueReference vr[],
-                                        size_t nvr, const fmi2Integer order[],
-                                        fmi2Real value[])
-{
-    FORWARD(GetRealOutputDerivatives, c, vr, nvr, order, value);
-}
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                       fmi2Real communicationStepSize,
@@ -1255,7 +1197,6 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                                    currentCommunicationPoint, communicationStepSize));
 }
 
-fmi2Status fmi2CancelStep(fmi2Component c) { FORWARD0(CancelStep, c); }
 
 /* The status inquiries write *value on every return path: a defined value first (OK,
  * 0, fmi2False, ""), then what the shim or the inner answers. */

@@ -515,3 +515,17 @@ def test_fmi2_status_inquiries_write_their_value_on_every_path(fmus, key):
         assert not math.isnan(probe.host.value(probe.host.md.modelVariables[0].name))
     finally:
         probe.close()
+
+
+@pytest.mark.parametrize("function", ["fmi2GetInteger", "fmi2SetBoolean", "fmi2GetString"])
+def test_generated_fmi2_forwarders_refuse_a_null_array(fmus, function):
+    """The FMI 2.0 plain forwarders (generated from fmi2FunctionTypes.h like the FMI 3.0
+    ones) check their arrays before pythonfmu reads through them."""
+    probe = Probe(fmus, "controller", 2, "CS", "StepComplete")
+    try:
+        status, messages, _ = probe.raw(function, {"vr": None})
+        assert status == 3 and messages == [
+            f"fmi2_status_shim: {function} refused: vr is NULL (nvr = 1)"]
+        assert probe.probe_call() == 0
+    finally:
+        probe.close()
