@@ -13,7 +13,7 @@
  * The shim exports the complete FMI 2.0 co-simulation API and forwards every
  * call to the inner library next to itself (found with dladdr, opened once with
  * RTLD_NOW | RTLD_LOCAL). The plain forwarders are generated at build time from fmpy's
- * fmi2FunctionTypes.h (build_fmus.fmi2_forwarders, included below as fmi2_forwarders.h,
+ * fmi2FunctionTypes.h (build/shim.py fmi2_forwarders, included below as fmi2_forwarders.h,
  * never stored); the functions with rules of their own are written here. The inner instance is created with its own logger
  * callback (shim_logger, componentEnvironment = the shim's per-instance
  * ShimComponent) and always with loggingOn = fmi2True, because pythonfmu only
@@ -88,7 +88,7 @@
  * pthread_once and read-only afterwards.
  *
  * Build (done by build_fmus.py; the FMI headers are the ones shipped by fmpy; <generated>
- * holds fmi2_states.h, build_fmus.state_table_header):
+ * holds fmi2_states.h, build/shim.py state_table_header):
  *   cc -shared -fPIC -O2 -fvisibility=hidden -I<fmpy>/c-code -I<generated> \
  *      '-DSHIM_MODEL_GUID="<guid>"' -o <MODEL_NAME>.so fmi2_status_shim.c \
  *      -ldl -pthread
@@ -130,7 +130,7 @@ __asm__(".symver pthread_once,pthread_once@GLIBC_2.2.5");
 #define INNER_SUFFIX "_pythonfmu.so"
 
 /* SHIM_INNER_FUNCTIONS: the FMI functions forwarded to the inner library, generated from
- * fmpy's fmi2FunctionTypes.h (build_fmus.fmi2_forwarders; never stored). Not in the list:
+ * fmpy's fmi2FunctionTypes.h (build/shim.py fmi2_forwarders; never stored). Not in the list:
  * fmi2GetTypesPlatform and fmi2GetVersion (answered from the FMI 2.0 headers), fmi2SetDebugLogging
  * (recorded by the shim, never forwarded) and the Model Exchange functions. */
 #include "fmi2_forwarders.h"

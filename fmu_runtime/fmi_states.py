@@ -3,7 +3,7 @@ section 15).
 
 For every function of the FMI 2.0 Co-Simulation API and of the FMI 3.0 Co-Simulation and
 Model Exchange APIs that takes an instance: the states in which it may be called and the
-state the instance is in after it succeeded. The build (build/build_fmus.py,
+state the instance is in after it succeeded. The build (build/shim.py,
 ``state_table_header``) turns this table into a C header (``fmi2_states.h`` /
 ``fmi3_states.h``, generated, never stored) that the status shims
 (build/fmi2_status_shim.c, build/fmi3_status_shim.c) check at the entry of every FMI
