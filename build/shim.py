@@ -17,7 +17,8 @@ import fmpy
 
 from .common import BUILD_DIR, NATIVE, RUNTIME_DIR, BuildError
 
-#: The FMI 2.0 status shim's C.
+#: The FMI 2.0 status shim's hand-written C; its plain forwarders are generated at build time
+#: from fmpy's fmi2FunctionTypes.h (:func:`fmi2_forwarders`), never stored.
 SHIM_SOURCE = BUILD_DIR / "fmi2_status_shim.c"
 #: The FMI 3.0 status shim's hand-written C; its plain forwarders are generated at build
 #: time from fmpy's fmi3FunctionTypes.h (:func:`fmi3_forwarders`), never stored.
