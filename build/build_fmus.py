@@ -161,6 +161,7 @@ from .shim import (  # noqa: E402, F401
     FMI3_HAND_WRITTEN,
     FMI3_UNSUPPORTED,
     SHIM_OPT,
+    check_compiler,
     fmi2_forwarders,
     fmi3_forwarders,
     shim3_compile_command,
@@ -218,6 +219,8 @@ def build_fmu(package: str | os.PathLike, out_dir: str | os.PathLike | None = No
         warnings.warn(f"{model_name}: built without the FMI status shim; errors logged by "
                       f"the slave will not make FMI calls return {fmi.error}", stacklevel=2)
 
+    if shim:
+        check_compiler()          # (the shim is compiled after pythonfmu: say it first)
     tag, guid = identity(content_digest(pkg_dir, shim=shim, fmi_version=fmi_version))
     with tempfile.TemporaryDirectory(prefix=f"build_{model_name}_") as tmp:
         tmp = Path(tmp)

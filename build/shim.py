@@ -96,6 +96,20 @@ def fmi3_functions() -> list[str]:
         raise BuildError(f"{path}: cannot read the FMI 3.0 function types (fmpy's headers)") from None
 
 
+def check_compiler(program: str | None = None) -> None:
+    """A :class:`BuildError` unless the shim can be compiled here: linux64 and a C compiler
+    (``program``, default ``$CC``). The build calls it before anything else is built."""
+    if not (sys.platform.startswith("linux") and platform.machine() in ("x86_64", "AMD64")):
+        raise BuildError(f"the FMI status shim is only built for linux64, not "
+                         f"{sys.platform}/{platform.machine()}; use --no-shim")
+    program = c_compiler()[0] if program is None else program
+    if not program or shutil.which(program) is None:
+        raise BuildError(
+            f"no C compiler found ({program or 'CC is empty'}): the FMI status "
+            "shim needs one (e.g. 'apt-get install gcc', or set CC); or build with "
+            "--no-shim, at the price of fmi2OK/fmi3OK instead of fmi2Error/fmi3Error for bad inputs")
+
+
 def run_compiler(command: list[str], exports=()) -> Path:
     """Run a shim compile command (its ``-o`` target is returned); clear errors otherwise.
 
@@ -103,14 +117,7 @@ def run_compiler(command: list[str], exports=()) -> Path:
     fmu_runtime/native.py) and what it wrote must be a whole ELF shared object of this
     machine that exports every function of ``exports`` and loads (in a child process):
     a compiler that hangs, fails or writes anything else fails the build, naming why."""
-    if not (sys.platform.startswith("linux") and platform.machine() in ("x86_64", "AMD64")):
-        raise BuildError(f"the FMI status shim is only built for linux64, not "
-                         f"{sys.platform}/{platform.machine()}; use --no-shim")
-    if not command[0] or shutil.which(command[0]) is None:
-        raise BuildError(
-            f"no C compiler found ({command[0] or 'CC is empty'}): the FMI status "
-            "shim needs one (e.g. 'apt-get install gcc', or set CC); or build with "
-            "--no-shim, at the price of fmi2OK/fmi3OK instead of fmi2Error/fmi3Error for bad inputs")
+    check_compiler(command[0])
     try:
         timeout = NATIVE.compile_timeout()
     except ValueError as exc:
