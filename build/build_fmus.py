@@ -161,13 +161,18 @@ from .docs import (  # noqa: E402, F401
     external_dependencies,
 )
 from .shim import (  # noqa: E402, F401
+    FMI2_HAND_WRITTEN,
     FMI3_HAND_WRITTEN,
     FMI3_UNSUPPORTED,
     SHIM_LIBS,
     SHIM_OPT,
+    check_compiler,
+    fmi2_forwarders,
     fmi3_forwarders,
     shim3_compile_command,
     shim_compile_command,
+    state_table_header,
+    write_state_table_header,
 )
 from .stage import (  # noqa: E402, F401
     build_kernel,
@@ -219,13 +224,11 @@ def build_fmu(package: str | os.PathLike, out_dir: str | os.PathLike | None = No
         warnings.warn(f"{model_name}: built without the FMI status shim; errors logged by "
                       f"the slave will not make FMI calls return {fmi.error}", stacklevel=2)
 
+    if shim:
+        check_compiler()          # (the shim is compiled after pythonfmu: say it first)
     tag, guid = identity(content_digest(pkg_dir, shim=shim, fmi_version=fmi_version))
     with tempfile.TemporaryDirectory(prefix=f"build_{model_name}_") as tmp:
         tmp = Path(tmp)
-        shim_library = None
-        if shim:
-            shim_library = fmi.compile_shim(tmp / f"{model_name}.so", guid,
-                                            staged_name(RUNTIME_DIR, tag))
         staged_script, staged_pkg, staged_runtime = stage_sources(pkg_dir, script, tag,
                                                                   tmp / "stage")
         build_kernel(pkg_dir, staged_pkg)
@@ -233,6 +236,11 @@ def build_fmu(package: str | os.PathLike, out_dir: str | os.PathLike | None = No
         with zipfile.ZipFile(raw_fmu) as raw:
             model_description = fmi.model_description(raw.read("modelDescription.xml"),
                                                       interface, guid)
+        shim_library = None
+        if shim:                    # (after the modelDescription: does it have Model Exchange?)
+            shim_library = fmi.compile_shim(tmp / f"{model_name}.so", guid,
+                                            staged_name(RUNTIME_DIR, tag),
+                                            b"<ModelExchange" in model_description)
         extra = {
             "resources/requirements.txt": "".join(f"{r}\n" for r in RUNTIME_REQUIREMENTS),
             **({"resources/build_python.txt": build_python_text()} if shim else {}),
