@@ -304,7 +304,7 @@ def test_paper_command_runs_the_fmi3_build(build_dir_both, tmp_path, monkeypatch
 
     seen = {}
 
-    def run_paper(build_dir, out, stop_time, step, fmus, progress=None):
+    def run_paper(build_dir, out, stop_time, step, fmus, progress=None, **options):  # jobs, ...: unused here
         seen.update(fmus)
         (out / "report.md").write_text("")
         return out / "report.md", "ok"

@@ -236,7 +236,8 @@ def test_a_full_disk_is_exit_2_naming_the_file(cli, build_dir, tmp_path):
     out = tmp_path / "full"
     out.mkdir()
     (out / "run.csv").symlink_to("/dev/full")
-    bad_input(cli("simulate", "--stop-time", "0.2", "--build-dir", build_dir, "--out", out),
+    bad_input(cli("simulate", "--stop-time", "0.2", "--build-dir", build_dir, "--out", out,
+                  "--name", "run", "--overwrite"),                  # run.csv: a full disk
               str(out / "run.csv"), "No space left")
     sweep = tmp_path / "sweep"
     sweep.mkdir()

@@ -401,19 +401,40 @@ def run_sweep(design: Design, fmus: dict, out, *, scheduler: str | None = None,
     return res
 
 
+#: What makes a design another study (the settings and fixed parameters are compared by the
+#: resume check, which names the one that differs).
+_STUDY_KEYS = ("grid", "random", "samples", "seed", "method")
+
+
+def _extends(old: dict, new: dict) -> bool:
+    """True if design ``new`` only adds grid values to design ``old`` (same axes, every old
+    value kept, the same random part): its cases include the old ones, a resume."""
+    if {k: old.get(k) for k in _STUDY_KEYS if k != "grid"} != \
+            {k: new.get(k) for k in _STUDY_KEYS if k != "grid"}:
+        return False
+    og, ng = old.get("grid") or {}, new.get("grid") or {}
+    return list(og) == list(ng) and all(
+        {repr(v) for v in og[name]} <= {repr(v) for v in ng[name]} for name in og)
+
+
 def _refuse_other_study(meta_path: Path, rd: Design, rows, overwrite: bool) -> None:
     """A folder whose table holds rows of another design (sweep.json's) is not added to:
-    two studies never mix in one table unless --overwrite starts afresh."""
+    two studies never mix in one table unless --overwrite starts afresh. A design that only
+    adds grid values to the old one resumes it."""
     if not rows or overwrite or not meta_path.exists():
         return
     try:
         old = json.loads(meta_path.read_text()).get("design")
     except (ValueError, OSError, AttributeError):
         return
-    new = json.loads(json.dumps(rd.to_dict()))
-    if old is None or old == new:
+    if not isinstance(old, dict):
         return
-    keys = [k for k in new if old.get(k) != new[k]]
+    new = json.loads(json.dumps(rd.to_dict()))
+    old_study = {k: old.get(k) for k in _STUDY_KEYS}
+    new_study = {k: new.get(k) for k in _STUDY_KEYS}
+    if old_study == new_study or _extends(old_study, new_study):
+        return
+    keys = [k for k in _STUDY_KEYS if old_study[k] != new_study[k]]
     raise ConfigurationError(
         f"{meta_path.parent} holds another study ({meta_path.name}: its "
         f"{', '.join(keys) or 'design'} differ{'s' if len(keys) == 1 else ''} from this "
