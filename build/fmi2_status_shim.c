@@ -12,7 +12,9 @@
  *
  * The shim exports the complete FMI 2.0 co-simulation API and forwards every
  * call to the inner library next to itself (found with dladdr, opened once with
- * RTLD_NOW | RTLD_LOCAL). The inner instance is created with its own logger
+ * RTLD_NOW | RTLD_LOCAL). The plain forwarders are generated at build time from fmpy's
+ * fmi2FunctionTypes.h (build/shim.py fmi2_forwarders, included below as fmi2_forwarders.h,
+ * never stored); the functions with rules of their own are written here. The inner instance is created with its own logger
  * callback (shim_logger, componentEnvironment = the shim's per-instance
  * ShimComponent) and always with loggingOn = fmi2True, because pythonfmu only
  * passes the messages of Fmi2Slave.log() on when logging is on.
@@ -57,6 +59,17 @@
  *   missing numpy) makes fmi2Instantiate return NULL as well: the shim asks
  *   the new instance for zero String values, which delivers those messages.
  *
+ * The state machine (fmu_runtime/fmi_states.py, generated into fmi2_states.h;
+ * docs/design.md, section 15): every function first checks that the instance is in one of
+ * the states its table entry allows; a call outside them returns fmi2Error with the message
+ * "<function> is not allowed in <state> (allowed in: <states>)", changes nothing, and the
+ * instance stays usable. A call that returns fmi2OK or fmi2Warning moves the instance to
+ * the state its entry names (a failed call leaves it where it was: after a failed
+ * fmi2ExitInitializationMode it is still in InitializationMode). FMU states are checked
+ * against the ones this instance handed out (NULL, freed or foreign ones give fmi2Error)
+ * and fmi2SetFMUstate restores the state machine's state recorded with them. Output
+ * arguments (the status inquiries', the state size) are written on every return path.
+ *
  * After fmi2Fatal the inner instance is never called again, not even by
  * fmi2FreeInstance: pythonfmu 0.7.0 releases the instance's Python objects
  * when it reports fmi2Fatal and releases them a second time when the instance
@@ -80,8 +93,9 @@
  * inner library handle and its function pointers, written once under
  * pthread_once and read-only afterwards.
  *
- * Build (done by build_fmus.py; the FMI headers are the ones shipped by fmpy):
- *   cc -shared -fPIC -O2 -fvisibility=hidden -I<fmpy>/c-code \
+ * Build (done by build_fmus.py; the FMI headers are the ones shipped by fmpy; <generated>
+ * holds fmi2_states.h, build/shim.py state_table_header):
+ *   cc -shared -fPIC -O2 -fvisibility=hidden -I<fmpy>/c-code -I<generated> \
  *      '-DSHIM_MODEL_GUID="<guid>"' -o <MODEL_NAME>.so fmi2_status_shim.c \
  *      -l:libdl.so.2 -l:libpthread.so.0 (with --no-as-needed)
  */
@@ -102,6 +116,7 @@
 #include "fmi2Functions.h"
 #include "shim_common.h" /* shared with fmi3_status_shim.c */
 #include "shim_python.h" /* a Python for a host without one */
+#include "fmi2_states.h" /* generated from fmu_runtime/fmi_states.py (state_table_header) */
 
 #ifndef SHIM_MODEL_GUID
 #error "compile with -DSHIM_MODEL_GUID='\"<guid of modelDescription.xml>\"'"
@@ -121,19 +136,11 @@ __asm__(".symver pthread_once,pthread_once@GLIBC_2.2.5");
 /* Suffix that turns this library's file name into the inner library's. */
 #define INNER_SUFFIX "_pythonfmu.so"
 
-/* FMI functions forwarded to the inner library. Not in the list:
- * fmi2GetTypesPlatform and fmi2GetVersion (answered from the FMI 2.0 headers)
- * and fmi2SetDebugLogging (recorded by the shim, never forwarded). */
-#define SHIM_INNER_FUNCTIONS(X)                                                \
-    X(Instantiate) X(FreeInstance) X(SetupExperiment)                          \
-    X(EnterInitializationMode) X(ExitInitializationMode) X(Terminate) X(Reset) \
-    X(GetReal) X(GetInteger) X(GetBoolean) X(GetString)                        \
-    X(SetReal) X(SetInteger) X(SetBoolean) X(SetString)                        \
-    X(GetFMUstate) X(SetFMUstate) X(FreeFMUstate) X(SerializedFMUstateSize)    \
-    X(SerializeFMUstate) X(DeSerializeFMUstate) X(GetDirectionalDerivative)    \
-    X(SetRealInputDerivatives) X(GetRealOutputDerivatives) X(DoStep)           \
-    X(CancelStep) X(GetStatus) X(GetRealStatus) X(GetIntegerStatus)            \
-    X(GetBooleanStatus) X(GetStringStatus)
+/* SHIM_INNER_FUNCTIONS: the FMI functions forwarded to the inner library, generated from
+ * fmpy's fmi2FunctionTypes.h (build/shim.py fmi2_forwarders; never stored). Not in the list:
+ * fmi2GetTypesPlatform and fmi2GetVersion (answered from the FMI 2.0 headers), fmi2SetDebugLogging
+ * (recorded by the shim, never forwarded) and the Model Exchange functions. */
+#include "fmi2_forwarders.h"
 
 static struct {
     void *handle; /* NULL if loading failed; then `error` says why */
@@ -171,6 +178,8 @@ typedef struct {
     double last_successful_time;           /* fmi2LastSuccessfulTime and */
     int wants_to_terminate;                /* fmi2Terminated as pythonfmu keeps them
                                               (record_step, at every doStep) */
+    unsigned state;                        /* the state machine's (SHIM_STATE_...) */
+    StateRegistry saved;                   /* the FMU states handed out */
 } ShimComponent;
 
 /* pthread_once routine: open the inner library and resolve its functions. */
@@ -307,27 +316,70 @@ static fmi2Status null_array(fmi2Component c, const char *function)
     return fmi2Error;
 }
 
-/* The start of a call of FMI function `function` on instance `c`, as `s`: a NULL
- * instance gives fmi2Error, an instance that had fmi2Fatal is refused. */
-#define BEGIN_LIVE_CALL(s, c, function)                                        \
+/* A call with a NULL `array` of `n` > 0 elements (pythonfmu would read through it): refused. */
+static fmi2Status null_argument(const ShimComponent *s, const char *function, const char *array,
+                                const char *count, size_t n)
+{
+    char text[256];
+    snprintf(text, sizeof text, "fmi2_status_shim: %s refused: %s is NULL (%s = %zu)",
+             function, array, count, n);
+    if (s->host_logger != NULL)
+        log_to_host(s->host_logger, s->host_environment, s->instance_name, fmi2Error,
+                    "logStatusError", text);
+    return fmi2Error;
+}
+
+/* A call outside the states its table entry allows (`allowed`): refused, nothing changes. */
+static fmi2Status refuse_state(const ShimComponent *s, const char *function,
+                               const char *allowed)
+{
+    char text[512];
+    snprintf(text, sizeof text, "%s is not allowed in %s (allowed in: %s)", function,
+             machine_state_name(s->state, shim_state_names, SHIM_N_MACHINE_STATES), allowed);
+    if (s->host_logger != NULL)
+        log_to_host(s->host_logger, s->host_environment, s->instance_name, fmi2Error,
+                    "logStatusError", text);
+    return fmi2Error;
+}
+
+/* The state check of FMI function `name` (a token, e.g. fmi2DoStep) on `s`. */
+#define CHECK_STATE(s, name)                                                   \
+    if (!(SHIM_MASK_##name##_CS & (s)->state))                                 \
+        return refuse_state(s, #name, SHIM_ALLOWED_##name##_CS)
+
+/* `status` of FMI function `name` on `s`, after its transition (if OK or Warning). */
+#define MOVE(s, name, status)                                                  \
+    ((fmi2Status)machine_move(&(s)->state, SHIM_TO_##name##_CS, (int)(status)))
+
+/* The start of a call of FMI function `name` (a token) on instance `c`, as `s`: a NULL
+ * instance gives fmi2Error, an instance that had fmi2Fatal is refused, a call outside
+ * its states (fmi2_states.h) is refused. */
+#define BEGIN_LIVE_CALL(s, c, name)                                            \
     ShimComponent *s = begin_call(c);                                          \
     if (s == NULL)                                                             \
         return fmi2Error;                                                      \
     if (s->dead)                                                               \
-        return refuse_dead(s, function)
+        return refuse_dead(s, #name);                                          \
+    CHECK_STATE(s, name)
 
-/* Forward FMI function `name` of instance `c`. */
-#define FORWARD(name, c, ...)                                                  \
+/* Macros of the generated forwarders (fmi2_forwarders.h): FMI function `name` (a token)
+ * of instance `c`, its `checks`, then `call` to the inner and the state transition. */
+#define SHIM_FORWARD(c, name, checks, call)                                    \
     do {                                                                       \
-        BEGIN_LIVE_CALL(s_, c, "fmi2" #name);                                  \
-        return end_call(s_, inner_lib.name(s_->inner, __VA_ARGS__));           \
+        BEGIN_LIVE_CALL(s_, c, name);                                          \
+        const char *fn_ = #name;                                               \
+        (void)fn_;                                                             \
+        checks                                                                 \
+        return MOVE(s_, name, end_call(s_, call));                             \
     } while (0)
 
-#define FORWARD0(name, c)                                                      \
-    do {                                                                       \
-        BEGIN_LIVE_CALL(s_, c, "fmi2" #name);                                  \
-        return end_call(s_, inner_lib.name(s_->inner));                        \
-    } while (0)
+/* An array with a count > 0 must not be NULL (pythonfmu would read through it). */
+#define SHIM_CHECK_ARRAY(array, n)                                             \
+    if ((array) == NULL && (n) > 0)                                            \
+        return null_argument(s_, fn_, #array, #n, n);
+
+#define SHIM_FORWARDERS
+#include "fmi2_forwarders.h" /* the plain functions */
 
 /* ---------------------------------------------------------------------------
  * Direct calls: fmi2SetReal, fmi2GetReal and fmi2DoStep without pythonfmu's C++
@@ -645,13 +697,16 @@ static fmi2Status direct_do_step(ShimComponent *s, fmi2Real t, fmi2Real h)
     return record_step(s, ok ? fmi2OK : fmi2Discard, t, h);
 }
 
-/* Like FORWARD, with the direct call `call` when the instance has direct calls. */
-#define FORWARD_DIRECT(name, call, c, ...)                                     \
+/* Like SHIM_FORWARD, with the direct call `call` when the instance has direct calls (neither
+ * moves the state machine); an array NULL with nvr > 0 is refused. */
+#define FORWARD_DIRECT(name, call, c, vr, nvr, value)                          \
     do {                                                                       \
-        BEGIN_LIVE_CALL(s_, c, "fmi2" #name);                                  \
+        BEGIN_LIVE_CALL(s_, c, fmi2##name);                                    \
+        if ((nvr) > 0 && ((vr) == NULL || (value) == NULL))                    \
+            return null_array(s_, "fmi2" #name);                               \
         if (s_->direct[0] != NULL)                                             \
-            return end_call(s_, call(s_, __VA_ARGS__));                        \
-        return end_call(s_, inner_lib.name(s_->inner, __VA_ARGS__));           \
+            return end_call(s_, call(s_, vr, nvr, value));                     \
+        return end_call(s_, inner_lib.name(s_->inner, vr, nvr, value));        \
     } while (0)
 
 /* ---------------------------------------------------------------------------
@@ -803,6 +858,7 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn,
     ShimComponent *s = (ShimComponent *)c;
     if (s == NULL)
         return fmi2Error;
+    CHECK_STATE(s, fmi2SetDebugLogging);
 
     char **copy = NULL;
     if (copy_categories(nCategories, categories, &copy) != 0)
@@ -897,6 +953,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
         s->error_logged = 0;
     }
     if (s->inner != NULL) {
+        s->state = SHIM_STATE_Instantiated;
         s->last_successful_time = __builtin_nan(""); /* as pythonfmu starts */
         s->instance_name = strdup(instanceName);
         if (s->instance_name == NULL) {
@@ -916,9 +973,10 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
 void fmi2FreeInstance(fmi2Component c)
 {
     ShimComponent *s = (ShimComponent *)c;
-    if (s == NULL)
+    if (s == NULL || !(SHIM_MASK_fmi2FreeInstance_CS & s->state)) /* (allowed in every state) */
         return;
     direct_release(s);
+    registry_free(&s->saved);
     if (!s->dead)
         inner_lib.FreeInstance(s->inner);
     free(s->instance_name);
@@ -927,30 +985,14 @@ void fmi2FreeInstance(fmi2Component c)
     free(s);
 }
 
-fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
-                               fmi2Real tolerance, fmi2Real startTime,
-                               fmi2Boolean stopTimeDefined, fmi2Real stopTime)
-{
-    FORWARD(SetupExperiment, c, toleranceDefined, tolerance, startTime,
-            stopTimeDefined, stopTime);
-}
 
-fmi2Status fmi2EnterInitializationMode(fmi2Component c)
-{
-    FORWARD0(EnterInitializationMode, c);
-}
 
-fmi2Status fmi2ExitInitializationMode(fmi2Component c)
-{
-    FORWARD0(ExitInitializationMode, c);
-}
 
-fmi2Status fmi2Terminate(fmi2Component c) { FORWARD0(Terminate, c); }
 
 fmi2Status fmi2Reset(fmi2Component c)
 {
-    BEGIN_LIVE_CALL(s, c, "fmi2Reset");
-    fmi2Status status = end_call(s, inner_lib.Reset(s->inner));
+    BEGIN_LIVE_CALL(s, c, fmi2Reset);
+    fmi2Status status = MOVE(s, fmi2Reset, end_call(s, inner_lib.Reset(s->inner)));
     if (s->dead)
         direct_release(s);
     else
@@ -961,68 +1003,90 @@ fmi2Status fmi2Reset(fmi2Component c)
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[],
                        size_t nvr, fmi2Real value[])
 {
-    if (nvr > 0 && (vr == NULL || value == NULL))
-        return null_array(c, "fmi2GetReal");
     FORWARD_DIRECT(GetReal, direct_get_real, c, vr, nvr, value);
 }
 
-fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[],
-                          size_t nvr, fmi2Integer value[])
-{
-    FORWARD(GetInteger, c, vr, nvr, value);
-}
 
-fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[],
-                          size_t nvr, fmi2Boolean value[])
-{
-    FORWARD(GetBoolean, c, vr, nvr, value);
-}
 
-fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[],
-                         size_t nvr, fmi2String value[])
-{
-    FORWARD(GetString, c, vr, nvr, value);
-}
 
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[],
                        size_t nvr, const fmi2Real value[])
 {
-    if (nvr > 0 && (vr == NULL || value == NULL))
-        return null_array(c, "fmi2SetReal");
     FORWARD_DIRECT(SetReal, direct_set_real, c, vr, nvr, value);
 }
 
-fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[],
-                          size_t nvr, const fmi2Integer value[])
+
+
+
+/* An FMU-state argument that is not a state this instance handed out: refused. */
+static fmi2Status foreign_state(const ShimComponent *s, const char *function, const void *state)
 {
-    FORWARD(SetInteger, c, vr, nvr, value);
+    char text[512];
+    snprintf(text, sizeof text, "%s refused: FMUstate %s", function, state == NULL
+             ? "is NULL" : "is not an FMU state of this instance (not from its "
+             "fmi2GetFMUstate / fmi2DeSerializeFMUstate, or already freed)");
+    if (s->host_logger != NULL)
+        log_to_host(s->host_logger, s->host_environment, s->instance_name, fmi2Error,
+                    "logStatusError", text);
+    return fmi2Error;
 }
 
-fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[],
-                          size_t nvr, const fmi2Boolean value[])
+/* fmi2Error with the message `text`. */
+static fmi2Status shim_error(const ShimComponent *s, const char *text)
 {
-    FORWARD(SetBoolean, c, vr, nvr, value);
-}
-
-fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[],
-                         size_t nvr, const fmi2String value[])
-{
-    FORWARD(SetString, c, vr, nvr, value);
+    if (s->host_logger != NULL)
+        log_to_host(s->host_logger, s->host_environment, s->instance_name, fmi2Error,
+                    "logStatusError", text);
+    return fmi2Error;
 }
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
 {
-    FORWARD(GetFMUstate, c, FMUstate);
+    BEGIN_LIVE_CALL(s, c, fmi2GetFMUstate);
+    if (FMUstate == NULL)
+        return foreign_state(s, "fmi2GetFMUstate", NULL);
+    fmi2FMUstate reused = *FMUstate;
+    if (reused != NULL && registry_find(&s->saved, reused) == NULL)
+        return foreign_state(s, "fmi2GetFMUstate", reused);
+    fmi2Status status = end_call(s, inner_lib.GetFMUstate(s->inner, FMUstate));
+    if (status > fmi2Warning)
+        return status;
+    if (*FMUstate != reused)
+        registry_drop(&s->saved, reused);
+    if (registry_put(&s->saved, *FMUstate, s->state) != 0)
+        return shim_error(s, "fmi2GetFMUstate: out of memory");
+    return status;
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
 {
-    FORWARD(SetFMUstate, c, FMUstate);
+    BEGIN_LIVE_CALL(s, c, fmi2SetFMUstate);
+    SavedState *saved = registry_find(&s->saved, FMUstate);
+    if (saved == NULL)
+        return foreign_state(s, "fmi2SetFMUstate", FMUstate);
+    unsigned machine = saved->machine;
+    fmi2Status status = end_call(s, inner_lib.SetFMUstate(s->inner, FMUstate));
+    if (status <= fmi2Warning) /* SHIM_TO_fmi2SetFMUstate_CS: the recorded state */
+        s->state = machine;
+    return status;
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
 {
-    FORWARD(FreeFMUstate, c, FMUstate);
+    BEGIN_LIVE_CALL(s, c, fmi2FreeFMUstate);
+    if (FMUstate == NULL)
+        return foreign_state(s, "fmi2FreeFMUstate", NULL);
+    if (*FMUstate == NULL)
+        return fmi2OK; /* nothing to free */
+    if (registry_find(&s->saved, *FMUstate) == NULL)
+        return foreign_state(s, "fmi2FreeFMUstate", *FMUstate);
+    fmi2FMUstate state = *FMUstate;
+    fmi2Status status = end_call(s, inner_lib.FreeFMUstate(s->inner, FMUstate));
+    if (status <= fmi2Warning) {
+        registry_drop(&s->saved, state);
+        *FMUstate = NULL;
+    }
+    return status;
 }
 
 /* ---------------------------------------------------------------------------
@@ -1036,7 +1100,8 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
  * good one. So the shim frames what the inner serializes:
  *
  *   bytes 0-7    "SRFMUST1"
- *   bytes 8-15   payload size (little endian)
+ *   bytes 8-14   payload size (little endian)
+ *   byte  15     the state machine's state recorded with the FMU state
  *   bytes 16-19  CRC-32 of the payload (little endian)
  *   bytes 20-23  CRC-32 of the model identifier (this library's file name)
  *   bytes 24-    the inner's serialized state
@@ -1060,9 +1125,13 @@ static fmi2Status state_error(const ShimComponent *s, const char *model, const c
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate,
                                       size_t *size)
 {
-    ShimComponent *s = begin_call(c);
-    if (s == NULL || size == NULL)
-        return fmi2Error;
+    if (size != NULL)
+        *size = 0;
+    BEGIN_LIVE_CALL(s, c, fmi2SerializedFMUstateSize);
+    if (size == NULL)
+        return shim_error(s, "fmi2SerializedFMUstateSize refused: size is NULL");
+    if (registry_find(&s->saved, FMUstate) == NULL)
+        return foreign_state(s, "fmi2SerializedFMUstateSize", FMUstate);
     fmi2Status status = end_call(s, inner_lib.SerializedFMUstateSize(s->inner, FMUstate, size));
     if (status == fmi2OK || status == fmi2Warning)
         *size += STATE_HEADER;
@@ -1073,9 +1142,11 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
                                  fmi2Byte serializedState[], size_t size)
 {
     char model[256];
-    ShimComponent *s = begin_call(c);
-    if (s == NULL)
-        return fmi2Error;
+    BEGIN_LIVE_CALL(s, c, fmi2SerializeFMUstate);
+    SavedState *saved = registry_find(&s->saved, FMUstate);
+    if (saved == NULL)
+        return foreign_state(s, "fmi2SerializeFMUstate", FMUstate);
+    unsigned machine = saved->machine;
     if (serializedState == NULL || size < STATE_HEADER)
         return state_error(s, state_model_identifier(model, sizeof model),
                            "fmi2SerializeFMUstate: the buffer is smaller than "
@@ -1085,7 +1156,8 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
         s->inner, FMUstate, serializedState + STATE_HEADER, size - STATE_HEADER));
     if (status != fmi2OK && status != fmi2Warning)
         return status;
-    write_state_frame(frame, size, STATE_MAGIC, state_model_identifier(model, sizeof model));
+    write_state_frame(frame, size, STATE_MAGIC, state_model_identifier(model, sizeof model),
+                      machine);
     return status;
 }
 
@@ -1094,60 +1166,44 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c,
                                    size_t size, fmi2FMUstate *FMUstate)
 {
     char model[256];
-    ShimComponent *s = begin_call(c);
-    if (s == NULL)
-        return fmi2Error;
+    BEGIN_LIVE_CALL(s, c, fmi2DeSerializeFMUstate);
     state_model_identifier(model, sizeof model);
     const unsigned char *frame = (const unsigned char *)serializedState;
     if (FMUstate == NULL)
         return state_error(s, model, "fmi2DeSerializeFMUstate: FMUstate is NULL");
-    const char *problem = state_frame_problem(frame, size, STATE_MAGIC, model);
+    const char *problem = state_frame_problem(frame, size, STATE_MAGIC, model,
+                                              SHIM_N_MACHINE_STATES);
     if (problem != NULL) {
         char text[256];
         snprintf(text, sizeof text, "fmi2DeSerializeFMUstate refused: %s", problem);
         return state_error(s, model, text);
     }
-    return end_call(s, inner_lib.DeSerializeFMUstate(s->inner, serializedState + STATE_HEADER,
-                                                     size - STATE_HEADER, FMUstate));
+    fmi2FMUstate reused = *FMUstate;
+    if (reused != NULL && registry_find(&s->saved, reused) == NULL)
+        return foreign_state(s, "fmi2DeSerializeFMUstate", reused);
+    fmi2Status status = end_call(s, inner_lib.DeSerializeFMUstate(
+        s->inner, serializedState + STATE_HEADER, size - STATE_HEADER, FMUstate));
+    if (status > fmi2Warning)
+        return status;
+    if (*FMUstate != reused)
+        registry_drop(&s->saved, reused);
+    if (registry_put(&s->saved, *FMUstate, state_frame_machine(frame)) != 0)
+        return shim_error(s, "fmi2DeSerializeFMUstate: out of memory");
+    return status;
 }
 
-fmi2Status fmi2GetDirectionalDerivative(fmi2Component c,
-                                        const fmi2ValueReference vUnknown_ref[],
-                                        size_t nUnknown,
-                                        const fmi2ValueReference vKnown_ref[],
-                                        size_t nKnown,
-                                        const fmi2Real dvKnown[],
-                                        fmi2Real dvUnknown[])
-{
-    FORWARD(GetDirectionalDerivative, c, vUnknown_ref, nUnknown, vKnown_ref,
-            nKnown, dvKnown, dvUnknown);
-}
 
 /* ---------------------------------------------------------------------------
  * Co-simulation functions
  * ------------------------------------------------------------------------- */
 
-fmi2Status fmi2SetRealInputDerivatives(fmi2Component c,
-                                       const fmi2ValueReference vr[], size_t nvr,
-                                       const fmi2Integer order[],
-                                       const fmi2Real value[])
-{
-    FORWARD(SetRealInputDerivatives, c, vr, nvr, order, value);
-}
 
-fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c,
-                                        const fmi2ValueReference vr[],
-                                        size_t nvr, const fmi2Integer order[],
-                                        fmi2Real value[])
-{
-    FORWARD(GetRealOutputDerivatives, c, vr, nvr, order, value);
-}
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                       fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint)
 {
-    BEGIN_LIVE_CALL(s, c, "fmi2DoStep");
+    BEGIN_LIVE_CALL(s, c, fmi2DoStep);
     if (s->direct[0] != NULL)
         return end_call(s, direct_do_step(s, currentCommunicationPoint, communicationStepSize));
     return end_call(s, record_step(s, inner_lib.DoStep(s->inner, currentCommunicationPoint,
@@ -1156,44 +1212,60 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                                    currentCommunicationPoint, communicationStepSize));
 }
 
-fmi2Status fmi2CancelStep(fmi2Component c) { FORWARD0(CancelStep, c); }
 
+/* The status inquiries write *value on every return path: a defined value first (OK,
+ * 0, fmi2False, ""), then what the shim or the inner answers. */
+#define STATUS_INQUIRY(name, c, kind, value, preset)                           \
+    do {                                                                       \
+        if ((value) != NULL)                                                   \
+            *(value) = (preset);                                               \
+        BEGIN_LIVE_CALL(s_, c, fmi2##name);                                    \
+        if ((value) == NULL)                                                   \
+            return shim_error(s_, "fmi2" #name " refused: value is NULL");     \
+        SHIM_ANSWER                                                            \
+        return end_call(s_, inner_lib.name(s_->inner, kind, value));           \
+    } while (0)
+
+#define SHIM_ANSWER
 fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s,
                          fmi2Status *value)
 {
-    FORWARD(GetStatus, c, s, value);
-}
-
-fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s,
-                             fmi2Real *value)
-{
-    ShimComponent *sc = (ShimComponent *)c;
-    if (sc != NULL && !sc->dead && s == fmi2LastSuccessfulTime && value != NULL) {
-        *value = sc->last_successful_time;
-        return fmi2OK;
-    }
-    FORWARD(GetRealStatus, c, s, value);
+    STATUS_INQUIRY(GetStatus, c, s, value, fmi2OK);
 }
 
 fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s,
                                 fmi2Integer *value)
 {
-    FORWARD(GetIntegerStatus, c, s, value);
-}
-
-fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s,
-                                fmi2Boolean *value)
-{
-    ShimComponent *sc = (ShimComponent *)c;
-    if (sc != NULL && !sc->dead && s == fmi2Terminated && value != NULL) {
-        *value = sc->wants_to_terminate ? fmi2True : fmi2False;
-        return fmi2OK;
-    }
-    FORWARD(GetBooleanStatus, c, s, value);
+    STATUS_INQUIRY(GetIntegerStatus, c, s, value, 0);
 }
 
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s,
                                fmi2String *value)
 {
-    FORWARD(GetStringStatus, c, s, value);
+    STATUS_INQUIRY(GetStringStatus, c, s, value, "");
 }
+#undef SHIM_ANSWER
+
+#define SHIM_ANSWER                                                            \
+    if (s == fmi2LastSuccessfulTime) {                                         \
+        *value = s_->last_successful_time;                                     \
+        return fmi2OK;                                                         \
+    }
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s,
+                             fmi2Real *value)
+{
+    STATUS_INQUIRY(GetRealStatus, c, s, value, 0.0);
+}
+#undef SHIM_ANSWER
+
+#define SHIM_ANSWER                                                            \
+    if (s == fmi2Terminated) {                                                 \
+        *value = s_->wants_to_terminate ? fmi2True : fmi2False;                \
+        return fmi2OK;                                                         \
+    }
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s,
+                                fmi2Boolean *value)
+{
+    STATUS_INQUIRY(GetBooleanStatus, c, s, value, fmi2False);
+}
+#undef SHIM_ANSWER

@@ -140,9 +140,12 @@ def test_invalid_parameter_fails_initialisation_naming_it(project_fmus, name, va
         p.init()
     assert ei.value.status == FMI2_ERROR
     assert any(name in m for s, m in p.messages if s == FMI2_ERROR), p.messages
-    with pytest.raises(FMICallException):
-        p.step(0.0, 1e-3)                                    # refuses to step
-    p.close()
+    # refuses to step: the failed exit stays in InitializationMode (the status shim's state
+    # table), where Terminate is not allowed either; the instance is freed as it is
+    fmi = f"fmi{p.fmi_version}"
+    assert f"{fmi}DoStep is not allowed in InitializationMode" in p.error(p.step, 0.0, 1e-3)
+    assert f"{fmi}Terminate is not allowed in InitializationMode" in p.error(p.fmu.terminate)
+    p.close(terminate=False)
 
 
 @pytest.mark.parametrize("h", [0.0, -1e-3])

@@ -66,6 +66,7 @@ from orchestrator.errors import (
     Stopped,
     TimedOut,
     did_you_mean,
+    signal_name,
 )
 
 
@@ -161,13 +162,6 @@ class _InterruptFlag:
                     signal.signal(s, prev)
                 self._prev = {}
         return False
-
-
-def signal_name(signum) -> str:
-    try:
-        return signal.Signals(signum).name
-    except (ValueError, TypeError):
-        return f"signal {signum}"
 
 
 INTERRUPT = _InterruptFlag()
