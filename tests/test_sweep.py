@@ -401,9 +401,10 @@ def test_client_wakes_when_a_result_arrives(built_fmus, client, tmp_path, monkey
     monkeypatch.setattr(distributed, "as_completed", Timed)
     monkeypatch.setattr(sweep, "MAX_BATCH", 1)     # a task (a result) per case
     monkeypatch.setattr(sweep, "POLL_INTERVAL", 1.0)
-    n = 4          # cases of ~1 s (more on a loaded host): the loop waits between results
+    n = 4          # cases of ~1 s or more: the loop waits between results (the sweep must last
+    # long enough, > 1.6 s, for a 50 ms poll to show in the count of empty looks below)
     d = Design(grid=[Axis("m_payload", [float(i) for i in range(n)])],
-               settings=Settings(stop_time=16.0, output_interval=1e-2))
+               settings=Settings(stop_time=48.0, output_interval=1e-2))
     t0 = time.monotonic()
     res = run_sweep(d, built_fmus, tmp_path, client=client, progress=False, plots=[])
     took = time.monotonic() - t0
