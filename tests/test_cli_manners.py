@@ -221,6 +221,16 @@ def test_report_on_a_folder_of_several_results_names_them(cli, build_dir, tmp_pa
         assert "2 CSV files" in line and "run.csv" in line and "run-2.csv" in line
 
 
+def test_paper_says_when_it_replaces_an_earlier_run(cli, build_dir, tmp_path):
+    common = ["paper", "--stop-time", "0.05", "--jobs", "1", "--build-dir", build_dir,
+              "--out", tmp_path / "paper"]
+    rc, out, err = cli(*common)
+    assert rc == 0 and "earlier paper run" not in err and "wrote" in out, err
+    rc, out, err = cli(*common)
+    assert rc == 0 and f"{tmp_path / 'paper'} holds an earlier paper run" in err, err
+    assert "wrote" in out
+
+
 def test_sweep_refuses_a_folder_of_another_study(cli, build_dir, tmp_path):
     common = ["--workers", "0", "--no-plots", "--stop-time", "0.05", "--build-dir", build_dir,
               "--out", tmp_path]

@@ -263,6 +263,9 @@ def cmd_paper(args):
                                  f"of --step {args.step} s")
     build_dir = Path(args.build_dir)
     fmus = built_fmus(args, force=args.rebuild)
+    if (out / "report.md").exists():       # the paper job's folder: replaced, never silently
+        print(f"spacerobot paper: {out} holds an earlier paper run: its files are replaced "
+              f"(--out names another folder)", file=sys.stderr)
     with INTERRUPT:
         report, status = run_paper(build_dir, out, stop_time=args.stop_time, step=args.step,
                                    fmus=fmus, progress=(lambda key, stop: RunProgress(
@@ -395,7 +398,9 @@ def register(sub) -> None:
     p = sub.add_parser("paper", help="main job: build if needed, run all paper cases, write "
                                      "figures and report.md")
     p.add_argument("--out", default="paper_results",
-                   help="folder for the case results, figures and report.md (default: %(default)s)")
+                   help="folder for the case results, figures and report.md (default: "
+                        "%(default)s); an earlier paper run there is replaced, and the "
+                        "command says so")
     p.add_argument("--build-dir", default=str(DEFAULT_BUILD),
                    help="folder of the FMUs, built there if missing or stale (default: %(default)s)")
     p.add_argument("--stop-time", type=seconds("--stop-time"), default=experiment.STOP_TIME,
