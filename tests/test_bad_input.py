@@ -109,11 +109,13 @@ def start_with_progress(stderr_file: Path, *args):
                                 stdout=subprocess.PIPE, stderr=err, text=True)
 
 
-def interrupt_when_stepping(proc, stderr_file: Path, label: str, timeout=300):
+def interrupt_when_stepping(proc, stderr_file: Path, label: str, timeout=300,
+                            sig=signal.SIGINT):
     """Wait for the child's first ``--progress`` line of run ``label`` (``LABEL: t = T s of
     ...``: T, 5 % of the stop time, is simulated and recorded, so its FMUs are stepping --
-    on a loaded machine as on an idle one, where a wall-clock wait is not), send one SIGINT,
-    and return (returncode, stdout, stderr, seconds from the SIGINT to the exit, T)."""
+    on a loaded machine as on an idle one, where a wall-clock wait is not), send one signal
+    ``sig`` (SIGINT), and return (returncode, stdout, stderr, seconds from the signal to the
+    exit, T)."""
     prefix = f"{label}: t = "
     t0 = time.monotonic()
     while True:
@@ -123,7 +125,7 @@ def interrupt_when_stepping(proc, stderr_file: Path, label: str, timeout=300):
         assert proc.poll() is None, (proc.communicate(), stderr_file.read_text())
         assert time.monotonic() - t0 < timeout, "the child never got going"
         time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     t1 = time.monotonic()
     out, _ = proc.communicate(timeout=120)
     took = time.monotonic() - t1

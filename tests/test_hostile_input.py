@@ -27,7 +27,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_bad_input import SPACEROBOT, _rows, bad_input, last_line, run, start
+from test_bad_input import (
+    SPACEROBOT,
+    _rows,
+    bad_input,
+    interrupt_when_stepping,
+    last_line,
+    run,
+    start,
+)
 
 from orchestrator.cli.main import main
 from orchestrator.interop import ssp
@@ -59,25 +67,8 @@ def build_dir(built_fmus):
 
 
 def signal_when_stepping(proc, stderr_file: Path, label: str, sig, timeout=300):
-    """Like test_bad_input.interrupt_when_stepping with any signal: wait for the child's
-    first ``--progress`` line of ``label``, send ``sig``, return (rc, stdout, stderr,
-    seconds to the exit, t of that line)."""
-    prefix = f"{label}: t = "
-    t0 = time.monotonic()
-    while True:
-        seen = [ln for ln in stderr_file.read_text().splitlines() if ln.startswith(prefix)]
-        if seen:
-            break
-        assert proc.poll() is None, (proc.communicate(), stderr_file.read_text())
-        assert time.monotonic() - t0 < timeout, "the child never got going"
-        time.sleep(0.05)
-    proc.send_signal(sig)
-    t1 = time.monotonic()
-    out, _ = proc.communicate(timeout=120)
-    took = time.monotonic() - t1
-    err = stderr_file.read_text()
-    assert "Traceback" not in err, err[-3000:]
-    return proc.returncode, out, err, took, float(seen[0][len(prefix):].split()[0])
+    """test_bad_input.interrupt_when_stepping with any signal ``sig``."""
+    return interrupt_when_stepping(proc, stderr_file, label, timeout, sig)
 
 
 def start_logged(stderr_file: Path, *args):
