@@ -154,6 +154,22 @@ static int is_utf8(const unsigned char *p)
     return 1;
 }
 
+/* The first line of `<resources>/slavemodule.txt` (the slave's module name, pythonfmu's
+ * convention) into `module`; "" if the file is missing or empty. */
+static void read_slave_module(const char *resources, char *module, size_t size)
+{
+    char file[SHIM_PATH_MAX + 32];
+    module[0] = '\0';
+    snprintf(file, sizeof file, "%s/slavemodule.txt", resources);
+    FILE *f = fopen(file, "r");
+    if (f == NULL)
+        return;
+    if (fgets(module, (int)size, f) == NULL)
+        module[0] = '\0';
+    fclose(f);
+    module[strcspn(module, "\r\n")] = '\0';
+}
+
 /* 1 if `path` (no trailing '/') is a readable folder holding slavemodule.txt that names a
  * module file in it (pythonfmu and pythonfmu3 crash the host otherwise); else 0 with the
  * reason in `why`, prefixed by "<argument> '<value>': " (the argument the host passed). */
@@ -167,15 +183,8 @@ static int is_slave_resources(const char *argument, const char *value, const cha
         return 0;
     }
     closedir(dir);
-    char module[256] = "", file[SHIM_PATH_MAX + sizeof module + 8];   /* path/module.py */
-    snprintf(file, sizeof file, "%s/slavemodule.txt", path);
-    FILE *f = fopen(file, "r");
-    if (f != NULL) {
-        if (fgets(module, sizeof module, f) == NULL)
-            module[0] = '\0';
-        fclose(f);
-        module[strcspn(module, "\r\n")] = '\0';
-    }
+    char module[256], file[SHIM_PATH_MAX + sizeof module + 8];         /* path/module.py */
+    read_slave_module(path, module, sizeof module);
     int found = 0;
     if (module[0] != '\0' && strchr(module, '/') == NULL) {
         snprintf(file, sizeof file, "%s/%s.py", path, module);

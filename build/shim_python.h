@@ -594,15 +594,8 @@ __attribute__((unused)) static int shim_python_import_check(const char *resource
 #undef SHIM_PY_FIND
     if (!f.Py_IsInitialized())
         return 0;
-    char module[256] = "", file[SHIM_PATH_MAX + 32];
-    snprintf(file, sizeof file, "%s/slavemodule.txt", resources);
-    FILE *fp = fopen(file, "r");
-    if (fp != NULL) {
-        if (fgets(module, sizeof module, fp) == NULL)
-            module[0] = '\0';
-        fclose(fp);
-    }
-    module[strcspn(module, "\r\n")] = '\0';
+    char module[256];
+    read_slave_module(resources, module, sizeof module);   /* shim_common.h */
     if (module[0] == '\0')
         return 0;               /* is_slave_resources has refused this folder already */
     int result = 0;
