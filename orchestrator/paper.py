@@ -76,7 +76,7 @@ def _case_line(key, res) -> str:
 
 
 def run_cases(build_dir, out: Path, stop_time=experiment.STOP_TIME, step=experiment.STEP_SIZE, cases=CASES, fmus=None,
-              progress=None, pool=None, idle=None):
+              progress=None, pool=None):
     """Run the cases; return ({key: Result}, {key: metrics}) in the order of ``cases``.
 
     In this process (``pool`` None) they run in order and a Ctrl-C stops the one running
@@ -85,8 +85,7 @@ def run_cases(build_dir, out: Path, stop_time=experiment.STOP_TIME, step=experim
     :class:`CaseRunner`) they run in its workers, as many at a time as it has: a Ctrl-C
     stops every running case the same way and starts no other. ``fmus``: {'plant': path,
     'controller': path} (default: the FMI 2.0 build in ``build_dir``; FMI 3.0 FMUs run the
-    same way, docs/design.md, section 12). ``progress``: see :class:`CaseRunner`; ``idle``:
-    a job of ``pool`` for a worker that finds no case left (:meth:`Pool.map`)."""
+    same way, docs/design.md, section 12). ``progress``: see :class:`CaseRunner`."""
     done = {}
 
     def finished(key, res, m):
@@ -104,8 +103,7 @@ def run_cases(build_dir, out: Path, stop_time=experiment.STOP_TIME, step=experim
                 if res.status == "interrupted":
                     break
     else:
-        pool.map("case", list(cases), done=lambda i, value: finished(*value),
-                 idle=idle)
+        pool.map("case", list(cases), done=lambda i, value: finished(*value))
     results = {k: done[k][0] for k, _, _ in cases if k in done}
     table = {k: done[k][1] for k, _, _ in cases if k in done}
     return results, table
@@ -231,27 +229,43 @@ def write_report(out: Path, results, table, verdicts, stab_text, build_dir, stop
     return path
 
 
-def figure_jobs(results: dict, out: Path) -> list[tuple]:
-    """The figures of a paper run as (function of :mod:`orchestrator.output.plots`,
+def figure_specs(out: Path) -> list[tuple]:
+    """The figures of a paper run as (function of :mod:`orchestrator.output.plots`, the
+    keys of the cases it shows, a function of their results (in that order) giving its
     arguments), each drawn once; the cross-case ones first (they take longest)."""
     titles = {k: t for k, t, _ in CASES}
-    stable = {titles[k]: r for k, r in results.items() if k != "tauf_off"}
-    jobs = [("plot_comparison", (stable, out / "compare_error.png", "e",
-                                 "Tracking error e = qd - q (tau_f off with B = 0 left out: "
-                                 "diverges)")),
-            ("plot_comparison", (stable, out / "compare_deflection.png", "defl",
-                                 "Joint deflection theta - q")),
-            ("paper_figure", (results["tauf_on"], results["tauf_off_B5"],
-                              out / "paper_summary.png"))]
+    stable = tuple(k for k, _, _ in CASES if k != "tauf_off")
+
+    def comparison(path, signal, title):
+        return lambda *res: ({titles[k]: r for k, r in zip(stable, res)}, path, signal, title)
+
+    specs = [("plot_comparison", stable, comparison(
+                 out / "compare_error.png", "e",
+                 "Tracking error e = qd - q (tau_f off with B = 0 left out: diverges)")),
+             ("plot_comparison", stable, comparison(
+                 out / "compare_deflection.png", "defl", "Joint deflection theta - q")),
+             ("paper_figure", ("tauf_on", "tauf_off_B5"),
+              lambda on, off: (on, off, out / "paper_summary.png"))]
     for key, fig, label in (("tauf_on", "3", "tau_f on"),
                             ("tauf_off", "5", "tau_f off (B = 0)"),
                             ("tauf_off_B5", "5b", "tau_f off, B = 5 N m s/rad")):
         rot = fig.replace("5", "6").replace("3", "4")
-        jobs += [("plot_joint_tracking", (results[key], out / f"fig{fig}_joints_{key}.png",
-                                          f"Fig {fig}: joint angles, {label}")),
-                 ("plot_rotor_tracking", (results[key], out / f"fig{rot}_rotors_{key}.png",
-                                          f"Fig {rot}: rotor vs joint angles, {label}"))]
-    return jobs
+        specs += [("plot_joint_tracking", (key,), lambda r, p=out / f"fig{fig}_joints_{key}.png",
+                   t=f"Fig {fig}: joint angles, {label}": (r, p, t)),
+                  ("plot_rotor_tracking", (key,), lambda r, p=out / f"fig{rot}_rotors_{key}.png",
+                   t=f"Fig {rot}: rotor vs joint angles, {label}": (r, p, t))]
+    return specs
+
+
+def figure_jobs(results: dict, out: Path) -> list[tuple]:
+    """The figures of a paper run with every case's result: (function of
+    :mod:`orchestrator.output.plots`, arguments), in the order of :func:`figure_specs`."""
+    return [(name, make(*(results[k] for k in keys))) for name, keys, make in figure_specs(out)]
+
+
+def figure_path(job) -> Path:
+    """The PNG a job of :func:`figure_jobs` writes (the path among its arguments)."""
+    return next(a for a in job[1] if isinstance(a, Path))
 
 
 def draw_figure(job):
@@ -263,8 +277,32 @@ def draw_figure(job):
 
 
 def _prepare_figures(_=None):
-    """What a worker does while it waits for the figures: import matplotlib."""
+    """Import what drawing the figures needs (matplotlib)."""
     from orchestrator.output import plots  # noqa: F401
+
+
+class _Importer:
+    """:func:`_prepare_figures` in a thread of the parent while the workers run the cases,
+    so that the workers forked for the figures have it (one import for every worker);
+    an import error is left to the workers, which meet it again and report it."""
+
+    def __init__(self):
+        import threading
+
+        self.thread = threading.Thread(target=self._run, name="spacerobot-import-plots",
+                                       daemon=True)
+
+    def _run(self):
+        try:
+            _prepare_figures()
+        except BaseException:  # noqa: BLE001 - the figure workers import it again
+            pass
+
+    def start(self):
+        self.thread.start()
+
+    def join(self):
+        self.thread.join()
 
 
 def run_paper(build_dir, out: Path, stop_time=experiment.STOP_TIME, step=experiment.STEP_SIZE, fmus=None,
@@ -290,29 +328,69 @@ def run_paper(build_dir, out: Path, stop_time=experiment.STOP_TIME, step=experim
         from orchestrator.processes import Pool
 
         runner.prepare()
-        with Pool(jobs, {"case": runner, "figure": draw_figure,
-                         "prepare figures": _prepare_figures}) as pool:
-            return _paper(runner, pool)
+        with Pool(jobs, {"case": runner, "figure": draw_figure}) as pool:
+            importer = _Importer()      # after the fork: no thread runs while forking
+            importer.start()
+            try:
+                return _paper_pool(runner, pool, importer)
+            finally:
+                importer.join()
 
 
 def _paper(runner: CaseRunner, pool) -> tuple[Path, str]:
+    """In this process: the cases one after another, then the figures."""
     out = runner.out
     results, table = run_cases(runner.build_dir, out, runner.stop_time, runner.step,
-                               fmus=runner.fmus, progress=runner.progress, pool=pool,
-                               idle=("prepare figures", None))
+                               fmus=runner.fmus, progress=runner.progress)
     if len(results) < len(CASES) or any(r.status == "interrupted" for r in results.values()):
         return _write_interrupted(out, results, table), "interrupted"
-    failed = [k for k, r in results.items() if r.status not in ("ok", "diverged")]
-    figures = figure_jobs(results, out)
-    if pool is None:
-        for job in figures:
-            if INTERRUPT.requested:
-                break
-            draw_figure(job)
-    else:
-        pool.map("figure", figures)
+    for job in figure_jobs(results, out):
+        if INTERRUPT.requested:
+            break
+        draw_figure(job)
+    return _finish(runner, results, table)
+
+
+def _paper_pool(runner: CaseRunner, pool, importer: _Importer) -> tuple[Path, str]:
+    """In the pool's workers: the cases, and each figure as soon as the cases it shows
+    have finished and a worker is free, in a worker forked after ``importer`` has
+    imported matplotlib in this process (while the cases ran)."""
+    from orchestrator.processes import NOT_RUN, Job
+
+    out = runner.out
+    index = {key: i for i, (key, _, _) in enumerate(CASES)}
+    done = {}
+
+    def finished(i, value):
+        if i < len(CASES):
+            key, res, m = value
+            done[key] = (res, m)
+            print(_case_line(key, res), flush=True)
+            if res.status == "interrupted":
+                pool.stop()
+
+    def figure(name, make):
+        return lambda *values: (name, make(*(res for _, res, _ in values)))
+
+    jobs = [Job("case", case) for case in CASES]
+    jobs += [Job("figure", needs=tuple(index[k] for k in keys), make=figure(name, make),
+                 fresh=True) for name, keys, make in figure_specs(out)]
+    values = pool.run(jobs, done=finished, refresh=importer.join)
+    results = {k: done[k][0] for k, _, _ in CASES if k in done}
+    table = {k: done[k][1] for k, _, _ in CASES if k in done}
+    drawn = [v for v in values[len(CASES):] if v is not NOT_RUN]
+    if len(results) < len(CASES) or any(r.status == "interrupted" for r in results.values()):
+        return _write_interrupted(out, results, table, figures=drawn), "interrupted"
+    return _finish(runner, results, table)
+
+
+def _finish(runner: CaseRunner, results, table) -> tuple[Path, str]:
+    """After the cases and figures: summary.json and report.md (or the interrupted
+    ones, when a Ctrl-C came while the figures were drawn)."""
+    out = runner.out
     if INTERRUPT.requested:
         return _write_interrupted(out, results, table, "drawing the figures"), "interrupted"
+    failed = [k for k, r in results.items() if r.status not in ("ok", "diverged")]
     stab_text, verdicts = stability_section()
     (out / "summary.json").write_text(json.dumps(
         {"metrics": table, "stable": verdicts}, indent=2, default=_jsonable))
@@ -326,16 +404,26 @@ def _paper(runner: CaseRunner, pool) -> tuple[Path, str]:
     return report, "ok"
 
 
-def _write_interrupted(out: Path, results, table, during: str | None = None) -> Path:
+def _write_interrupted(out: Path, results, table, during: str | None = None,
+                       figures=()) -> Path:
     """summary.json and report.md of an interrupted paper run: which cases ran and how
-    far; ``during``: the phase after the cases that the Ctrl-C stopped (every case ran)."""
+    far; ``during``: the phase after the cases that the Ctrl-C stopped (every case ran);
+    ``figures``: the paths of those drawn before a stop during the cases (with
+    ``--jobs``, a figure is drawn once the cases it shows have run)."""
     status = {k: results[k].status if k in results else "not run" for k, _, _ in CASES}
-    (out / "summary.json").write_text(json.dumps(
-        {"interrupted": True, "during": during or "the cases", "cases": status,
-         "metrics": table}, indent=2, default=_jsonable))
-    why = ("no figures or targets were written" if during is None else
-           f"every case ran, but it stopped while {during}: the figures and targets are "
-           f"not complete")
+    summary = {"interrupted": True, "during": during or "the cases", "cases": status,
+               "metrics": table}
+    if figures:
+        summary["figures"] = [Path(f).name for f in figures]
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_jsonable))
+    if during is not None:
+        why = (f"every case ran, but it stopped while {during}: the figures and targets "
+               f"are not complete")
+    elif figures:
+        why = ("no targets were written; the figures of the cases that had run: "
+               + ", ".join(f"`{Path(f).name}`" for f in figures))
+    else:
+        why = "no figures or targets were written"
     lines = ["# spacerobot: paper reproduction report (INTERRUPTED)", "",
              f"The run was interrupted (Ctrl-C); {why}. Cases:", ""]
     lines += [f"- `{k}`: {v}" + (f" (until t = {table[k]['stop_time']:g} s)"

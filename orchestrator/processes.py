@@ -1,10 +1,14 @@
 """Independent jobs in worker processes, stopped together by a Ctrl-C (``spacerobot paper --jobs``).
 
-A :class:`Pool` forks its workers once (they inherit what the parent has imported and
-read: the FMUs' extracted folders and parsed descriptions, see
+A :class:`Pool` forks its workers (they inherit what the parent has imported and read:
+the FMUs' extracted folders and parsed descriptions, see
 :func:`orchestrator.cosim.master.extract_once`) and hands them one job at a time, so a
 worker that finishes early takes the next job. A job is a name from the pool's
 ``handlers`` and an argument; its return value (or exception) comes back to the parent.
+A job may need others finished first (its argument made from their values) and may need
+what the parent loads while the first jobs run (``spacerobot paper``: matplotlib, imported
+once in the parent while the cases run): an idle worker is then replaced by one forked
+from the parent as it is by then (:meth:`Pool.run`), so nothing is imported twice.
 
 Stopping (docs/design.md, section 5: runs stop between steps, never inside an FMU call):
 the workers ignore the signals :data:`orchestrator.cosim.master.INTERRUPT` catches, so a
@@ -106,7 +110,24 @@ def _portable(exc: BaseException) -> BaseException:
 class _Worker:
     process: object             # multiprocessing.Process
     conn: object
+    fresh: bool = False         # forked after the parent's ``refresh`` (see Pool.run)
     job: int | None = None          # index of the job it runs
+
+
+@dataclass(eq=False)
+class Job:
+    """One job of :meth:`Pool.run`: ``handlers[name](arg)`` in a worker.
+
+    ``needs``: indices (in the run's list) of the jobs that must have finished first;
+    then ``make(*their values)``, if given, makes the argument, in the parent.
+    ``fresh``: the job needs what the parent loads after the workers were forked (its
+    ``refresh`` callback, e.g. an import done while the first jobs run): it runs in a
+    worker forked after that (:meth:`Pool.run` replaces an idle worker by one)."""
+    name: str
+    arg: object = None
+    needs: tuple = ()
+    make: object = None
+    fresh: bool = False
 
 
 class Pool:
@@ -117,20 +138,37 @@ class Pool:
         import multiprocessing
 
         global _FORWARDED
-        ctx = multiprocessing.get_context("fork")
+        self._ctx = multiprocessing.get_context("fork")
         if _FORWARDED is None:
-            _FORWARDED = ctx.RawValue("i", 0)
-        sys.stdout.flush()                  # else the children repeat what is buffered
-        sys.stderr.flush()
+            _FORWARDED = self._ctx.RawValue("i", 0)
+        self.handlers = handlers
         self.workers: list[_Worker] = []
+        self.retired: list[_Worker] = []
         self.stopped = False
         for _ in range(max(1, jobs)):
-            parent, child = ctx.Pipe()
-            p = ctx.Process(target=_serve, args=(child, handlers), daemon=True,
-                            name="spacerobot-worker")
-            p.start()
-            child.close()
-            self.workers.append(_Worker(p, parent))
+            self.workers.append(self._spawn(fresh=False))
+
+    def _spawn(self, fresh: bool) -> _Worker:
+        sys.stdout.flush()                  # else the children repeat what is buffered
+        sys.stderr.flush()
+        parent, child = self._ctx.Pipe()
+        p = self._ctx.Process(target=_serve, args=(child, self.handlers), daemon=True,
+                              name="spacerobot-worker")
+        p.start()
+        child.close()
+        return _Worker(p, parent, fresh=fresh)
+
+    def _replace(self, w: _Worker) -> _Worker:
+        """An idle worker ends (it is joined at :meth:`close`); a fresh one, forked from
+        the parent as it is now, takes its place."""
+        try:
+            w.conn.send(None)
+        except (OSError, ValueError):
+            pass
+        self.retired.append(w)
+        new = self._spawn(fresh=True)
+        self.workers[self.workers.index(w)] = new
+        return new
 
     def __enter__(self):
         return self
@@ -154,60 +192,81 @@ class Pool:
                 except ProcessLookupError:
                     pass
 
-    def map(self, name: str, args: list, done=None, idle=None) -> list:
-        """``handlers[name](arg)`` for each of ``args`` in the workers; the return values
-        in the order of ``args``, :data:`NOT_RUN` for a job never started because a stop
+    def map(self, name: str, args: list, done=None) -> list:
+        """``handlers[name](arg)`` for each of ``args``: :meth:`run` of independent jobs."""
+        return self.run([Job(name, a) for a in args], done)
+
+    def run(self, jobs: list[Job], done=None, refresh=None) -> list:
+        """Run ``jobs`` in the workers, each as soon as what it ``needs`` has finished and
+        a worker is free (the first such in list order); return their values in the
+        order of ``jobs``, :data:`NOT_RUN` for a job never started because a stop
         (INTERRUPT, forwarded to the workers) or a failure came first.
 
-        ``done(i, value)`` is called in the parent as each job finishes. ``idle``: a job
-        (name, arg) given once to each worker that finds no job of ``args`` left (a
-        preparation for what comes next); its outcome is dropped. An exception raised by a
-        job is raised here once the jobs already running have finished."""
+        ``done(i, value)`` is called in the parent as each job finishes. ``refresh()`` is
+        called in the parent once, before the first worker for a ``fresh`` job is forked
+        (after it, the parent has what those jobs need; it must leave no other thread
+        running). An exception raised by a job is raised here once the jobs already
+        running have finished."""
         from multiprocessing.connection import wait
 
         from orchestrator.cosim.master import INTERRUPT
 
-        out = [NOT_RUN] * len(args)
-        todo = list(range(len(args)))
+        out = [NOT_RUN] * len(jobs)
+        finished: set[int] = set()
+        todo = list(range(len(jobs)))
         error = None
-        prepared = set()
+        refreshed = False
+
+        def ready(fresh_worker: bool):
+            for i in todo:
+                j = jobs[i]
+                if (fresh_worker or not j.fresh) and all(n in finished for n in j.needs):
+                    return i
+            return None
+
         while True:
             if INTERRUPT.requested:
                 self.stop()
-            for w in self.workers:
-                if w.job is not None or not w.process.is_alive():
+            for w in list(self.workers):
+                if w.job is not None or not w.process.is_alive() or self.stopped \
+                        or error is not None:
                     continue
-                if todo and not self.stopped and error is None:
-                    w.job = todo.pop(0)
-                    w.conn.send((name, args[w.job]))
-                elif idle is not None and not todo and id(w) not in prepared \
-                        and not self.stopped and error is None:
-                    prepared.add(id(w))
-                    w.job = -1
-                    w.conn.send(idle)
+                i = ready(w.fresh)
+                if i is None:
+                    i = ready(True)     # a fresh job it cannot run: a fresh worker can
+                    if i is None:
+                        continue
+                    if not refreshed:
+                        refreshed = True
+                        if refresh is not None:
+                            refresh()
+                    w = self._replace(w)
+                todo.remove(i)
+                j = jobs[i]
+                arg = j.make(*(out[n] for n in j.needs)) if j.make is not None else j.arg
+                w.job = i
+                w.conn.send((j.name, arg))
             busy = [w for w in self.workers if w.job is not None]
             if not busy:
                 break
-            ready = wait([w.conn for w in busy], timeout=POLL)
+            got = wait([w.conn for w in busy], timeout=POLL)
             for w in busy:
-                if w.conn not in ready:
+                if w.conn not in got:
                     continue
                 i, w.job = w.job, None
                 try:
                     ok, value = w.conn.recv()
                 except (EOFError, OSError):
                     w.process.join(1.0)
-                    what = "a preparation" if i < 0 else f"{name} {args[i]!r:.80}"
                     error = error or WorkerDied(
                         f"a worker process ended (exit code {w.process.exitcode}) while "
-                        f"running {what}")
-                    continue
-                if i < 0:
+                        f"running {jobs[i].name} {jobs[i].arg!r:.80}")
                     continue
                 if not ok:
                     error = error or value
                     continue
                 out[i] = value
+                finished.add(i)
                 if done is not None:
                     done(i, value)
             if error is not None and not any(w.job is not None for w in self.workers):
@@ -226,7 +285,7 @@ class Pool:
                 w.conn.send(None)
             except (OSError, ValueError):
                 pass
-        for w in self.workers:
+        for w in self.retired + self.workers:
             w.process.join(GRACE if force else None)
             if w.process.is_alive():
                 w.process.kill()

@@ -149,41 +149,69 @@ def test_ctrl_c_stops_every_worker_and_keeps_their_cases(build_dir, tmp_path, to
 
 
 # A test-only hook in the child: each figure it draws (in the parent with --jobs 1, in the
-# workers with --jobs 2) announces itself by a file and waits until the SIGINT has
-# reached its process (for a worker: forwarded by the parent) before it is drawn, so the
-# signal arrives while the figures are drawn, at every speed of the machine, and each
-# process draws exactly the one figure it had started.
+# workers with --jobs 2) announces itself by a file named after its process and waits
+# until the SIGINT has reached that process (for a worker: forwarded by the parent)
+# before it is drawn, so the signal arrives while the figures are drawn, at every speed
+# of the machine, and each process draws exactly the one figure it had started. With
+# PAPER_TEST_HOLD_CASE, that case waits the same way (then runs, and is interrupted).
 HOOK = """\
 import os, sys, time
 import orchestrator.paper as paper
 from orchestrator.cosim.master import INTERRUPT
-marker = os.environ["PAPER_TEST_MARKER"]
-draw = paper.draw_figure
-def held(job):
-    open(marker, "a").close()
+markers = os.environ["PAPER_TEST_MARKERS"]
+hold_case = os.environ.get("PAPER_TEST_HOLD_CASE")
+def wait_for_signal():
     t0 = time.monotonic()
     while not INTERRUPT.requested and time.monotonic() - t0 < 120:
         time.sleep(0.01)
+draw = paper.draw_figure
+def held(job):
+    open(os.path.join(markers, str(os.getpid())), "a").close()
+    wait_for_signal()
     return draw(job)
 paper.draw_figure = held
+run_case = paper.CaseRunner.__call__
+def held_case(self, case):
+    if case[0] == hold_case:
+        wait_for_signal()
+    return run_case(self, case)
+paper.CaseRunner.__call__ = held_case
 from orchestrator.cli.main import main
 sys.exit(main(sys.argv[1:]))
 """
 
 
+def _start_held(build_dir, tmp_path, jobs, stop_time, hold_case=None):
+    markers = tmp_path / "drawing"
+    markers.mkdir()
+    env = dict(os.environ, PAPER_TEST_MARKERS=str(markers))
+    if hold_case:
+        env["PAPER_TEST_HOLD_CASE"] = hold_case
+    out, err_file = tmp_path / "out", tmp_path / "stderr.txt"
+    p = _start([sys.executable, "-c", HOOK, "paper", "--stop-time", str(stop_time),
+                "--jobs", str(jobs), "--build-dir", str(build_dir), "--out", str(out)],
+               err_file, env=env)
+    return p, markers, out, err_file
+
+
+def _wait_until(p, err_file, ready, what, timeout=300):
+    t0 = time.monotonic()
+    while not ready():
+        assert p.poll() is None, (p.communicate(), err_file.read_text())
+        assert time.monotonic() - t0 < timeout, what
+        time.sleep(0.02)
+
+
 @pytest.mark.parametrize("jobs", [1, 2])
 def test_ctrl_c_while_the_figures_are_drawn_is_interrupted(build_dir, tmp_path, jobs):
-    marker = tmp_path / "drawing"
-    out = tmp_path / "out"
-    err_file = tmp_path / "stderr.txt"
-    p = _start([sys.executable, "-c", HOOK, "paper", "--stop-time", "2", "--jobs", str(jobs),
-                "--build-dir", str(build_dir), "--out", str(out)], err_file,
-               env=dict(os.environ, PAPER_TEST_MARKER=str(marker)))
-    t0 = time.monotonic()
-    while not marker.exists():
-        assert p.poll() is None, (p.communicate(), err_file.read_text())
-        assert time.monotonic() - t0 < 300, "no figure was started"
-        time.sleep(0.02)
+    """The signal once every case has run (its JSON written) and each process draws a
+    figure: with --jobs 2 the figures start in workers forked once cases have finished,
+    so the signal waits for all six cases and for both workers' figures."""
+    p, markers, out, err_file = _start_held(build_dir, tmp_path, jobs, stop_time=2)
+    keys = ("tauf_on", "tauf_off", "tauf_off_B5", "nn_off", "frozen_c_sigma", "design_K1_6")
+    _wait_until(p, err_file, lambda: len(list(markers.iterdir())) == jobs
+                and all((out / k / f"{k}.json").is_file() for k in keys),
+                "the cases did not all run, or not every process started a figure")
     p.send_signal(signal.SIGINT)
     p.communicate(timeout=120)
     err = err_file.read_text()
@@ -191,11 +219,33 @@ def test_ctrl_c_while_the_figures_are_drawn_is_interrupted(build_dir, tmp_path, 
     assert p.returncode == 130, err[-2000:]
     s = json.loads((out / "summary.json").read_text())
     assert s["interrupted"] is True and s["during"] == "drawing the figures"
-    assert s["cases"] == {"tauf_on": "ok", "tauf_off": "ok", "tauf_off_B5": "ok",
-                          "nn_off": "ok", "frozen_c_sigma": "ok", "design_K1_6": "ok"}
+    assert s["cases"] == dict.fromkeys(keys, "ok")
     report = (out / "report.md").read_text()
     assert report.startswith("# spacerobot: paper reproduction report (INTERRUPTED)")
     assert "while drawing the figures" in report and "## Acceptance targets" not in report
     # each process finished the figure it had started, and none started another
     assert len(list(out.glob("*.png"))) == jobs
     assert "INTERRUPTED" in err
+
+
+def test_figures_drawn_before_a_stop_during_the_last_case_are_listed(build_dir, tmp_path):
+    """--jobs 2: a worker with no case left draws the figures of the cases that have run
+    while the last case runs. A Ctrl-C then (the last case held until it comes) stops that
+    case (interrupted) and no further figure: the report and summary.json say which
+    figures were written, and only those exist."""
+    p, markers, out, err_file = _start_held(build_dir, tmp_path, 2, stop_time=2,
+                                            hold_case="design_K1_6")
+    _wait_until(p, err_file, lambda: any(markers.iterdir()), "no figure was started")
+    p.send_signal(signal.SIGINT)
+    p.communicate(timeout=120)
+    err = err_file.read_text()
+    no_traceback(err)
+    assert p.returncode == 130, err[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["interrupted"] is True and s["during"] == "the cases"
+    assert s["cases"]["design_K1_6"] == "interrupted"
+    assert sorted(s["figures"]) == sorted(p.name for p in out.glob("*.png"))
+    assert len(s["figures"]) == 1
+    report = (out / "report.md").read_text()
+    assert "INTERRUPTED" in report and f"`{s['figures'][0]}`" in report
+    assert "## Acceptance targets" not in report
