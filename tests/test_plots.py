@@ -3,10 +3,12 @@
 * Lines with many points per pixel column are thinned to the M4 points of each column
   (orchestrator/output/plots.py, ``thin_lines``): the PNG of a thinned line is compared
   with the PNG drawn from every point, pixel array against pixel array.
-* The per-joint figures reuse one figure set-up: a figure drawn on the reused set-up is
-  the same pixel array as the one drawn on a new figure.
+* The per-joint figures reuse one figure set-up, the comparison figures another: a figure
+  drawn on a reused set-up is the same pixel array as the one drawn on a new figure.
 """
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -118,6 +120,22 @@ def test_reused_set_up_draws_what_a_new_figure_draws(dense_runs, tmp_path, monke
     # on a new one
     monkeypatch.setattr(plots, "_PER_JOINT", {})
     new = plots.plot_joint_tracking(on, tmp_path / "new.png")
+    assert np.array_equal(pixels(reused), pixels(new))
+
+
+def test_reused_comparison_set_up_draws_what_a_new_figure_draws(dense_runs, tmp_path,
+                                                                 monkeypatch):
+    on, damped = dense_runs
+    # a run whose errors peak late (no initial transient): its panels have no peak note,
+    # where those of the paper's runs have one (their initial transients run off scale)
+    late = dataclasses.replace(on, data=dict(on.data, **{
+        f"controller.qd{i}": on.data[f"plant.q{i}"] + 1e-3 * on.time for i in (1, 2)}))
+    # after a comparison of other runs in another order, of the other signal
+    plots.plot_comparison({"B5": damped, "on": on}, tmp_path / "before.png", "defl",
+                          "a longer title than the next")
+    reused = plots.plot_comparison({"on": on, "late": late}, tmp_path / "reused.png", "e")
+    monkeypatch.setattr(plots, "_COMPARISON", {})
+    new = plots.plot_comparison({"on": on, "late": late}, tmp_path / "new.png", "e")
     assert np.array_equal(pixels(reused), pixels(new))
 
 

@@ -141,35 +141,63 @@ def _panel_scale(t, y, t_from: float) -> tuple[float, float, float]:
             float(a[k]) if a.size else 0.0, float(t[k]) if a.size else 0.0)
 
 
+# the comparison figures' set-ups (figure, n x 2 axes, a line and a peak note in each),
+# one per number of rows, made on first use and reused (see plot_comparison)
+_COMPARISON: dict = {}
+
+
+def _comparison_setup(n: int):
+    got = _COMPARISON.get(n)
+    if got is None or not plt.fignum_exists(got["fig"].number):
+        fig, axes = plt.subplots(n, 2, figsize=(9, 1.45 * n + 1.1), sharex=True,
+                                 squeeze=False)
+        cells = []
+        for k in range(n):
+            for ax in axes[k]:
+                line, = ax.plot([], [], color=f"C{k}", lw=1.0)
+                note = ax.text(0.99, 0.93, "", transform=ax.transAxes, ha="right", va="top",
+                               fontsize=7)
+                ax.tick_params(labelsize=7)
+                ax.grid(alpha=0.3)
+                cells.append((ax, line, note))
+        for ax in axes[-1]:
+            ax.set_xlabel("time [s]")
+        got = _COMPARISON[n] = dict(fig=fig, cells=cells)
+    fig = got["fig"]
+    fig.subplots_adjust(**{k: matplotlib.rcParams[f"figure.subplot.{k}"]
+                           for k in ("left", "right", "bottom", "top", "wspace", "hspace")})
+    return fig, got["cells"]
+
+
 def plot_comparison(results: dict, path, signal="e", title="Tracking error e = qd - q"):
     """Tracking error (signal='e') or deflection ('defl') of several runs: one row of
     panels per run, joint 1 and joint 2, each on its own scale (1.25 x its largest value
     after the metrics' window start, so the runs' differences show; a larger initial
-    transient runs off the panel, its peak is written in it)."""
+    transient runs off the panel, its peak is written in it). Drawn on a set-up reused
+    for every comparison figure of as many runs: the same picture as a new figure
+    (tests/test_plots.py)."""
     from orchestrator.analysis.metrics import T_FROM
 
-    n = len(results)
-    fig, axes = plt.subplots(n, 2, figsize=(9, 1.45 * n + 1.1), sharex=True, squeeze=False)
+    fig, cells = _comparison_setup(len(results))
     name = "e" if signal == "e" else "theta-q"
-    for k, (label, r) in enumerate(results.items()):
+    panels = [(label, r, i) for label, r in results.items() for i in (1, 2)]
+    for (label, r, i), (ax, line, note) in zip(panels, cells):
         d = r.data
-        for i, ax in zip((1, 2), axes[k]):
-            y = (d[f"controller.qd{i}"] - d[f"plant.q{i}"]) if signal == "e" else \
-                (d[f"plant.theta{i}"] - d[f"plant.q{i}"])
-            ax.plot(r.time, y, color=f"C{k}", lw=1.0)
-            lim, peak, t_peak = _panel_scale(r.time, y, T_FROM)
-            ax.set_ylim(-lim, lim)
-            if peak > lim:
-                ax.text(0.99, 0.93, f"peak {peak:.3g} rad at t = {t_peak:.3g} s (off scale)",
-                        transform=ax.transAxes, ha="right", va="top", fontsize=7)
-            ax.set_title(f"{label}: joint {i}", fontsize=8, loc="left")
-            ax.set_ylabel(f"{name}{i} [rad]", fontsize=8)
-            ax.tick_params(labelsize=7)
-            ax.grid(alpha=0.3)
-    for ax in axes[-1]:
-        ax.set_xlabel("time [s]")
+        y = (d[f"controller.qd{i}"] - d[f"plant.q{i}"]) if signal == "e" else \
+            (d[f"plant.theta{i}"] - d[f"plant.q{i}"])
+        line.set_data(r.time, y)
+        lim, peak, t_peak = _panel_scale(r.time, y, T_FROM)
+        ax.set_ylim(-lim, lim)
+        note.set_text(f"peak {peak:.3g} rad at t = {t_peak:.3g} s (off scale)"
+                      if peak > lim else "")
+        ax.set_title(f"{label}: joint {i}", fontsize=8, loc="left")
+        ax.set_ylabel(f"{name}{i} [rad]", fontsize=8)
+    for ax, _, _ in cells:              # the shared time axis: from every run's data
+        ax.relim()
+    for ax, _, _ in cells:
+        ax.autoscale_view(scaley=False)
     fig.suptitle(title, fontsize=10)
-    return save_figure(fig, path)
+    return save_figure(fig, path, reused=True)
 
 
 def paper_figure(on, off_damped, path):
