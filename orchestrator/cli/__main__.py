@@ -1,6 +1,6 @@
 """``python -m orchestrator.cli``: the same as the ``spacerobot`` command."""
 import sys
 
-from orchestrator.cli.main import main
+from orchestrator.cli.main import console
 
-sys.exit(main())
+sys.exit(console())

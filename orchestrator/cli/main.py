@@ -182,5 +182,20 @@ def _run(args) -> int:
         return EXIT_INTERNAL
 
 
+def console() -> int:
+    """The ``spacerobot`` console script (and ``python -m orchestrator.cli``): :func:`main`,
+    then the objects left are frozen (``gc.freeze``), so that the collections of the
+    interpreter's shutdown do not walk them: with numpy, fmpy and matplotlib loaded that
+    walk took about a quarter of a second of every command. Nothing is lost by it: the
+    command's files are closed, atexit handlers (the FMUs' extraction folders) still run,
+    and the process ends right after. Not in :func:`main`, which also runs inside other
+    processes (the tests)."""
+    import gc
+
+    code = main()
+    gc.freeze()
+    return code
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console())
