@@ -105,7 +105,7 @@ numpy) makes ``fmi2Instantiate`` return NULL; one logged while no other FMI call
 is running is delivered with, and fails, the next call that reaches Python. Without the shim
 (``--no-shim``) logged errors are only messages: the calls return ``fmi2OK``, and
 ``fmi2Instantiate`` checks nothing (any GUID is accepted; pythonfmu crashes the
-host on most legal resource URIs, see ``build/fmi2_status_shim.c``).
+host on most legal resource URIs, see ``build/fmi2_shim_uri.h``).
 The shim exists for linux64 only, so the FMUs ship no Windows binary (pythonfmu's and
 pythonfmu3's win64 DLLs are left out: without the shim a logged error would come back as OK
 and a bad URI would reach pythonfmu unchecked); nothing of the FMUs has been run on Windows.

@@ -90,6 +90,10 @@
  *      '-DSHIM_MODEL_TOKEN="<token>"' -DSHIM_START_TIME_VR=<vr>u -DSHIM_MODEL_EXCHANGE=<0|1> \
  *      -o <MODEL_NAME>.so fmi3_status_shim.c -l:libdl.so.2 -l:libpthread.so.0
  * (<generated>: fmi3_forwarders.h and fmi3_states.h, written by the build.)
+ *
+ * Sources: this file (the instance, logging, the state checks, the life cycle, the step)
+ * and the headers it includes, a file per concern: shim_*.h shared with the other FMI
+ * version, fmi3_shim_*.h its own (docs/design.md, section 9, "The shims' sources").
  */
 
 #define _GNU_SOURCE /* dladdr */
@@ -118,29 +122,17 @@
 #error "compile with -DSHIM_MODEL_EXCHANGE=<1 if modelDescription.xml declares Model Exchange, else 0>"
 #endif
 
-#if defined(__GLIBC__) && defined(__x86_64__)
-__asm__(".symver dlopen,dlopen@GLIBC_2.2.5");
-__asm__(".symver dlclose,dlclose@GLIBC_2.2.5");
-__asm__(".symver dlsym,dlsym@GLIBC_2.2.5");
-__asm__(".symver dladdr,dladdr@GLIBC_2.2.5");
-__asm__(".symver dlerror,dlerror@GLIBC_2.2.5");
-__asm__(".symver pthread_once,pthread_once@GLIBC_2.2.5");
-#endif
+#include "shim_glibc.h" /* dl* and pthread_once of GLIBC_2.2.5 */
 
 #define INNER_SUFFIX "_pythonfmu3.so"
 
 #include "fmi3_forwarders.h" /* SHIM_INNER_FUNCTIONS: the functions used in the inner */
 #include "fmi3_states.h"     /* generated from fmu_runtime/fmi_states.py (state_table_header) */
 
-static struct {
-    void *handle; /* NULL if loading failed; then `error` says why */
-    char error[SHIM_PATH_MAX + 1024];
-#define SHIM_DECLARE_POINTER(name) fmi3##name##TYPE *name;
-    SHIM_INNER_FUNCTIONS(SHIM_DECLARE_POINTER)
-#undef SHIM_DECLARE_POINTER
-} inner_lib;
-
-static pthread_once_t inner_lib_once = PTHREAD_ONCE_INIT;
+#define SHIM_NAME "fmi3_status_shim"
+#define SHIM_FMI "fmi3"
+#define SHIM_INNER_TYPE(name) fmi3##name##TYPE
+#include "shim_inner_lib.h" /* inner_lib, load_inner */
 
 /* One FMU instance as seen by the host. */
 typedef struct {
@@ -158,33 +150,6 @@ typedef struct {
     unsigned state;                     /* the state machine's (SHIM_STATE_...) */
     StateRegistry saved;                /* the FMU states handed out */
 } ShimInstance;
-
-static void load_inner(void)
-{
-    char path[SHIM_PATH_MAX];
-    if (inner_library_path((void *)&load_inner, "fmi3_status_shim", INNER_SUFFIX, path,
-                           sizeof path, inner_lib.error, sizeof inner_lib.error) != 0)
-        return;
-    void *handle = dlopen(path, RTLD_NOW | RTLD_LOCAL);
-    if (handle == NULL) {
-        snprintf(inner_lib.error, sizeof inner_lib.error,
-                 "fmi3_status_shim: cannot load the Python FMU library %s: %s (see "
-                 "documentation/externalDependencies.txt)", path, dlerror());
-        return;
-    }
-#define SHIM_RESOLVE(name)                                                     \
-    inner_lib.name = (fmi3##name##TYPE *)dlsym(handle, "fmi3" #name);          \
-    if (inner_lib.name == NULL) {                                              \
-        snprintf(inner_lib.error, sizeof inner_lib.error,                      \
-                 "fmi3_status_shim: %s does not export fmi3" #name, path);     \
-        dlclose(handle);                                                       \
-        return;                                                                \
-    }
-    SHIM_INNER_FUNCTIONS(SHIM_RESOLVE)
-#undef SHIM_RESOLVE
-    inner_lib.handle = handle;
-    finalize_inner_before_exit(handle, (void *)&load_inner); /* see shim_common.h */
-}
 
 static int host_wants_category(const ShimInstance *s, fmi3String category)
 {
@@ -277,101 +242,13 @@ static fmi3Status refuse_state(const ShimInstance *s, const char *function, cons
         return refuse_dead(s_, fn_);                                           \
     SHIM_CHECK_STATE(s_, name)
 
-/* Macros of the generated forwarders (fmi3_forwarders.h). */
-#define SHIM_FORWARD(instance, name, checks, call)                             \
-    do {                                                                       \
-        SHIM_BEGIN(instance, name)                                             \
-        checks                                                                 \
-        return SHIM_MOVE(name, end_call(s_, call));                            \
-    } while (0)
-
-#define SHIM_UNSUPPORTED(instance, name)                                       \
-    do {                                                                       \
-        SHIM_BEGIN(instance, name)                                             \
-        return shim_message(s_, fmi3Error, "%s is not supported by this FMU "  \
-                            "(pythonfmu3 0.3.4 does not implement it)", fn_);  \
-    } while (0)
-
-/* An output argument written on every return path: a defined value first. */
-#define SHIM_PRESET(pointer)                                                   \
-    if ((pointer) != NULL)                                                     \
-        *(pointer) = 0;
-
-#define SHIM_CHECK_VALUES(n_refs, n_values)                                    \
-    if ((n_values) != (n_refs))                                                \
-        return shim_message(s_, fmi3Error, "%s: nValues = %zu must equal "     \
-                            "nValueReferences = %zu (all variables of this FMU are scalars)", \
-                            fn_, (size_t)(n_values), (size_t)(n_refs));
-
-#define SHIM_CHECK_COUNT(n, field)                                             \
-    if ((n) != s_->field)                                                      \
-        return shim_message(s_, fmi3Error, "%s: " #n " = %zu, but this FMU has %zu", \
-                            fn_, (size_t)(n), s_->field);
-
-#define SHIM_CHECK_ARRAY(array, n)                                             \
-    if ((array) == NULL && (n) > 0)                                            \
-        return shim_message(s_, fmi3Error, "%s: " #array " is NULL (" #n " = %zu)", \
-                            fn_, (size_t)(n));
-
-#define SHIM_CHECK_POINTER(pointer)                                            \
-    if ((pointer) == NULL)                                                     \
-        return shim_message(s_, fmi3Error, "%s: " #pointer " is NULL", fn_);
-
-#define SHIM_FORWARDERS
-#include "fmi3_forwarders.h" /* the plain functions */
+#include "fmi3_shim_forward.h" /* the plain forwarders */
 
 /* ---------------------------------------------------------------------------
  * Instantiation
  * ------------------------------------------------------------------------- */
 
-/* Check resourcePath (an absolute path of this FMU's resources folder) and copy it
- * without trailing '/' into `path`. Returns 0, or -1 with the reason in `why`. */
-static int resource_path(const char *resource, char *path, size_t size, char *why,
-                         size_t why_size)
-{
-    const char *expected = "expected the absolute path of the FMU's resources folder, "
-                           "such as /tmp/unzipped/resources/";
-    if (resource == NULL || *resource == '\0') {
-        snprintf(why, why_size, "resourcePath is %s; %s",
-                 resource == NULL ? "NULL" : "empty", expected);
-        return -1;
-    }
-    if (resource[0] != '/') {
-        snprintf(why, why_size, "resourcePath '%s' is not an absolute path (FMI 3.0 passes "
-                 "a path, not a URI); %s", resource, expected);
-        return -1;
-    }
-    size_t n = strlen(resource);
-    if (n >= size) {
-        snprintf(why, why_size, "resourcePath '%s' is too long", resource);
-        return -1;
-    }
-    memcpy(path, resource, n + 1);
-    while (n > 1 && path[n - 1] == '/')
-        path[--n] = '\0';
-    return is_slave_resources("resourcePath", resource, path, why, why_size) ? 0 : -1;
-}
-
-/* The path given to pythonfmu3: `path`, or a symlink to it in a new private folder
- * (s->link_dir) if pythonfmu3 would misread it. Returns 0 or -1 with `why`. */
-static int inner_resource_path(ShimInstance *s, const char *path, char *out, size_t size,
-                               char *why, size_t why_size)
-{
-    if (strstr(path, "%20") == NULL && strstr(path, "file://") == NULL &&
-        is_utf8((const unsigned char *)path)) {
-        if ((size_t)snprintf(out, size, "%s/", path) >= size) {
-            snprintf(why, why_size, "resource path '%s' is too long", path);
-            return -1;
-        }
-        return 0;
-    }
-    char link[320];
-    if (make_private_link("fmi3shim-", path, link, sizeof link, &s->link_dir, why,
-                          why_size) != 0)
-        return -1;
-    snprintf(out, size, "%s/", link);
-    return 0;
-}
+#include "fmi3_shim_resources.h" /* the resource path given and the one pythonfmu3 gets */
 
 /* Checks common to both interfaces; a new ShimInstance with the inner's resource path
  * in `inner_path`, or NULL after a message. */
@@ -603,148 +480,4 @@ FMI3_Export fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentComm
                                          terminateSimulation, earlyReturn, lastSuccessfulTime));
 }
 
-/* An FMU-state argument that is not a state this instance handed out: refused. */
-static fmi3Status foreign_state(const ShimInstance *s, const char *function, const void *state)
-{
-    return shim_message(s, fmi3Error, "%s refused: FMUState %s", function, state == NULL
-                        ? "is NULL" : "is not an FMU state of this instance (not from its "
-                        "fmi3GetFMUState / fmi3DeserializeFMUState, or already freed)");
-}
-
-/* Record the FMU state *FMUState that the inner has just handed out for `reused` (the
- * host's pointer before the call); `status` or fmi3Error (out of memory). */
-static fmi3Status register_state(ShimInstance *s, fmi3FMUState reused, fmi3FMUState state,
-                                 unsigned machine, fmi3Status status)
-{
-    if (status > fmi3Warning)
-        return status;
-    if (state != reused)
-        registry_drop(&s->saved, reused);
-    if (registry_put(&s->saved, state, machine) != 0)
-        return shim_message(s, fmi3Error, "fmi3_status_shim: out of memory");
-    return status;
-}
-
-FMI3_Export fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
-{
-    SHIM_BEGIN(instance, fmi3GetFMUState)
-    SHIM_CHECK_POINTER(FMUState)
-    if (*FMUState != NULL) { /* a state to reuse: pythonfmu3 would leak it */
-        fmi3FMUState reused = *FMUState;
-        if (registry_find(&s_->saved, reused) == NULL)
-            return foreign_state(s_, fn_, reused);
-        fmi3Status status = end_call(s_, inner_lib.FreeFMUState(s_->inner, FMUState));
-        if (status > fmi3Warning)
-            return status;
-        registry_drop(&s_->saved, reused);
-        *FMUState = NULL;
-        s_->error_logged = 0;
-    }
-    fmi3Status status = end_call(s_, inner_lib.GetFMUState(s_->inner, FMUState));
-    return register_state(s_, NULL, *FMUState, s_->state, status);
-}
-
-FMI3_Export fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState)
-{
-    SHIM_BEGIN(instance, fmi3SetFMUState)
-    SavedState *saved = registry_find(&s_->saved, FMUState);
-    if (saved == NULL)
-        return foreign_state(s_, fn_, FMUState);
-    unsigned machine = saved->machine;
-    fmi3Status status = end_call(s_, inner_lib.SetFMUState(s_->inner, FMUState));
-    if (status <= fmi3Warning) /* SHIM_TO_fmi3SetFMUState: the recorded state */
-        s_->state = machine;
-    return status;
-}
-
-FMI3_Export fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
-{
-    SHIM_BEGIN(instance, fmi3FreeFMUState)
-    SHIM_CHECK_POINTER(FMUState)
-    if (*FMUState == NULL)
-        return fmi3OK; /* nothing to free */
-    fmi3FMUState state = *FMUState;
-    if (registry_find(&s_->saved, state) == NULL)
-        return foreign_state(s_, fn_, state);
-    fmi3Status status = end_call(s_, inner_lib.FreeFMUState(s_->inner, FMUState));
-    if (status <= fmi3Warning) {
-        registry_drop(&s_->saved, state);
-        *FMUState = NULL;
-    }
-    return status;
-}
-
-/* ---------------------------------------------------------------------------
- * Serialized FMU states: the frame of shim_common.h, checked before pythonfmu3
- * sees the bytes
- * ------------------------------------------------------------------------- */
-
-#define STATE_MAGIC "SRFMUST3"
-
-FMI3_Export fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState,
-                                                  size_t *size)
-{
-    SHIM_PRESET(size)
-    SHIM_BEGIN(instance, fmi3SerializedFMUStateSize)
-    SHIM_CHECK_POINTER(size)
-    if (registry_find(&s_->saved, FMUState) == NULL)
-        return foreign_state(s_, fn_, FMUState);
-    fmi3Status status = end_call(s_, inner_lib.SerializedFMUStateSize(s_->inner, FMUState, size));
-    if (status == fmi3OK || status == fmi3Warning)
-        *size += STATE_HEADER;
-    return status;
-}
-
-FMI3_Export fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState,
-                                             fmi3Byte serializedState[], size_t size)
-{
-    char model[256];
-    SHIM_BEGIN(instance, fmi3SerializeFMUState)
-    SavedState *saved = registry_find(&s_->saved, FMUState);
-    if (saved == NULL)
-        return foreign_state(s_, fn_, FMUState);
-    unsigned machine = saved->machine;
-    state_model_identifier(model, sizeof model);
-    if (serializedState == NULL || size < STATE_HEADER)
-        return shim_message(s_, fmi3Error, "%s: fmi3SerializeFMUState: the buffer is smaller "
-                            "than fmi3SerializedFMUStateSize", model);
-    size_t inner_size = 0;
-    fmi3Status status = end_call(s_, inner_lib.SerializedFMUStateSize(s_->inner, FMUState,
-                                                                       &inner_size));
-    if (status > fmi3Warning)
-        return status;
-    if (inner_size != size - STATE_HEADER)
-        return shim_message(s_, fmi3Error, "%s: fmi3SerializeFMUState: size = %zu, but "
-                            "fmi3SerializedFMUStateSize is %zu", model, size,
-                            inner_size + STATE_HEADER);
-    s_->error_logged = 0;
-    unsigned char *frame = (unsigned char *)serializedState;
-    status = end_call(s_, inner_lib.SerializeFMUState(
-        s_->inner, FMUState, serializedState + STATE_HEADER, size - STATE_HEADER));
-    if (status != fmi3OK && status != fmi3Warning)
-        return status;
-    write_state_frame(frame, size, STATE_MAGIC, model, machine);
-    return status;
-}
-
-FMI3_Export fmi3Status fmi3DeserializeFMUState(fmi3Instance instance,
-                                               const fmi3Byte serializedState[], size_t size,
-                                               fmi3FMUState *FMUState)
-{
-    char model[256];
-    SHIM_BEGIN(instance, fmi3DeserializeFMUState)
-    state_model_identifier(model, sizeof model);
-    const unsigned char *frame = (const unsigned char *)serializedState;
-    if (FMUState == NULL)
-        return shim_message(s_, fmi3Error, "%s: %s: FMUState is NULL", model, fn_);
-    const char *problem = state_frame_problem(frame, size, STATE_MAGIC, model,
-                                              SHIM_N_MACHINE_STATES);
-    if (problem != NULL)
-        return shim_message(s_, fmi3Error, "%s: %s refused: %s", model, fn_, problem);
-    fmi3FMUState reused = *FMUState;
-    if (reused != NULL && registry_find(&s_->saved, reused) == NULL)
-        return foreign_state(s_, fn_, reused);
-    fmi3Status status = end_call(s_, inner_lib.DeserializeFMUState(
-        s_->inner, serializedState + STATE_HEADER, size - STATE_HEADER, FMUState));
-    return register_state(s_, reused, *FMUState, state_frame_machine(frame), status);
-}
+#include "fmi3_shim_state.h" /* FMU states: get, set, free, serialize */

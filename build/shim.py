@@ -23,10 +23,9 @@ SHIM_SOURCE = BUILD_DIR / "fmi2_status_shim.c"
 #: The FMI 3.0 status shim's hand-written C; its plain forwarders are generated at build
 #: time from fmpy's fmi3FunctionTypes.h (:func:`fmi3_forwarders`), never stored.
 SHIM3_SOURCE = BUILD_DIR / "fmi3_status_shim.c"
-#: C that both shims include (the parts that do not depend on the FMI version).
-SHIM_COMMON = BUILD_DIR / "shim_common.h"
-#: C that both shims include: bringing up a Python in a host that has none.
-SHIM_PYTHON = BUILD_DIR / "shim_python.h"
+# Each shim source includes its parts, a header per concern, from this folder: shim_*.h
+# shared by both versions, fmi2_shim_*.h / fmi3_shim_*.h its own (docs/design.md, section 9,
+# "The shims' sources"); stage.shim_sources() hashes them all into the build's tag.
 
 
 #: Optimisation of the status shims: forwarding glue with a few checks per call, where
@@ -225,7 +224,7 @@ FMI3_UNSUPPORTED = tuple(
        "GetIntervalDecimal", "GetIntervalFraction", "GetShiftDecimal", "GetShiftFraction",
        "SetIntervalDecimal", "SetIntervalFraction", "SetShiftDecimal", "SetShiftFraction",
        "EvaluateDiscreteStates", "ActivateModelPartition"])
-#: Functions written by hand in build/fmi3_status_shim.c.
+#: Functions written by hand in build/fmi3_status_shim.c and its fmi3_shim_*.h.
 FMI3_HAND_WRITTEN = ("GetVersion", "SetDebugLogging", "InstantiateModelExchange",
                      "InstantiateCoSimulation", "InstantiateScheduledExecution", "FreeInstance",
                      "EnterInitializationMode", "DoStep", "GetFMUState", "SetFMUState",
@@ -233,7 +232,7 @@ FMI3_HAND_WRITTEN = ("GetVersion", "SetDebugLogging", "InstantiateModelExchange"
                      "DeserializeFMUState")
 
 
-#: FMI 2.0 functions written by hand in build/fmi2_status_shim.c (the others of
+#: FMI 2.0 functions written by hand in build/fmi2_status_shim.c and its fmi2_shim_*.h (the others of
 #: fmi2FunctionTypes.h that return an fmi2Status are generated, :func:`fmi2_forwarders`).
 FMI2_HAND_WRITTEN = ("SetDebugLogging", "Reset", "GetReal", "SetReal", "GetFMUstate",
                      "SetFMUstate", "FreeFMUstate", "SerializedFMUstateSize",

@@ -595,7 +595,7 @@ __attribute__((unused)) static int shim_python_import_check(const char *resource
     if (!f.Py_IsInitialized())
         return 0;
     char module[256];
-    read_slave_module(resources, module, sizeof module);   /* shim_common.h */
+    read_slave_module(resources, module, sizeof module);   /* shim_resources.h */
     if (module[0] == '\0')
         return 0;               /* is_slave_resources has refused this folder already */
     int result = 0;

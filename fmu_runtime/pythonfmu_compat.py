@@ -102,7 +102,7 @@ def offer_direct_calls(slave):
     """End of an FMI 2.0 slave's ``__init__``: offer the slave to the status shim.
 
     Right after pythonfmu's fmi2Instantiate or fmi2Reset has constructed the slave, the
-    shim (build/fmi2_status_shim.c, "Direct calls") takes it on the same thread with
+    shim (build/fmi2_shim_direct.h) takes it on the same thread with
     :func:`direct_calls` and then makes fmi2SetReal, fmi2GetReal and fmi2DoStep call its
     methods itself, past pythonfmu's C++ (docs/design.md, section 9). Held weakly: a
     slave that no shim takes (a build without the shim) is not kept alive.

@@ -1,4 +1,4 @@
-"""The FMI 2.0 status shim's direct calls (build/fmi2_status_shim.c, "Direct calls";
+"""The FMI 2.0 status shim's direct calls (build/fmi2_shim_direct.h;
 docs/design.md, section 9): fmi2SetReal, fmi2GetReal and fmi2DoStep call the slave's
 Python methods from the shim, past pythonfmu's C++. Everything a host sees must be what it
 sees through pythonfmu (``SPACEROBOT_DIRECT_CALLS=0``): statuses, values, messages with
