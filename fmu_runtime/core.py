@@ -154,7 +154,11 @@ class ModelCore:
             self._phase = INITIALIZATION
 
     def exit_initialization_mode(self):
-        if not self._allowed("exitInitializationMode", INITIALIZATION):
+        """Check the parameters and start stepping (phase STEP), or report why not (phase
+        FAILED). After a failed exit the host may set parameters and exit again: the shims'
+        state machine keeps a failed instance in InitializationMode (docs/design.md,
+        section 15), and so does this core."""
+        if self._phase != FAILED and not self._allowed("exitInitializationMode", INITIALIZATION):
             return
         try:
             ok = self._initialise()

@@ -426,6 +426,28 @@ def test_a_failed_exit_from_initialisation_stays_in_initialization_mode(fmus, ve
         probe.close()
 
 
+@pytest.mark.parametrize("version", [2, 3])
+@pytest.mark.parametrize("key, name, bad", [("plant", "m0", -1.0), ("controller", "K1", -1.0)])
+def test_a_failed_exit_from_initialisation_may_be_exited_again_once_fixed(fmus, version, key,
+                                                                        name, bad):
+    """The shim keeps the failed instance in InitializationMode and so does the runtime
+    core: the host sets the parameter right and exits again, without a Reset."""
+    probe = Probe(fmus, key, version, "CS", "InitializationMode")
+    try:
+        start = {v.name: v.start for v in probe.host.md.modelVariables}[name]
+        probe.host.set(**{name: bad})
+        assert name in probe.host.error(probe.host.fmu.exitInitializationMode)
+        assert name in probe.host.error(probe.host.fmu.exitInitializationMode)   # still bad
+        probe.host.set(**{name: float(start)})
+        probe.host.fmu.exitInitializationMode()               # raises on an Error
+        probe.host.step(0.0, 1e-3)
+        assert refusal(f"fmi{version}ExitInitializationMode",
+                       "StepComplete" if version == 2 else "StepMode", version, "CS") in \
+            probe.host.error(probe.host.fmu.exitInitializationMode)
+    finally:
+        probe.close()
+
+
 # --------------------------------------------------------------------------- output arguments
 def _outputs_written(outputs):
     return {name: value[0] for name, value in outputs.items()}

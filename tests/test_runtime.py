@@ -100,6 +100,25 @@ def test_failed_initialisation_refuses_steps(toy):
     assert "invalid parameters at exitInitializationMode" in errors[-1] and m.x == 0.0
 
 
+def test_a_failed_initialisation_may_be_exited_again_once_fixed(toy):
+    """As the shims' state machine allows: after a failed exitInitializationMode the
+    instance is still initialising; the host fixes the parameters and exits again."""
+    m, errors = toy
+    m.fail_init = True
+    m.enter_initialization_mode()
+    m.exit_initialization_mode()
+    assert m.phase == core.FAILED and errors == ["Toy: bad parameter"]
+    m.exit_initialization_mode()                      # still bad: fails again, reported
+    assert m.phase == core.FAILED and errors == ["Toy: bad parameter"] * 2
+    m.fail_init = False
+    m.exit_initialization_mode()
+    assert m.initialized and errors == ["Toy: bad parameter"] * 2
+    m.do_step(0.0, 1e-3)
+    assert m.x == 1e-3 and len(errors) == 2
+    m.exit_initialization_mode()                      # once stepping: out of order again
+    assert m.initialized and "exitInitializationMode is not allowed" in errors[-1]
+
+
 @pytest.mark.parametrize("t, h, word", [(0.0, 0.0, "step size"), (0.0, math.nan, "step size"),
                                         (0.0, -1.0, "step size"), (0.1, 1e-3, "communication point"),
                                         (math.inf, 1e-3, "communication point")])
