@@ -34,6 +34,8 @@ SMOKE = {
     # against HEAD itself: the worktree and both builds are the cost of these two
     "bench_vs_baseline.py": (["--baseline", "HEAD", "--repeats", "1", "--stop-time", "0.02",
                               "--workdir", "{tmp}"], "ratio current / baseline"),
+    "profile_paper.py": (["--build-dir", "{fmu2}", "--stop-time", "0.05", "--jobs", "2",
+                          "--out", "{tmp}"], "the figures (drawing and saving)"),
     "bench_commands.py": (["--baseline", "HEAD", "--repeats", "1", "--commands", "simulate",
                            "--stop-time", "0.02", "--workdir", "{tmp}"], "ratio"),
 }
