@@ -4,7 +4,9 @@ xdist workers), and the order in which the work units run.
 ``built_fmus`` gives ``{"plant": Path, "controller": Path}``; ``plant_fmu`` and
 ``controller_fmu`` give one path each; ``fmi3_fmus`` the FMI 3.0 builds the same way
 (pythonfmu3; the plant has Co-Simulation and Model Exchange), ``build_dir_both`` a folder
-holding both versions as the command line expects. A fixture fails with the build message
+holding both versions as the command line expects. ``project_fmus`` is the one fixture of
+the FMU-level tests written once for both versions (parametrised fmi2/fmi3), ``fmi`` what
+differs between the two for it (``tests/fmi_versions.py``). A fixture fails with the build message
 if its package does not build; the tests of the other FMU still run.
 
 The build module is imported as ``spacerobot_build.build_fmus`` (the package
@@ -136,6 +138,21 @@ def project_fmus(request) -> dict[str, Path]:
     """The plant and controller FMUs of one FMI version, parametrised over FMI 2.0 and 3.0
     (Co-Simulation): the one fixture of the FMU-level tests that hold for both versions."""
     return request.getfixturevalue("built_fmus" if request.param == 2 else "fmi3_fmus")
+
+
+@pytest.fixture(scope="session")
+def fmi(project_fmus):
+    """What differs between FMI 2.0 and 3.0 (names, calls), for the version of
+    ``project_fmus``: a ``tests/fmi_versions.py`` FmiVersion."""
+    import fmi_versions
+
+    return fmi_versions.of(project_fmus["plant"])
+
+
+@pytest.fixture(scope="session")
+def other_version_fmus(request, fmi) -> dict[str, Path]:
+    """The FMUs of the other FMI version than ``project_fmus`` (for foreign states)."""
+    return request.getfixturevalue("fmi3_fmus" if fmi.version == 2 else "built_fmus")
 
 
 @pytest.fixture(scope="session")
