@@ -1,4 +1,9 @@
-"""Tests of the built FlexJointController FMU through fmpy (FMU2Slave, validate_fmu, simulate)."""
+"""Tests of the built FlexJointController FMU through fmpy (FMU2Slave, validate_fmu, simulate).
+
+The tests that take ``project_fmus`` (or ``make_any``) run for the FMI 2.0 and the FMI 3.0
+build (FMU3Slave; ``fmi``: what differs between the two, tests/fmi_versions.py); the others
+for FMI 2.0.
+"""
 from __future__ import annotations
 
 import math
@@ -9,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fmi_versions import FMI2
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
@@ -33,12 +39,12 @@ def md(controller_fmu):
     return read_model_description(str(controller_fmu))
 
 
-@pytest.fixture
-def make(fmu_dir):
+def _hosts(fmu, unzip_dir=None):
+    """Yield a maker of controller instances of ``fmu``; close them all afterwards."""
     made = []
 
     def _make(name="ctrl"):
-        c = FmuHost(fmu_dir, name=name)
+        c = FmuHost(fmu, unzip_dir, name=name)
         made.append(c)
         return c
 
@@ -48,6 +54,18 @@ def make(fmu_dir):
             c.close()                # terminate, then freeInstance even if terminate fails
         except FMICallException:     # an instance in an error state may refuse terminate
             pass
+
+
+@pytest.fixture
+def make(fmu_dir):
+    """Instances of the FMI 2.0 controller."""
+    yield from _hosts(fmu_dir)
+
+
+@pytest.fixture
+def make_any(project_fmus, tmp_path):
+    """Instances of the controller of ``project_fmus`` (FMI 2.0 or 3.0)."""
+    yield from _hosts(project_fmus["controller"], tmp_path / "unzip")
 
 
 def measurements(t):
@@ -78,12 +96,13 @@ def run_fmu(c, n, h, t0=0.0, k0=0):
     return np.array(rows)
 
 
-def decode_state(c):
+def decode_state(c, fmi=FMI2):
+    """The controller's FMU state, decoded (time, inputs, network arrays)."""
     from fmu_controller.FlexJointController import FlexJointController
-    st = c.fmu.getFMUstate()
-    data = bytes(c.fmu.serializeFMUstate(st))
-    c.fmu.freeFMUstate(st)
-    assert data[:8] == b"SRFMUST1"            # the status shim's 24-byte frame (build/fmi2_status_shim.c)
+    st = fmi.get_state(c.fmu)
+    data = bytes(fmi.serialize_state(c.fmu, st))
+    fmi.free_state(c.fmu, st)
+    assert data[:8] == fmi.state_magic        # the status shim's 24-byte frame (build/shim_common.h)
     return FlexJointController._fmu_state_from_bytes(data[24:])
 
 
@@ -162,27 +181,29 @@ def test_halving_the_communication_step_converges(make):
     assert d[2] < 1e-2 * np.abs(finals[-1]).max()
 
 
-def test_state_get_set_and_serialize_give_identical_continuation(make):
+def test_state_get_set_and_serialize_give_identical_continuation(make_any, fmi):
+    """A state set again, deserialised, or deserialised into a fresh instance with default
+    parameters (the state carries the parameters) continues bit for bit."""
     h = 1e-3
-    c = make().init(seed=7, n_hidden=20, K2=0.3)
+    c = make_any().init(seed=7, n_hidden=20, K2=0.3)
     run_fmu(c, 150, h)
-    st = c.fmu.getFMUstate()
+    st = fmi.get_state(c.fmu)
     ref = run_fmu(c, 100, h, k0=150)
-    c.fmu.setFMUstate(st)
+    fmi.set_state(c.fmu, st)
     again = run_fmu(c, 100, h, k0=150)
     assert np.array_equal(ref, again)
-    data = c.fmu.serializeFMUstate(st)
-    st2 = c.fmu.deSerializeFMUstate(data)
-    c.fmu.setFMUstate(st2)
+    data = fmi.serialize_state(c.fmu, st)
+    st2 = fmi.deserialize_state(c.fmu, data)
+    fmi.set_state(c.fmu, st2)
     assert np.array_equal(ref, run_fmu(c, 100, h, k0=150))
     # into a fresh instance with default parameters: the state carries the parameters
-    fresh = make("fresh").init()
-    st3 = fresh.fmu.deSerializeFMUstate(data)
-    fresh.fmu.setFMUstate(st3)
+    fresh = make_any("fresh").init()
+    st3 = fmi.deserialize_state(fresh.fmu, data)
+    fmi.set_state(fresh.fmu, st3)
     assert np.array_equal(ref, run_fmu(fresh, 100, h, k0=150))
     for s in (st, st2):
-        c.fmu.freeFMUstate(s)
-    fresh.fmu.freeFMUstate(st3)
+        fmi.free_state(c.fmu, s)
+    fmi.free_state(fresh.fmu, st3)
     assert not [m for m in c.messages + fresh.messages if m[0] >= 3]
 
 
@@ -254,6 +275,30 @@ def test_non_positive_step_gives_error(make, h):
     after = decode_state(c)
     assert after["time"] == before["time"]
     assert all(np.array_equal(a, b) for a, b in zip(before["net"], after["net"]))
+
+
+def test_controller_errors_name_the_variable(project_fmus, fmi):
+    """A bad parameter fails exitInitializationMode naming it; a non-finite or out-of-range
+    input is refused naming it, and so is the next doStep, until finite values heal the
+    instance, whose time then advances as usual; a getter of the wrong type names the type."""
+    controller = project_fmus["controller"]
+    with FmuHost(controller) as c:
+        c.enter_init()
+        c.set(n_hidden=0)
+        assert "n_hidden" in c.error(c.fmu.exitInitializationMode)
+    with FmuHost(controller) as c:
+        c.init()
+        assert "dq1" in c.error(c.set, dq1=math.nan)
+        assert "q2" in c.error(c.set, q2=1e9)               # outside its physical range
+        assert "doStep refused" in c.error(c.step, 0.0, 1e-3)
+        c.set(dq1=0.0, q2=1.4)
+        n = len(c.messages)
+        c.step(0.0, 1e-3)
+        assert not c.errors(n) and decode_state(c, fmi)["time"] == 1e-3
+        if fmi.version == 3:                                # FMI 2.0 has no variable time
+            assert c.value("time") == 1e-3
+        assert fmi.real in c.error(fmi.getter(c.fmu, "Real"), [c.vr["enable_nn"]])
+        assert fmi.integer in c.error(fmi.getter(c.fmu, "Integer"), [c.vr["q1"]])
 
 
 def test_fixed_parameter_cannot_change_after_initialization(make):

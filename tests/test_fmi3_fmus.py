@@ -2,9 +2,11 @@
 
 Built once per session (``fmi3_fmus`` in conftest.py) and compared with the FMI 2.0
 builds (``built_fmus``) in the same process: the same variables, start values and
-outputs, bit for bit; Model Exchange derivatives equal ``dynamics.derivative``; errors
-give fmi3Error naming the variable and the instance stays usable; FMU states replay
-bit-identically and bad serialized states are refused.
+outputs, bit for bit; Model Exchange derivatives equal ``dynamics.derivative``. The checks
+that hold for both versions (errors naming the variable and leaving the instance usable,
+the start time, FMU states replaying bit-identically and bad serialized states refused)
+are written once and run for FMI 2.0 and 3.0 from ``project_fmus``
+(tests/test_plant_fmu.py, tests/test_controller_fmu.py, tests/test_fmu_robustness.py).
 """
 from __future__ import annotations
 
@@ -215,65 +217,6 @@ def test_me_update_discrete_states_writes_every_output(fmi3_fmus):
         assert not [m for m in me.errors() if "NULL" not in m]
 
 
-# ------------------------------------------------------------------ errors
-def test_plant_errors_name_the_variable_and_leave_the_instance_usable(fmi3_fmus):
-    with FmuHost(fmi3_fmus["plant"]) as p:
-        assert "fmi3ExitInitializationMode is not allowed in Instantiated" in \
-            p.error(p.fmu.exitInitializationMode)                                # out of order
-        p.enter_init()
-        p.set(m0=-1.0)
-        assert "m0" in p.error(p.fmu.exitInitializationMode)
-        with FmuHost(fmi3_fmus["plant"]) as q:
-            assert "fmi3DoStep is not allowed in Instantiated" in q.error(q.step, 0.0, 1e-3)
-            q.init()
-            q.set(tau1=0.1)
-            assert "tau1" in q.error(q.set, tau1=math.nan)
-            assert q.value("tau1") == 0.1                  # the previous value is kept
-            assert "tau2" in q.error(q.set, tau2=math.inf)
-            assert "step size" in q.error(q.step, 0.0, 0.0)
-            assert "communication point" in q.error(q.step, 0.5, 1e-3)
-            assert "sub-steps" in q.error(q.step, 0.0, 100.0)
-            assert "[999]" in q.error(q.fmu.getFloat64, [999])
-            assert "999" in q.error(q.fmu.setFloat64, [999], [1.0])
-            assert "q1 is an output" in q.error(q.set, q1=1.0)
-            assert "independent variable" in q.error(q.fmu.setFloat64, [q.vr["time"]], [1.0])
-            assert "Int32" in q.error(q.fmu.getInt32, [0])
-            assert "not supported" in q.error(q.fmu.getFloat32, [0])   # pythonfmu3 alone: abort
-            n = len(q.messages)
-            q.step(0.0, 1e-3)                              # still usable
-            assert q.value("time") == 1e-3 and not q.errors(n)
-            q.fmu.terminate()
-            assert "fmi3DoStep is not allowed in Terminated" in q.error(q.step, 1e-3, 1e-3)
-
-
-def test_controller_errors_name_the_variable(fmi3_fmus):
-    with FmuHost(fmi3_fmus["controller"]) as c:
-        c.enter_init()
-        c.set(n_hidden=0)
-        assert "n_hidden" in c.error(c.fmu.exitInitializationMode)
-    with FmuHost(fmi3_fmus["controller"]) as c:
-        c.init()
-        assert "dq1" in c.error(c.set, dq1=math.nan)
-        assert "q2" in c.error(c.set, q2=1e9)               # outside its physical range
-        assert "doStep refused" in c.error(c.step, 0.0, 1e-3)
-        c.set(dq1=0.0, q2=1.4)
-        n = len(c.messages)
-        c.step(0.0, 1e-3)
-        assert not c.errors(n) and c.value("time") == 1e-3
-        assert "Float64" in c.error(c.fmu.getFloat64, [c.vr["enable_nn"]])
-        assert "Int32" in c.error(c.fmu.getInt32, [c.vr["q1"]])
-
-
-def test_start_time_of_enter_initialization_mode_reaches_the_slaves(fmi3_fmus):
-    for key in ("plant", "controller"):
-        with FmuHost(fmi3_fmus[key]) as host:
-            host.init(t0=5.0)
-            assert host.value("time") == 5.0
-            assert "communication point" in host.error(host.step, 0.0, 1e-3)
-            host.step(5.0, 1e-3)
-            assert host.value("time") == 5.0 + 1e-3
-
-
 def test_instantiation_checks_token_and_resource_path(fmi3_fmus, tmp_path):
     with pytest.raises(Exception, match="Failed to instantiate"):
         FmuHost(fmi3_fmus["plant"], tmp_path / "a", guid="not-this-build")
@@ -321,46 +264,6 @@ def test_missing_numpy_fails_instantiation_and_says_what_to_install(fmi3_fmus, k
     assert len(errors) == 1, lines
     assert "cannot import numpy" in errors[0] and "requirements.txt" in errors[0]
     assert "pythonfmu3 deploy" in errors[0]
-
-
-# ------------------------------------------------------------------ FMU state
-@pytest.mark.parametrize("key", ["plant", "controller"])
-def test_fmu_state_replays_bit_identically_and_bad_bytes_are_refused(built_fmus, fmi3_fmus, key):
-    outputs = [v["name"] for v in INTERFACES[key].OUTPUTS]
-    with FmuHost(fmi3_fmus[key]) as host:
-        host.init()
-        t, h = 0.0, 1e-3
-
-        def run(t0, k):
-            for i in range(k):
-                if key == "plant":
-                    host.set(**_plant_inputs(i))
-                else:
-                    host.set(q1=0.2 + 0.01 * i, dq1=0.05)
-                host.step(t0 + i * h, h)
-            return host.get(*outputs)
-
-        run(t, 20)
-        t = 20 * h
-        state = host.fmu.getFMUState()
-        blob = host.fmu.serializeFMUState(state)
-        first = run(t, 20)
-        host.fmu.setFMUState(state)
-        assert run(t, 20) == first
-        host.fmu.setFMUState(host.fmu.deserializeFMUState(blob))
-        assert run(t, 20) == first
-        host.fmu.getFMUState()                               # reuse/free the state handles
-        corrupt = bytearray(blob)
-        corrupt[len(blob) // 2] ^= 0x20
-        assert "corrupted" in host.error(host.fmu.deserializeFMUState, bytes(corrupt))
-        assert "truncated" in host.error(host.fmu.deserializeFMUState, blob[:-5])
-        with FmuHost(built_fmus[key]) as fmi2:
-            fmi2.init()
-            foreign = fmi2.fmu.serializeFMUstate(fmi2.fmu.getFMUstate())
-        assert "state header" in host.error(host.fmu.deserializeFMUState, foreign)
-        host.fmu.setFMUState(state)                          # still restores after refusals
-        assert run(t, 20) == first
-        host.fmu.freeFMUState(state)
 
 
 # ------------------------------------------------------------------ --no-shim

@@ -2,7 +2,9 @@
 
 Each test meets the FMUs as a user does: fmpy's FMU2Slave (ctypes calls into the
 binary), a logger that records the messages, and subprocesses where a failure
-could take the host down (a crash there fails the test instead of pytest).
+could take the host down (a crash there fails the test instead of pytest). The tests
+that take ``project_fmus`` run for the FMI 2.0 and the FMI 3.0 build (FMU3Slave; ``fmi``:
+what differs between the two, tests/fmi_versions.py).
 """
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import fmi_versions
 import numpy as np
 import pytest
 from fmpy import extract, read_model_description
@@ -120,13 +123,24 @@ def test_communication_point_that_does_not_continue_is_refused(make, kind, t):
 
 
 @pytest.mark.parametrize("kind", ["plant", "controller"])
-def test_first_step_starts_at_the_start_time(make, kind):
-    s = make(kind).init(t0=5.0)
-    s.error(s.fmu.doStep, 0.0, H)
-    n = len(s.messages)
-    s.fmu.doStep(5.0, H)                 # fmpy raises on a status other than fmi2OK
-    s.fmu.doStep(5.0 + H, H)
-    assert not s.errors(n), s.errors(n)
+def test_first_step_starts_at_the_start_time(project_fmus, fmi, kind):
+    """The start time (FMI 2.0: of fmi2SetupExperiment; FMI 3.0: of
+    fmi3EnterInitializationMode, which pythonfmu3 drops and the shim hands to the slave)
+    reaches the slave: a first step from 0 is refused naming the communication point
+    expected, steps from the start time are accepted (FMI 3.0 also: the variable time is
+    the start time, then advances)."""
+    with FmuHost(project_fmus[kind]) as s:
+        s.init(t0=5.0)
+        if fmi.version == 3:                           # FMI 2.0 has no variable time
+            assert s.value("time") == 5.0
+        msg = s.error(s.fmu.doStep, 0.0, H)
+        assert "communication point" in msg and "expected 5.0 s" in msg
+        n = len(s.messages)
+        s.fmu.doStep(5.0, H)                 # fmpy raises on a status other than fmi2OK/fmi3OK
+        if fmi.version == 3:
+            assert s.value("time") == 5.0 + H
+        s.fmu.doStep(5.0 + H, H)
+        assert not s.errors(n), s.errors(n)
 
 
 @pytest.mark.parametrize("kind", ["plant", "controller"])
@@ -296,6 +310,54 @@ def test_a_state_that_passes_the_frame_but_is_not_valid_is_refused_by_the_slave(
     assert s.get(*(PLANT_OUT if kind == "plant" else CTRL_OUT)) == before
     s.fmu.doStep(0.0, H)
     o.fmu.freeFMUstate(st)
+
+
+def _plant_inputs(k):
+    return {"tau1": 0.5 * math.sin(0.01 * k), "tau2": -0.2, "d1": 0.01, "d2": 0.0}
+
+
+@pytest.mark.parametrize("key", ["plant", "controller"])
+def test_fmu_state_replays_bit_identically_and_bad_bytes_are_refused(project_fmus, fmi,
+                                                                     other_version_fmus, key):
+    """A state set again, or serialised and deserialised, replays the next 20 steps bit for
+    bit; corrupted and truncated bytes and a state of the other FMI version's build (another
+    frame) are refused naming why, and the state still restores after the refusals."""
+    outputs = PLANT_OUT if key == "plant" else CTRL_OUT
+    with FmuHost(project_fmus[key]) as host:
+        host.init()
+        t, h = 0.0, 1e-3
+
+        def run(t0, k):
+            for i in range(k):
+                if key == "plant":
+                    host.set(**_plant_inputs(i))
+                else:
+                    host.set(q1=0.2 + 0.01 * i, dq1=0.05)
+                host.step(t0 + i * h, h)
+            return host.get(*outputs)
+
+        run(t, 20)
+        t = 20 * h
+        state = fmi.get_state(host.fmu)
+        blob = fmi.serialize_state(host.fmu, state)
+        first = run(t, 20)
+        fmi.set_state(host.fmu, state)
+        assert run(t, 20) == first
+        fmi.set_state(host.fmu, fmi.deserialize_state(host.fmu, blob))
+        assert run(t, 20) == first
+        fmi.get_state(host.fmu)                               # reuse/free the state handles
+        corrupt = bytearray(blob)
+        corrupt[len(blob) // 2] ^= 0x20
+        assert "corrupted" in host.error(fmi.deserialize_state, host.fmu, bytes(corrupt))
+        assert "truncated" in host.error(fmi.deserialize_state, host.fmu, blob[:-5])
+        other_fmi = fmi_versions.of(other_version_fmus[key])
+        with FmuHost(other_version_fmus[key]) as other:
+            other.init()
+            foreign = other_fmi.serialize_state(other.fmu, other_fmi.get_state(other.fmu))
+        assert "state header" in host.error(fmi.deserialize_state, host.fmu, foreign)
+        fmi.set_state(host.fmu, state)                        # still restores after refusals
+        assert run(t, 20) == first
+        fmi.free_state(host.fmu, state)
 
 
 # ------------------------------------------------------------------ memory

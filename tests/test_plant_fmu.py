@@ -1,4 +1,9 @@
-"""The built SpaceRobotPlant.fmu, loaded with fmpy: interface, semantics, errors, FMU state."""
+"""The built SpaceRobotPlant.fmu, loaded with fmpy: interface, semantics, errors, FMU state.
+
+The tests that take ``project_fmus`` run for the FMI 2.0 and the FMI 3.0 build (``fmi``:
+what differs between the two, tests/fmi_versions.py); the others for FMI 2.0.
+"""
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -160,15 +165,18 @@ def test_non_positive_communication_step_gives_error(project_fmus, h):
     p.close()
 
 
-def test_fmu_state_restore_is_bit_identical(plant_fmu):
+def test_fmu_state_restore_is_bit_identical(project_fmus, fmi):
+    """A state got and set again, or serialised and restored into a fresh instance,
+    continues bit for bit as the first continuation."""
+    plant_fmu = project_fmus["plant"]
     p = FmuHost(plant_fmu, name="plant").enter_init(**{"m_payload": 2.0}).init()
     t = 0.0
     for k in range(50):
         p.set(tau1=np.sin(k), tau2=np.cos(k))
         p.fmu.doStep(t, 1e-3)
         t += 1e-3
-    state = p.fmu.getFMUstate()
-    blob = p.fmu.serializeFMUstate(state)
+    state = fmi.get_state(p.fmu)
+    blob = fmi.serialize_state(p.fmu, state)
 
     def run(p, t):
         rows = []
@@ -179,14 +187,56 @@ def test_fmu_state_restore_is_bit_identical(plant_fmu):
         return rows
 
     first = run(p, t)
-    p.fmu.setFMUstate(state)
+    fmi.set_state(p.fmu, state)
     second = run(p, t)
     assert first == second
     # serialised state into a fresh instance
     q = FmuHost(plant_fmu, name="other").enter_init().init()
-    q.fmu.setFMUstate(q.fmu.deSerializeFMUstate(blob))
+    fmi.set_state(q.fmu, fmi.deserialize_state(q.fmu, blob))
     third = run(q, t)
     assert first == third
-    p.fmu.freeFMUstate(state)
+    fmi.free_state(p.fmu, state)
     p.close()
     q.close()
+
+
+def test_plant_errors_name_the_variable_and_leave_the_instance_usable(project_fmus, fmi):
+    """Each misuse gives fmi2Error / fmi3Error with a message naming the call, the state or
+    the variable, keeps the previous value and leaves the instance usable: calls out of
+    order, a bad parameter, non-finite inputs, bad steps, unknown value references, an
+    output set, a wrong type, calls after terminate (FMI 3.0 also: the independent variable
+    ``time`` cannot be set, Float32 is not supported, the time advances)."""
+    plant = project_fmus["plant"]
+    with FmuHost(plant) as p:
+        assert f"{fmi.prefix}ExitInitializationMode is not allowed in Instantiated" in \
+            p.error(p.fmu.exitInitializationMode)                                # out of order
+        p.enter_init()
+        p.set(m0=-1.0)
+        assert "m0" in p.error(p.fmu.exitInitializationMode)
+        with FmuHost(plant) as q:
+            assert f"{fmi.prefix}DoStep is not allowed in Instantiated" in \
+                q.error(q.step, 0.0, 1e-3)
+            q.init()
+            q.set(tau1=0.1)
+            assert "tau1" in q.error(q.set, tau1=math.nan)
+            assert q.value("tau1") == 0.1                  # the previous value is kept
+            assert "tau2" in q.error(q.set, tau2=math.inf)
+            assert "step size" in q.error(q.step, 0.0, 0.0)
+            assert "communication point" in q.error(q.step, 0.5, 1e-3)
+            assert "sub-steps" in q.error(q.step, 0.0, 100.0)
+            assert "[999]" in q.error(fmi.getter(q.fmu, "Real"), [999])
+            assert "999" in q.error(fmi.setter(q.fmu, "Real"), [999], [1.0])
+            assert "q1 is an output" in q.error(q.set, q1=1.0)
+            if fmi.version == 3:                           # FMI 2.0 has no variable time
+                assert "independent variable" in q.error(q.fmu.setFloat64, [q.vr["time"]], [1.0])
+            assert fmi.integer in q.error(fmi.getter(q.fmu, "Integer"), [0])
+            if fmi.version == 3:                           # FMI 2.0 has no Float32
+                assert "not supported" in q.error(q.fmu.getFloat32, [0])  # pythonfmu3 alone: abort
+            n = len(q.messages)
+            q.step(0.0, 1e-3)                              # still usable
+            assert not q.errors(n)
+            if fmi.version == 3:
+                assert q.value("time") == 1e-3
+            q.fmu.terminate()
+            assert f"{fmi.prefix}DoStep is not allowed in Terminated" in \
+                q.error(q.step, 1e-3, 1e-3)
