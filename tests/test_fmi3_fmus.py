@@ -4,9 +4,10 @@ Built once per session (``fmi3_fmus`` in conftest.py) and compared with the FMI 
 builds (``built_fmus``) in the same process: the same variables, start values and
 outputs, bit for bit; Model Exchange derivatives equal ``dynamics.derivative``. The checks
 that hold for both versions (errors naming the variable and leaving the instance usable,
-the start time, FMU states replaying bit-identically and bad serialized states refused)
-are written once and run for FMI 2.0 and 3.0 from ``project_fmus``
-(tests/test_plant_fmu.py, tests/test_controller_fmu.py, tests/test_fmu_robustness.py).
+the start time, FMU states replaying bit-identically and bad serialized states refused,
+instantiation checks, missing numpy) are written once and run for FMI 2.0 and 3.0 from
+``project_fmus`` (tests/test_plant_fmu.py, tests/test_controller_fmu.py,
+tests/test_fmu_robustness.py, tests/test_fmu_instantiate.py).
 """
 from __future__ import annotations
 
@@ -215,55 +216,6 @@ def test_me_update_discrete_states_writes_every_output(fmi3_fmus):
         assert "NULL" in me.error(me.fmu.fmi3UpdateDiscreteStates, me.fmu.component, None,
                                   *(ctypes.byref(f) for f in flags[1:]), ctypes.byref(next_time))
         assert not [m for m in me.errors() if "NULL" not in m]
-
-
-def test_instantiation_checks_token_and_resource_path(fmi3_fmus, tmp_path):
-    with pytest.raises(Exception, match="Failed to instantiate"):
-        FmuHost(fmi3_fmus["plant"], tmp_path / "a", guid="not-this-build")
-    host = FmuHost(fmi3_fmus["plant"], tmp_path / "b", instantiate=False)
-    host.fmu.unzipDirectory = str(tmp_path / "nowhere")
-    with pytest.raises(Exception, match="Failed to instantiate"):
-        host.instantiate()
-    assert any("resourcePath" in m for m in host.errors())
-    host2 = FmuHost(fmi3_fmus["plant"], tmp_path / "c", instantiate=False)
-    with pytest.raises(Exception, match="Failed to instantiate"):
-        FmuHost(fmi3_fmus["plant"], tmp_path / "a2", guid="x")
-    host2.instantiate()                                     # a good one still works after
-    host2.init()
-    host2.close()
-
-
-_NO_NUMPY = """
-import sys
-from fmpy import extract, read_model_description
-from fmpy.fmi3 import FMU3Slave
-path = sys.argv[1]
-md = read_model_description(path)
-log = []
-fmu = FMU3Slave(guid=md.guid, unzipDirectory=extract(path), instanceName="n",
-                modelIdentifier=md.coSimulation.modelIdentifier)
-sys.modules["numpy"] = None          # fmpy has loaded its numpy; the FMU's import fails
-try:
-    fmu.instantiate(logMessage=lambda env, status, category, message: log.append((status, message)))
-    print("INSTANTIATED")
-except Exception:
-    print("NULL")
-for status, message in log:
-    print(status, message.decode())
-"""
-
-
-@pytest.mark.parametrize("key", ["plant", "controller"])
-def test_missing_numpy_fails_instantiation_and_says_what_to_install(fmi3_fmus, key):
-    p = subprocess.run([sys.executable, "-c", _NO_NUMPY, str(fmi3_fmus[key])],
-                       capture_output=True, text=True, timeout=300)
-    assert p.returncode == 0, p.stderr
-    lines = p.stdout.splitlines()
-    assert lines[0] == "NULL"
-    errors = [line for line in lines[1:] if line.startswith("3 ")]
-    assert len(errors) == 1, lines
-    assert "cannot import numpy" in errors[0] and "requirements.txt" in errors[0]
-    assert "pythonfmu3 deploy" in errors[0]
 
 
 # ------------------------------------------------------------------ --no-shim

@@ -11,6 +11,11 @@ that a crash shows as its exit code:
   and calls the FMI functions itself (no fmpy);
 * a small C host of our own (``tests/fmi2_c_host.c``, compiled here, plain
   ``dlopen``), run with the environment a C host needs (``spacerobot env``).
+
+Through fmpy, the tests that take ``project_fmus`` check instantiation for FMI 2.0 and 3.0
+alike (``fmi``: what differs between the two, tests/fmi_versions.py): another build's GUID
+(instantiation token) or a missing resources folder give NULL and the instance after them
+still works; a Python without numpy gives NULL and says what to install.
 """
 from __future__ import annotations
 
@@ -24,6 +29,7 @@ from pathlib import Path
 import pytest
 from c_host import compile_c_host, run_c_host
 from fmpy import extract, read_model_description
+from fmu_host import FMI_ERROR, FmuHost
 
 from orchestrator.interop.hosts import c_host_env
 
@@ -288,3 +294,76 @@ def test_missing_numpy_says_what_to_install(fmus, c_host, key, tmp_path):
     text = errors[0][2]
     assert "cannot import numpy" in text and "requirements.txt" in text
     assert "pip install" in text and "pythonfmu deploy" in text
+
+
+# ------------------------------------------------------------------ fmpy, FMI 2.0 and 3.0
+
+def test_instantiation_checks_token_and_resource_path(project_fmus, fmi, tmp_path):
+    """The GUID / instantiation token of another build and a resources folder that does not
+    exist give NULL (fmpy: "Failed to instantiate"), the latter with a message naming the
+    argument (fmuResourceLocation / resourcePath) and the folder it cannot open; a good
+    instance made before them still instantiates and initialises after them."""
+    plant = project_fmus["plant"]
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        FmuHost(plant, tmp_path / "a", guid="not-this-build")
+    host = FmuHost(plant, tmp_path / "b", instantiate=False)
+    host.fmu.unzipDirectory = str(tmp_path / "nowhere")
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        host.instantiate()
+    assert any(fmi.resource_argument in m and "cannot open the folder" in m
+               for m in host.errors()), host.messages
+    host2 = FmuHost(plant, tmp_path / "c", instantiate=False)
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        FmuHost(plant, tmp_path / "a2", guid="x")
+    host2.instantiate()                                     # a good one still works after
+    host2.init()
+    host2.close()
+
+
+# The FMU of argv[1] through fmpy's FMU2Slave or FMU3Slave (by its modelDescription), in a
+# process whose numpy import fails: prints NULL or INSTANTIATED, then "status message" lines.
+_NO_NUMPY = """
+import sys
+from fmpy import calloc, extract, free, read_model_description
+path = sys.argv[1]
+md = read_model_description(path)
+log = []
+if md.fmiVersion.startswith("3."):
+    from fmpy.fmi3 import FMU3Slave as Slave
+    kwargs = dict(logMessage=lambda env, status, category, message: log.append((status, message)))
+else:
+    from fmpy.fmi2 import FMU2Slave as Slave
+    from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(
+        lambda env, name, status, category, message: log.append((status, message)))
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    kwargs = dict(callbacks=callbacks)
+fmu = Slave(guid=md.guid, unzipDirectory=extract(path), instanceName="n",
+            modelIdentifier=md.coSimulation.modelIdentifier)
+sys.modules["numpy"] = None          # fmpy has loaded its numpy; the FMU's import fails
+try:
+    fmu.instantiate(**kwargs)
+    print("INSTANTIATED")
+except Exception:
+    print("NULL")
+for status, message in log:
+    print(status, message.decode())
+"""
+
+
+@pytest.mark.parametrize("key", ["plant", "controller"])
+def test_missing_numpy_fails_instantiation_and_says_what_to_install(project_fmus, fmi, key):
+    """A Python host that cannot import numpy: NULL and one error message naming numpy, the
+    requirements file, pip and the tool's deploy command (pythonfmu / pythonfmu3)."""
+    p = subprocess.run([sys.executable, "-c", _NO_NUMPY, str(project_fmus[key])],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    lines = p.stdout.splitlines()
+    assert lines[0] == "NULL"
+    errors = [line for line in lines[1:] if line.startswith(f"{FMI_ERROR} ")]
+    assert len(errors) == 1, lines
+    assert "cannot import numpy" in errors[0] and "requirements.txt" in errors[0]
+    assert "pip install" in errors[0] and f"{fmi.tool} deploy" in errors[0]
