@@ -18,6 +18,7 @@ import sys
 import threading
 import zipfile
 from pathlib import Path
+from xml.etree import ElementTree
 
 import numpy as np
 import pytest
@@ -316,29 +317,61 @@ def test_build_all_and_cli(probe_dir, tmp_path, monkeypatch):
     assert "--only" in help_text and "--no-shim" in help_text
 
 
-@pytest.mark.parametrize("fmu_fixture, package", [("plant_fmu", "fmu_plant"),
-                                                  ("controller_fmu", "fmu_controller")])
-def test_project_fmu_hygiene(request, fmu_fixture, package):
-    """The real FMUs meet docs/design.md, section 4."""
-    fmu = request.getfixturevalue(fmu_fixture)
+@pytest.mark.parametrize("key", ["plant", "controller"])
+def test_project_fmu_hygiene(project_fmus, fmi, key):
+    """The real FMUs meet docs/design.md, section 4, in both FMI versions: validate_fmu
+    reports zero problems; the model identifier, the default experiment (20 s, 1 ms steps);
+    the table's variables with their descriptions and units come first (FMI 3.0 adds
+    ``time`` and the plant's Model Exchange variables after them: tests/test_fmi3_fmus.py),
+    every Real / Float64 has a declared unit; the outputs in order, and as the initial
+    unknowns; FMU state, a variable communication step and no execution tool declared as
+    written; both libraries and exactly the project's resources shipped, no sources and no
+    byte code. Only the FMI 3.0 plant has Model Exchange (in the same FMU as Co-Simulation)."""
+    package = build_fmus.PACKAGES[key]
+    fmu = project_fmus[key]
     assert validate_fmu(str(fmu)) == []
-    table = build_fmus.load_interface(package).VARIABLES
+    interface = build_fmus.load_interface(package)
+    table = interface.VARIABLES
     md = read_model_description(str(fmu))
-    assert [(v.name, v.description, v.unit) for v in md.modelVariables] == [
+    assert md.fmiVersion == fmi.fmi_version and md.coSimulation.modelIdentifier == interface.MODEL_NAME
+    assert (md.modelExchange is not None) == (key == "plant" and fmi.version == 3)
+    assert md.defaultExperiment.stopTime == "20.0" and md.defaultExperiment.stepSize == "0.001"
+    variables = [(v.name, v.description, v.unit) for v in md.modelVariables]
+    assert variables[:len(table)] == [
         (var["name"], var["description"], var["unit"] if var["type"] == "Real" else None)
         for var in table]
-    outputs = {var["name"] for var in table if var["causality"] == "output"}
-    assert {u.variable.name for u in md.initialUnknowns} == outputs
+    if fmi.version == 2:
+        assert len(variables) == len(table)
+    units = {u.name for u in md.unitDefinitions}
+    reals = [v for v in md.modelVariables if v.type == fmi.real]
+    assert reals and all(v.unit in units for v in reals)
+    outputs = [v for v in md.modelVariables if v.causality == "output"]
+    assert [u.variable for u in md.outputs] == outputs
+    output_names = {var["name"] for var in table if var["causality"] == "output"}
+    initial_unknowns = {u.variable.name for u in md.initialUnknowns}
+    if md.modelExchange is None:
+        assert initial_unknowns == output_names
+    else:                        # FMI 3.0 Model Exchange: also the derivatives (and p0)
+        assert output_names < initial_unknowns
     assert not md.coSimulation.needsExecutionTool
     model = md.coSimulation.modelIdentifier
     with zipfile.ZipFile(fmu) as archive:
         names = archive.namelist()
-    assert {f"binaries/linux64/{model}.so", f"binaries/linux64/{model}_pythonfmu.so"} <= set(names)
-    tag = build_fmus.content_digest(package)[:12]
+        root = ElementTree.fromstring(archive.read("modelDescription.xml"))
+    for kind in ("CoSimulation", "ModelExchange"):            # the flags as written
+        flags = root.find(kind)
+        if flags is not None:
+            assert [flags.get(flag) for flag in fmi.state_flags] == ["true", "true"], kind
+            assert flags.get("needsExecutionTool") == "false"
+    assert root.find("CoSimulation").get("canHandleVariableCommunicationStepSize") == "true"
+    binaries = f"binaries/{fmi.platform}"
+    assert {f"{binaries}/{model}.so", f"{binaries}/{model}_{fmi.tool}.so"} <= set(names)
+    tag = build_fmus.content_digest(package, fmi_version=fmi.version)[:12]
     assert {n.split("/")[1] for n in names if n.startswith("resources/")} == {
-        f"{model}_{tag}.py", "slavemodule.txt", "pythonfmu", f"{package}_{tag}", f"fmu_runtime_{tag}",
-        "requirements.txt", "native.sha256", "build_python.txt"}
-    assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
+        f"{model}{fmi.slave_suffix}_{tag}.py", "slavemodule.txt", fmi.tool, f"{package}_{tag}",
+        f"fmu_runtime_{tag}", "requirements.txt", "native.sha256", "build_python.txt"}
+    assert not [n for n in names
+                if n.startswith("sources/") or "__pycache__" in n or n.endswith(".pyc")]
 
 
 # --- FMI status shim ----------------------------------------------------------

@@ -1,4 +1,4 @@
-"""Tests of the built FlexJointController FMU through fmpy (FMU2Slave, validate_fmu, simulate).
+"""Tests of the built FlexJointController FMU through fmpy (FMU2Slave, simulate).
 
 The tests that take ``project_fmus`` (or ``make_any``) run for the FMI 2.0 and the FMI 3.0
 build (FMU3Slave; ``fmi``: what differs between the two, tests/fmi_versions.py); the others
@@ -17,7 +17,6 @@ import pytest
 from fmi_versions import FMI2
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
-from fmpy.validation import validate_fmu
 from fmu_host import FmuHost
 
 from fmu_controller import interface, laws, trajectory
@@ -107,10 +106,6 @@ def decode_state(c, fmi=FMI2):
 
 
 # ----------------------------------------------------------------------------- model description
-def test_validate_fmu_reports_no_problem(controller_fmu):
-    assert validate_fmu(str(controller_fmu)) == []
-
-
 def test_model_description_matches_interface(md):
     assert md.modelName == interface.MODEL_NAME
     assert md.coSimulation.needsExecutionTool is False

@@ -1,13 +1,15 @@
-"""The FMI 3.0 FMUs (pythonfmu3 + the FMI 3.0 status shim) through fmpy (docs/design.md, section 11).
+"""What only the FMI 3.0 FMUs (pythonfmu3 + the FMI 3.0 status shim) have, through fmpy
+(docs/design.md, section 11).
 
 Built once per session (``fmi3_fmus`` in conftest.py) and compared with the FMI 2.0
-builds (``built_fmus``) in the same process: the same variables, start values and
-outputs, bit for bit; Model Exchange derivatives equal ``dynamics.derivative``. The checks
-that hold for both versions (errors naming the variable and leaving the instance usable,
-the start time, FMU states replaying bit-identically and bad serialized states refused,
-instantiation checks, missing numpy) are written once and run for FMI 2.0 and 3.0 from
-``project_fmus`` (tests/test_plant_fmu.py, tests/test_controller_fmu.py,
-tests/test_fmu_robustness.py, tests/test_fmu_instantiate.py).
+builds (``built_fmus``) in the same process: the same variables and start values, outputs
+bit for bit, no shared module; Model Exchange derivatives equal ``dynamics.derivative``;
+the ``--no-shim`` build and the shim's compilation. The checks that hold for both versions
+(errors naming the variable, the start time, instantiation, missing numpy, FMU states,
+validate_fmu, start values equal to the defaults) are written once and run for FMI 2.0
+and 3.0 from ``project_fmus`` (tests/test_plant_fmu.py, tests/test_controller_fmu.py,
+tests/test_fmu_errors.py, tests/test_fmu_robustness.py, tests/test_fmu_instantiate.py,
+tests/test_build.py, tests/test_parameter_tables.py).
 """
 from __future__ import annotations
 
@@ -18,8 +20,6 @@ import re
 import subprocess
 import sys
 import zipfile
-from dataclasses import fields
-from xml.etree import ElementTree
 
 import pytest
 from fmpy import read_model_description
@@ -28,7 +28,6 @@ from fmpy.validation import validate_fmu
 from fmu_host import FmuHost
 
 from fmu_controller import interface as ctl_itf
-from fmu_controller import laws
 from fmu_plant import dynamics as dyn
 from fmu_plant import interface as plant_itf
 
@@ -44,35 +43,10 @@ def _float64s(values):
 
 # ------------------------------------------------------------------ modelDescription
 @pytest.mark.parametrize("key", ["plant", "controller"])
-def test_validates_with_units_structure_and_experiment(fmi3_fmus, key):
-    fmu = fmi3_fmus[key]
-    assert validate_fmu(str(fmu)) == []
-    md = read_model_description(str(fmu))
-    assert md.fmiVersion == "3.0" and md.coSimulation.modelIdentifier == INTERFACES[key].MODEL_NAME
-    assert (md.modelExchange is not None) == (key == "plant")       # the plant: ME + CS in one FMU
-    assert md.defaultExperiment.stopTime == "20.0" and md.defaultExperiment.stepSize == "0.001"
-    units = {u.name for u in md.unitDefinitions}
-    reals = [v for v in md.modelVariables if v.type == "Float64"]
-    assert reals and all(v.unit in units for v in reals)
-    outputs = [v for v in md.modelVariables if v.causality == "output"]
-    assert [u.variable for u in md.outputs] == outputs
-    with zipfile.ZipFile(fmu) as z:
-        names = z.namelist()
-        root = ElementTree.fromstring(z.read("modelDescription.xml"))
-    for kind in ("CoSimulation", "ModelExchange"):            # the flags as written
-        flags = root.find(kind)
-        if flags is not None:
-            assert flags.get("canGetAndSetFMUState") == flags.get("canSerializeFMUState") == "true"
-            assert flags.get("needsExecutionTool") == "false"
-    assert root.find("CoSimulation").get("canHandleVariableCommunicationStepSize") == "true"
-    model = md.coSimulation.modelIdentifier
-    assert {f"binaries/x86_64-linux/{model}.so",
-            f"binaries/x86_64-linux/{model}_pythonfmu3.so"} <= set(names)
-    assert not [n for n in names if n.startswith("sources/") or "__pycache__" in n]
-
-
-@pytest.mark.parametrize("key", ["plant", "controller"])
-def test_variables_and_start_values_equal_the_fmi2_build_and_the_defaults(built_fmus, fmi3_fmus, key):
+def test_variables_and_start_values_equal_the_fmi2_build(built_fmus, fmi3_fmus, key):
+    """The FMI 3.0 variables are the FMI 2.0 ones (with the FMI 3.0 type names), then the
+    independent variable ``time``; the start values are the same text. (That they equal the
+    dataclass defaults: tests/test_parameter_tables.py, for both versions.)"""
     md2 = read_model_description(str(built_fmus[key]))
     md3 = read_model_description(str(fmi3_fmus[key]))
     table = INTERFACES[key].VARIABLES
@@ -86,15 +60,6 @@ def test_variables_and_start_values_equal_the_fmi2_build_and_the_defaults(built_
     starts2 = [(v.name, v.start) for v in md2.modelVariables if v.causality != "output"]
     assert [(v.name, v.start) for v in v3 if v.causality != "output"] == starts2
     assert all(start is not None for _, start in starts2)
-    defaults = dyn.PlantParams() if key == "plant" else laws.ControllerParams()
-    starts = {v.name: v.start for v in v3 if v.causality == "parameter"}
-    assert set(starts) <= {f.name for f in fields(defaults)}
-    for name, text in starts.items():                   # every parameter: the dataclass default
-        value = getattr(defaults, name)
-        if isinstance(value, bool):
-            assert text == ("true" if value else "false"), name
-        else:
-            assert (float(text) if isinstance(value, float) else int(text)) == value, name
     assert md3.modelVariables[len(table)].name == "time"
     assert md3.modelVariables[len(table)].causality == "independent"
 

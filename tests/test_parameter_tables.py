@@ -1,9 +1,10 @@
 """Each FMU's parameters are written once (docs/design.md, section 1).
 
 The built FMUs' start values, types and units must equal the dataclass
-defaults and the interface tables for every parameter, and the dataclasses
-must have exactly the tables' fields. Nothing here is copied by hand: both
-sides are read from the code and from the built modelDescription.
+defaults and the interface tables for every parameter (the FMI 2.0 and the FMI 3.0
+builds, from ``project_fmus``), and the dataclasses must have exactly the tables'
+fields. Nothing here is copied by hand: both sides are read from the code and from
+the built modelDescription.
 """
 from __future__ import annotations
 
@@ -21,9 +22,9 @@ CASES = {"plant": (plant_itf, dyn.PlantParams), "controller": (ctrl_itf, laws.Co
 
 
 def _start(var):
-    if var.type == "Real":
+    if var.type in ("Real", "Float64"):
         return float(var.start)
-    if var.type == "Integer":
+    if var.type in ("Integer", "Int32"):
         return int(var.start)
     if var.type == "Boolean":
         return {"true": True, "false": False}[var.start]
@@ -31,9 +32,12 @@ def _start(var):
 
 
 @pytest.mark.parametrize("key", CASES)
-def test_fmu_start_values_equal_dataclass_defaults(built_fmus, key):
+def test_fmu_start_values_equal_dataclass_defaults(project_fmus, fmi, key):
+    """Every parameter's start value (the text of the modelDescription, read as its type:
+    "true"/"false" for a Boolean) is the dataclass default, of the same Python type; its
+    type (in the version's names), description and unit are the table's."""
     itf, params_type = CASES[key]
-    md = read_model_description(str(built_fmus[key]))
+    md = read_model_description(str(project_fmus[key]))
     declared = {v.name: v for v in md.modelVariables if v.causality == "parameter"}
     defaults = params_type()
     table = {v["name"]: v for v in itf.PARAMETERS}
@@ -42,7 +46,7 @@ def test_fmu_start_values_equal_dataclass_defaults(built_fmus, key):
         got = _start(var)
         assert got == getattr(defaults, name), name
         assert type(got) is type(getattr(defaults, name)), name
-        assert var.type == table[name]["type"], name
+        assert var.type == fmi.type_name(table[name]["type"]), name
         assert var.description == table[name]["description"], name
         assert var.unit == table[name]["unit"], name       # None for Integer and Boolean
 

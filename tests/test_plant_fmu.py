@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 from fmpy import read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
-from fmpy.validation import validate_fmu
 from fmu_host import FmuHost
 
 from fmu_plant import dynamics as dyn
@@ -22,10 +21,6 @@ FMI2_ERROR = 3
 
 
 OUTPUTS = [v["name"] for v in itf.OUTPUTS]
-
-
-def test_validate_fmu_reports_zero_problems(plant_fmu):
-    assert validate_fmu(str(plant_fmu)) == []
 
 
 def test_model_description_interface(plant_fmu):
