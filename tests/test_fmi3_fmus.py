@@ -1,10 +1,15 @@
-"""The FMI 3.0 FMUs (pythonfmu3 + the FMI 3.0 status shim) through fmpy (docs/design.md, section 11).
+"""What only the FMI 3.0 FMUs (pythonfmu3 + the FMI 3.0 status shim) have, through fmpy
+(docs/design.md, section 11).
 
 Built once per session (``fmi3_fmus`` in conftest.py) and compared with the FMI 2.0
-builds (``built_fmus``) in the same process: the same variables, start values and
-outputs, bit for bit; Model Exchange derivatives equal ``dynamics.derivative``; errors
-give fmi3Error naming the variable and the instance stays usable; FMU states replay
-bit-identically and bad serialized states are refused.
+builds (``built_fmus``) in the same process: the same variables and start values, outputs
+bit for bit, no shared module; Model Exchange derivatives equal ``dynamics.derivative``;
+the ``--no-shim`` build and the shim's compilation. The checks that hold for both versions
+(errors naming the variable, the start time, instantiation, missing numpy, FMU states,
+validate_fmu, start values equal to the defaults) are written once and run for FMI 2.0
+and 3.0 from ``project_fmus`` (tests/test_plant_fmu.py, tests/test_controller_fmu.py,
+tests/test_fmu_errors.py, tests/test_fmu_robustness.py, tests/test_fmu_instantiate.py,
+tests/test_build.py, tests/test_parameter_tables.py).
 """
 from __future__ import annotations
 
@@ -15,8 +20,6 @@ import re
 import subprocess
 import sys
 import zipfile
-from dataclasses import fields
-from xml.etree import ElementTree
 
 import pytest
 from fmpy import read_model_description
@@ -25,7 +28,6 @@ from fmpy.validation import validate_fmu
 from fmu_host import FmuHost
 
 from fmu_controller import interface as ctl_itf
-from fmu_controller import laws
 from fmu_plant import dynamics as dyn
 from fmu_plant import interface as plant_itf
 
@@ -41,35 +43,10 @@ def _float64s(values):
 
 # ------------------------------------------------------------------ modelDescription
 @pytest.mark.parametrize("key", ["plant", "controller"])
-def test_validates_with_units_structure_and_experiment(fmi3_fmus, key):
-    fmu = fmi3_fmus[key]
-    assert validate_fmu(str(fmu)) == []
-    md = read_model_description(str(fmu))
-    assert md.fmiVersion == "3.0" and md.coSimulation.modelIdentifier == INTERFACES[key].MODEL_NAME
-    assert (md.modelExchange is not None) == (key == "plant")       # the plant: ME + CS in one FMU
-    assert md.defaultExperiment.stopTime == "20.0" and md.defaultExperiment.stepSize == "0.001"
-    units = {u.name for u in md.unitDefinitions}
-    reals = [v for v in md.modelVariables if v.type == "Float64"]
-    assert reals and all(v.unit in units for v in reals)
-    outputs = [v for v in md.modelVariables if v.causality == "output"]
-    assert [u.variable for u in md.outputs] == outputs
-    with zipfile.ZipFile(fmu) as z:
-        names = z.namelist()
-        root = ElementTree.fromstring(z.read("modelDescription.xml"))
-    for kind in ("CoSimulation", "ModelExchange"):            # the flags as written
-        flags = root.find(kind)
-        if flags is not None:
-            assert flags.get("canGetAndSetFMUState") == flags.get("canSerializeFMUState") == "true"
-            assert flags.get("needsExecutionTool") == "false"
-    assert root.find("CoSimulation").get("canHandleVariableCommunicationStepSize") == "true"
-    model = md.coSimulation.modelIdentifier
-    assert {f"binaries/x86_64-linux/{model}.so",
-            f"binaries/x86_64-linux/{model}_pythonfmu3.so"} <= set(names)
-    assert not [n for n in names if n.startswith("sources/") or "__pycache__" in n]
-
-
-@pytest.mark.parametrize("key", ["plant", "controller"])
-def test_variables_and_start_values_equal_the_fmi2_build_and_the_defaults(built_fmus, fmi3_fmus, key):
+def test_variables_and_start_values_equal_the_fmi2_build(built_fmus, fmi3_fmus, key):
+    """The FMI 3.0 variables are the FMI 2.0 ones (with the FMI 3.0 type names), then the
+    independent variable ``time``; the start values are the same text. (That they equal the
+    dataclass defaults: tests/test_parameter_tables.py, for both versions.)"""
     md2 = read_model_description(str(built_fmus[key]))
     md3 = read_model_description(str(fmi3_fmus[key]))
     table = INTERFACES[key].VARIABLES
@@ -83,15 +60,6 @@ def test_variables_and_start_values_equal_the_fmi2_build_and_the_defaults(built_
     starts2 = [(v.name, v.start) for v in md2.modelVariables if v.causality != "output"]
     assert [(v.name, v.start) for v in v3 if v.causality != "output"] == starts2
     assert all(start is not None for _, start in starts2)
-    defaults = dyn.PlantParams() if key == "plant" else laws.ControllerParams()
-    starts = {v.name: v.start for v in v3 if v.causality == "parameter"}
-    assert set(starts) <= {f.name for f in fields(defaults)}
-    for name, text in starts.items():                   # every parameter: the dataclass default
-        value = getattr(defaults, name)
-        if isinstance(value, bool):
-            assert text == ("true" if value else "false"), name
-        else:
-            assert (float(text) if isinstance(value, float) else int(text)) == value, name
     assert md3.modelVariables[len(table)].name == "time"
     assert md3.modelVariables[len(table)].causality == "independent"
 
@@ -213,154 +181,6 @@ def test_me_update_discrete_states_writes_every_output(fmi3_fmus):
         assert "NULL" in me.error(me.fmu.fmi3UpdateDiscreteStates, me.fmu.component, None,
                                   *(ctypes.byref(f) for f in flags[1:]), ctypes.byref(next_time))
         assert not [m for m in me.errors() if "NULL" not in m]
-
-
-# ------------------------------------------------------------------ errors
-def test_plant_errors_name_the_variable_and_leave_the_instance_usable(fmi3_fmus):
-    with FmuHost(fmi3_fmus["plant"]) as p:
-        assert "fmi3ExitInitializationMode is not allowed in Instantiated" in \
-            p.error(p.fmu.exitInitializationMode)                                # out of order
-        p.enter_init()
-        p.set(m0=-1.0)
-        assert "m0" in p.error(p.fmu.exitInitializationMode)
-        with FmuHost(fmi3_fmus["plant"]) as q:
-            assert "fmi3DoStep is not allowed in Instantiated" in q.error(q.step, 0.0, 1e-3)
-            q.init()
-            q.set(tau1=0.1)
-            assert "tau1" in q.error(q.set, tau1=math.nan)
-            assert q.value("tau1") == 0.1                  # the previous value is kept
-            assert "tau2" in q.error(q.set, tau2=math.inf)
-            assert "step size" in q.error(q.step, 0.0, 0.0)
-            assert "communication point" in q.error(q.step, 0.5, 1e-3)
-            assert "sub-steps" in q.error(q.step, 0.0, 100.0)
-            assert "[999]" in q.error(q.fmu.getFloat64, [999])
-            assert "999" in q.error(q.fmu.setFloat64, [999], [1.0])
-            assert "q1 is an output" in q.error(q.set, q1=1.0)
-            assert "independent variable" in q.error(q.fmu.setFloat64, [q.vr["time"]], [1.0])
-            assert "Int32" in q.error(q.fmu.getInt32, [0])
-            assert "not supported" in q.error(q.fmu.getFloat32, [0])   # pythonfmu3 alone: abort
-            n = len(q.messages)
-            q.step(0.0, 1e-3)                              # still usable
-            assert q.value("time") == 1e-3 and not q.errors(n)
-            q.fmu.terminate()
-            assert "fmi3DoStep is not allowed in Terminated" in q.error(q.step, 1e-3, 1e-3)
-
-
-def test_controller_errors_name_the_variable(fmi3_fmus):
-    with FmuHost(fmi3_fmus["controller"]) as c:
-        c.enter_init()
-        c.set(n_hidden=0)
-        assert "n_hidden" in c.error(c.fmu.exitInitializationMode)
-    with FmuHost(fmi3_fmus["controller"]) as c:
-        c.init()
-        assert "dq1" in c.error(c.set, dq1=math.nan)
-        assert "q2" in c.error(c.set, q2=1e9)               # outside its physical range
-        assert "doStep refused" in c.error(c.step, 0.0, 1e-3)
-        c.set(dq1=0.0, q2=1.4)
-        n = len(c.messages)
-        c.step(0.0, 1e-3)
-        assert not c.errors(n) and c.value("time") == 1e-3
-        assert "Float64" in c.error(c.fmu.getFloat64, [c.vr["enable_nn"]])
-        assert "Int32" in c.error(c.fmu.getInt32, [c.vr["q1"]])
-
-
-def test_start_time_of_enter_initialization_mode_reaches_the_slaves(fmi3_fmus):
-    for key in ("plant", "controller"):
-        with FmuHost(fmi3_fmus[key]) as host:
-            host.init(t0=5.0)
-            assert host.value("time") == 5.0
-            assert "communication point" in host.error(host.step, 0.0, 1e-3)
-            host.step(5.0, 1e-3)
-            assert host.value("time") == 5.0 + 1e-3
-
-
-def test_instantiation_checks_token_and_resource_path(fmi3_fmus, tmp_path):
-    with pytest.raises(Exception, match="Failed to instantiate"):
-        FmuHost(fmi3_fmus["plant"], tmp_path / "a", guid="not-this-build")
-    host = FmuHost(fmi3_fmus["plant"], tmp_path / "b", instantiate=False)
-    host.fmu.unzipDirectory = str(tmp_path / "nowhere")
-    with pytest.raises(Exception, match="Failed to instantiate"):
-        host.instantiate()
-    assert any("resourcePath" in m for m in host.errors())
-    host2 = FmuHost(fmi3_fmus["plant"], tmp_path / "c", instantiate=False)
-    with pytest.raises(Exception, match="Failed to instantiate"):
-        FmuHost(fmi3_fmus["plant"], tmp_path / "a2", guid="x")
-    host2.instantiate()                                     # a good one still works after
-    host2.init()
-    host2.close()
-
-
-_NO_NUMPY = """
-import sys
-from fmpy import extract, read_model_description
-from fmpy.fmi3 import FMU3Slave
-path = sys.argv[1]
-md = read_model_description(path)
-log = []
-fmu = FMU3Slave(guid=md.guid, unzipDirectory=extract(path), instanceName="n",
-                modelIdentifier=md.coSimulation.modelIdentifier)
-sys.modules["numpy"] = None          # fmpy has loaded its numpy; the FMU's import fails
-try:
-    fmu.instantiate(logMessage=lambda env, status, category, message: log.append((status, message)))
-    print("INSTANTIATED")
-except Exception:
-    print("NULL")
-for status, message in log:
-    print(status, message.decode())
-"""
-
-
-@pytest.mark.parametrize("key", ["plant", "controller"])
-def test_missing_numpy_fails_instantiation_and_says_what_to_install(fmi3_fmus, key):
-    p = subprocess.run([sys.executable, "-c", _NO_NUMPY, str(fmi3_fmus[key])],
-                       capture_output=True, text=True, timeout=300)
-    assert p.returncode == 0, p.stderr
-    lines = p.stdout.splitlines()
-    assert lines[0] == "NULL"
-    errors = [line for line in lines[1:] if line.startswith("3 ")]
-    assert len(errors) == 1, lines
-    assert "cannot import numpy" in errors[0] and "requirements.txt" in errors[0]
-    assert "pythonfmu3 deploy" in errors[0]
-
-
-# ------------------------------------------------------------------ FMU state
-@pytest.mark.parametrize("key", ["plant", "controller"])
-def test_fmu_state_replays_bit_identically_and_bad_bytes_are_refused(built_fmus, fmi3_fmus, key):
-    outputs = [v["name"] for v in INTERFACES[key].OUTPUTS]
-    with FmuHost(fmi3_fmus[key]) as host:
-        host.init()
-        t, h = 0.0, 1e-3
-
-        def run(t0, k):
-            for i in range(k):
-                if key == "plant":
-                    host.set(**_plant_inputs(i))
-                else:
-                    host.set(q1=0.2 + 0.01 * i, dq1=0.05)
-                host.step(t0 + i * h, h)
-            return host.get(*outputs)
-
-        run(t, 20)
-        t = 20 * h
-        state = host.fmu.getFMUState()
-        blob = host.fmu.serializeFMUState(state)
-        first = run(t, 20)
-        host.fmu.setFMUState(state)
-        assert run(t, 20) == first
-        host.fmu.setFMUState(host.fmu.deserializeFMUState(blob))
-        assert run(t, 20) == first
-        host.fmu.getFMUState()                               # reuse/free the state handles
-        corrupt = bytearray(blob)
-        corrupt[len(blob) // 2] ^= 0x20
-        assert "corrupted" in host.error(host.fmu.deserializeFMUState, bytes(corrupt))
-        assert "truncated" in host.error(host.fmu.deserializeFMUState, blob[:-5])
-        with FmuHost(built_fmus[key]) as fmi2:
-            fmi2.init()
-            foreign = fmi2.fmu.serializeFMUstate(fmi2.fmu.getFMUstate())
-        assert "state header" in host.error(host.fmu.deserializeFMUState, foreign)
-        host.fmu.setFMUState(state)                          # still restores after refusals
-        assert run(t, 20) == first
-        host.fmu.freeFMUState(state)
 
 
 # ------------------------------------------------------------------ --no-shim
