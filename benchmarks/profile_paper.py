@@ -128,7 +128,7 @@ def main(argv=None):
             paper_args += [flag, str(value)]
     run_once(paper_args, work / "events.jsonl")          # builds the FMUs if needed; not counted
     runs = [phases(run_once(paper_args, work / "events.jsonl")) for _ in range(a.repeats)]
-    print(f"spacerobot paper {' '.join(paper_args[2:])}: {a.repeats} run(s), "
+    print(f"spacerobot paper {' '.join(paper_args[2:]) or '(default options)'}: {a.repeats} run(s), "
           f"load average {os.getloadavg()[0]:.2f}")
     print(f"  {'phase':72s} {'ends at [s]':>11s} {'CPU [s]':>8s}")
     for label in runs[0]:

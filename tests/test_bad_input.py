@@ -7,9 +7,10 @@ and the FMU's own message with ``complete: false`` for a run that failed, exit 1
 Where the case is about the process (Ctrl-C, a stuck or crashing tool, a broken shared
 library, the console script's own exit codes) it runs ``spacerobot`` as a child process
 (``run``). The other cases call ``orchestrator.cli.main.main`` in this process (``cli``):
-that is all the console script does (``sys.exit(main())``), so its return value is the
-exit code and the captured stdout/stderr are what the user sees; an exception escaping
-``main`` would fail the test just as a traceback on stderr does.
+that is what the console script runs (``sys.exit(console())``: ``main`` and then
+``gc.freeze`` for a quick exit), so its return value is the exit code and the captured
+stdout/stderr are what the user sees; an exception escaping ``main`` would fail the test
+just as a traceback on stderr does.
 """
 from __future__ import annotations
 
