@@ -101,7 +101,7 @@ def decode_state(c, fmi=FMI2):
     st = fmi.get_state(c.fmu)
     data = bytes(fmi.serialize_state(c.fmu, st))
     fmi.free_state(c.fmu, st)
-    assert data[:8] == fmi.state_magic        # the status shim's 24-byte frame (build/shim_common.h)
+    assert data[:8] == fmi.state_magic        # the status shim's 24-byte frame (build/shim_state_frame.h)
     return FlexJointController._fmu_state_from_bytes(data[24:])
 
 

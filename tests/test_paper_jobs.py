@@ -202,6 +202,19 @@ def _wait_until(p, err_file, ready, what, timeout=300):
         time.sleep(0.02)
 
 
+def _interrupt(p, err_file, out):
+    """A SIGINT to the child: it exits 130 without a traceback and says in summary.json
+    that it was interrupted; (its stderr, summary.json)."""
+    p.send_signal(signal.SIGINT)
+    p.communicate(timeout=120)
+    err = err_file.read_text()
+    no_traceback(err)
+    assert p.returncode == 130, err[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["interrupted"] is True
+    return err, s
+
+
 @pytest.mark.parametrize("jobs", [1, 2])
 def test_ctrl_c_while_the_figures_are_drawn_is_interrupted(build_dir, tmp_path, jobs):
     """The signal once every case has run (its JSON written) and each process draws a
@@ -212,13 +225,8 @@ def test_ctrl_c_while_the_figures_are_drawn_is_interrupted(build_dir, tmp_path, 
     _wait_until(p, err_file, lambda: len(list(markers.iterdir())) == jobs
                 and all((out / k / f"{k}.json").is_file() for k in keys),
                 "the cases did not all run, or not every process started a figure")
-    p.send_signal(signal.SIGINT)
-    p.communicate(timeout=120)
-    err = err_file.read_text()
-    no_traceback(err)
-    assert p.returncode == 130, err[-2000:]
-    s = json.loads((out / "summary.json").read_text())
-    assert s["interrupted"] is True and s["during"] == "drawing the figures"
+    err, s = _interrupt(p, err_file, out)
+    assert s["during"] == "drawing the figures"
     assert s["cases"] == dict.fromkeys(keys, "ok")
     report = (out / "report.md").read_text()
     assert report.startswith("# spacerobot: paper reproduction report (INTERRUPTED)")
@@ -236,13 +244,8 @@ def test_figures_drawn_before_a_stop_during_the_last_case_are_listed(build_dir, 
     p, markers, out, err_file = _start_held(build_dir, tmp_path, 2, stop_time=2,
                                             hold_case="design_K1_6")
     _wait_until(p, err_file, lambda: any(markers.iterdir()), "no figure was started")
-    p.send_signal(signal.SIGINT)
-    p.communicate(timeout=120)
-    err = err_file.read_text()
-    no_traceback(err)
-    assert p.returncode == 130, err[-2000:]
-    s = json.loads((out / "summary.json").read_text())
-    assert s["interrupted"] is True and s["during"] == "the cases"
+    _, s = _interrupt(p, err_file, out)
+    assert s["during"] == "the cases"
     assert s["cases"]["design_K1_6"] == "interrupted"
     assert sorted(s["figures"]) == sorted(p.name for p in out.glob("*.png"))
     assert len(s["figures"]) == 1
