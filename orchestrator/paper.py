@@ -355,7 +355,7 @@ def _paper_pool(runner: CaseRunner, pool, importer: _Importer) -> tuple[Path, st
     """In the pool's workers: the cases, and each figure as soon as the cases it shows
     have finished and a worker is free, in a worker forked after ``importer`` has
     imported matplotlib in this process (while the cases ran)."""
-    from orchestrator.processes import NOT_RUN, Job
+    from orchestrator.processes import NOT_RUN, Job, Lost
 
     out = runner.out
     index = {key: i for i, (key, _, _) in enumerate(CASES)}
@@ -378,10 +378,31 @@ def _paper_pool(runner: CaseRunner, pool, importer: _Importer) -> tuple[Path, st
     values = pool.run(jobs, done=finished, refresh=importer.join)
     results = {k: done[k][0] for k, _, _ in CASES if k in done}
     table = {k: done[k][1] for k, _, _ in CASES if k in done}
-    drawn = [v for v in values[len(CASES):] if v is not NOT_RUN]
-    if len(results) < len(CASES) or any(r.status == "interrupted" for r in results.values()):
-        return _write_interrupted(out, results, table, figures=drawn), "interrupted"
-    return _finish(runner, results, table)
+    drawn = [v for v in values[len(CASES):] if v is not NOT_RUN and not isinstance(v, Lost)]
+    lost = {key: v.reason for (key, _, _), v in zip(CASES, values) if isinstance(v, Lost)}
+    for key, why in lost.items():
+        print(f"  {key:15s} FAILED: {why}", flush=True)
+    if lost or len(results) < len(CASES) \
+            or any(r.status == "interrupted" for r in results.values()):
+        report = _write_interrupted(out, results, table, figures=drawn, lost=lost)
+        if lost and not INTERRUPT.requested:
+            return report, "case(s) failed: " + "; ".join(f"{k}: {why}"
+                                                          for k, why in lost.items())
+        return report, "interrupted"
+    report, status = _finish(runner, results, table)
+    not_drawn = [f"{figure_path(draw_args).name} ({v.reason.replace(' running ', ' drawing ')})"
+                 for (name, keys, make), v in zip(figure_specs(out), values[len(CASES):])
+                 if isinstance(v, Lost)
+                 for draw_args in [(name, make(*(results[k] for k in keys)))]]
+    if not_drawn:       # said in report.md and summary.json too
+        with open(report, "a") as f:
+            f.write("\nNot drawn: " + "; ".join(not_drawn) + ".\n")
+        summary = json.loads((out / "summary.json").read_text())
+        summary["figures not drawn"] = not_drawn
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+        if status == "ok":
+            return report, "figure(s) not drawn: " + "; ".join(not_drawn)
+    return report, status
 
 
 def _finish(runner: CaseRunner, results, table) -> tuple[Path, str]:
@@ -405,13 +426,17 @@ def _finish(runner: CaseRunner, results, table) -> tuple[Path, str]:
 
 
 def _write_interrupted(out: Path, results, table, during: str | None = None,
-                       figures=()) -> Path:
-    """summary.json and report.md of an interrupted paper run: which cases ran and how
-    far; ``during``: the phase after the cases that the Ctrl-C stopped (every case ran);
-    ``figures``: the paths of those drawn before a stop during the cases (with
-    ``--jobs``, a figure is drawn once the cases it shows have run)."""
-    status = {k: results[k].status if k in results else "not run" for k, _, _ in CASES}
-    summary = {"interrupted": True, "during": during or "the cases", "cases": status,
+                       figures=(), lost=None) -> Path:
+    """summary.json and report.md of an interrupted or incomplete paper run: which cases
+    ran and how far; ``during``: the phase after the cases that the Ctrl-C stopped (every
+    case ran); ``figures``: the paths of those drawn before a stop during the cases (with
+    ``--jobs``, a figure is drawn once the cases it shows have run); ``lost``: {case: why}
+    of the cases whose worker process ended while running them (a crash, a kill)."""
+    lost = lost or {}
+    interrupted = INTERRUPT.requested or not lost
+    status = {k: f"failed: {lost[k]}" if k in lost else results[k].status if k in results
+              else "not run" for k, _, _ in CASES}
+    summary = {"interrupted": interrupted, "during": during or "the cases", "cases": status,
                "metrics": table}
     if figures:
         summary["figures"] = [Path(f).name for f in figures]
@@ -424,8 +449,13 @@ def _write_interrupted(out: Path, results, table, during: str | None = None,
                + ", ".join(f"`{Path(f).name}`" for f in figures))
     else:
         why = "no figures or targets were written"
-    lines = ["# spacerobot: paper reproduction report (INTERRUPTED)", "",
-             f"The run was interrupted (Ctrl-C); {why}. Cases:", ""]
+    if interrupted:
+        lines = ["# spacerobot: paper reproduction report (INTERRUPTED)", "",
+                 f"The run was interrupted (Ctrl-C); {why}. Cases:", ""]
+    else:
+        lines = ["# spacerobot: paper reproduction report (INCOMPLETE)", "",
+                 f"Case(s) {', '.join(f'`{k}`' for k in lost)} could not finish (their "
+                 f"worker process ended; the other cases ran); {why}. Cases:", ""]
     lines += [f"- `{k}`: {v}" + (f" (until t = {table[k]['stop_time']:g} s)"
                                  if v == "interrupted" else "") for k, v in status.items()]
     lines += ["", metrics_table(table) if table else "", ""]

@@ -50,8 +50,21 @@ def default_jobs() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-class WorkerDied(RuntimeError):
-    """A worker process ended without answering (a crash inside an FMU, a kill)."""
+@dataclass(frozen=True)
+class Lost:
+    """The outcome of a job whose worker process ended while running it (a crash inside an
+    FMU, a kill): ``reason`` says how. The other jobs go on (:meth:`Pool.run`)."""
+    reason: str
+
+
+def _ended(exitcode) -> str:
+    """'killed by SIGKILL' / 'exit code 3' of a process's exit code."""
+    if exitcode is not None and exitcode < 0:
+        try:
+            return f"killed by {signal.Signals(-exitcode).name}"
+        except ValueError:
+            return f"killed by signal {-exitcode}"
+    return f"exit code {exitcode}"
 
 
 # the number of the signal the parent forwards (shared memory made before the fork)
@@ -206,7 +219,9 @@ class Pool:
         called in the parent once, before the first worker for a ``fresh`` job is forked
         (after it, the parent has what those jobs need; it must leave no other thread
         running). An exception raised by a job is raised here once the jobs already
-        running have finished."""
+        running have finished. A job whose worker process ends while running it (a crash
+        inside an FMU, a kill) gets a :class:`Lost` value: the worker is replaced (by a
+        fresh one), the other jobs go on, and the jobs that need it are not run."""
         from multiprocessing.connection import wait
 
         from orchestrator.cosim.master import INTERRUPT
@@ -258,9 +273,13 @@ class Pool:
                     ok, value = w.conn.recv()
                 except (EOFError, OSError):
                     w.process.join(1.0)
-                    error = error or WorkerDied(
-                        f"a worker process ended (exit code {w.process.exitcode}) while "
-                        f"running {jobs[i].name} {jobs[i].arg!r:.80}")
+                    out[i] = Lost(f"the worker process running it ended "
+                                  f"({_ended(w.process.exitcode)})")
+                    if not refreshed:       # no thread may run while forking
+                        refreshed = True
+                        if refresh is not None:
+                            refresh()
+                    self._replace(w)
                     continue
                 if not ok:
                     error = error or value

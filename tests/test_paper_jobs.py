@@ -252,3 +252,66 @@ def test_figures_drawn_before_a_stop_during_the_last_case_are_listed(build_dir, 
     report = (out / "report.md").read_text()
     assert "INTERRUPTED" in report and f"`{s['figures'][0]}`" in report
     assert "## Acceptance targets" not in report
+
+
+# A test-only hook in the child: the case PAPER_TEST_CRASH_CASE or the figure
+# PAPER_TEST_CRASH_FIGURE kills its own process (SIGKILL), as a crash inside an FMU would.
+CRASH_HOOK = """\
+import os, signal, sys
+import orchestrator.paper as paper
+run_case, draw = paper.CaseRunner.__call__, paper.draw_figure
+def crash_case(self, case):
+    if case[0] == os.environ.get("PAPER_TEST_CRASH_CASE"):
+        os.kill(os.getpid(), signal.SIGKILL)
+    return run_case(self, case)
+def crash_figure(job):
+    if paper.figure_path(job).name == os.environ.get("PAPER_TEST_CRASH_FIGURE"):
+        os.kill(os.getpid(), signal.SIGKILL)
+    return draw(job)
+paper.CaseRunner.__call__, paper.draw_figure = crash_case, crash_figure
+from orchestrator.cli.main import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def _crashing_paper(build_dir, out, **crash):
+    env = dict(os.environ, **{f"PAPER_TEST_CRASH_{k.upper()}": v for k, v in crash.items()})
+    r = subprocess.run([sys.executable, "-c", CRASH_HOOK, "paper", "--stop-time", "1",
+                        "--jobs", "2", "--build-dir", str(build_dir), "--out", str(out)],
+                       capture_output=True, text=True, timeout=600, env=env)
+    no_traceback(r.stderr)
+    assert r.returncode == 3, (r.returncode, r.stderr[-2000:])   # incomplete, not success
+    return r
+
+
+def test_a_worker_that_dies_in_a_case_fails_that_case_and_the_others_run(build_dir, tmp_path):
+    """A crash inside an FMU kills the worker running the case: that case is reported
+    failed with how its process ended, the other cases run (in a new worker), the figures
+    that do not show it are drawn, and the command exits 3 with an INCOMPLETE report."""
+    out = tmp_path / "out"
+    r = _crashing_paper(build_dir, out, case="nn_off")
+    why = "the worker process running it ended (killed by SIGKILL)"
+    assert f"INCOMPLETE: case(s) failed: nn_off: {why}" in r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["interrupted"] is False and s["cases"]["nn_off"] == f"failed: {why}"
+    others = [k for k in s["cases"] if k != "nn_off"]
+    assert all(s["cases"][k] == "ok" and (out / k / f"{k}.csv").is_file() for k in others)
+    assert not (out / "nn_off").exists()
+    pngs = sorted(p.name for p in out.glob("*.png"))
+    assert pngs == sorted(s["figures"]) and len(pngs) == 7           # not the two comparisons
+    assert not (out / "compare_error.png").exists()
+    report = (out / "report.md").read_text()
+    assert report.startswith("# spacerobot: paper reproduction report (INCOMPLETE)")
+    assert f"`nn_off`: failed: {why}" in report
+
+
+def test_a_worker_that_dies_drawing_a_figure_fails_the_command(build_dir, tmp_path):
+    out = tmp_path / "out"
+    r = _crashing_paper(build_dir, out, figure="compare_error.png")
+    why = "compare_error.png (the worker process drawing it ended (killed by SIGKILL))"
+    assert f"INCOMPLETE: figure(s) not drawn: {why}" in r.stderr
+    assert len(list(out.glob("*.png"))) == 8 and not (out / "compare_error.png").exists()
+    s = json.loads((out / "summary.json").read_text())
+    assert s["figures not drawn"] == [why] and "metrics" in s
+    report = (out / "report.md").read_text()
+    assert "## Acceptance targets" in report and f"Not drawn: {why}." in report
