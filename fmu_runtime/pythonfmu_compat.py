@@ -83,6 +83,7 @@ def missing_dependency(model_name, exc, resources, tool="pythonfmu"):
     Both slaves import numpy (through their pure functions) in a ``try`` and report
     this from ``__init__`` instead of failing with a bare ModuleNotFoundError.
     """
+    resources = str(resources).rstrip("/") or "/"     # pythonfmu3's ends in '/'
     return (f"{model_name}: the Python that runs this FMU (Python "
             f"{sys.version.split()[0]}, prefix {sys.prefix}) cannot import "
             f"{getattr(exc, 'name', None) or 'numpy'} ({exc}); install the packages "

@@ -365,5 +365,6 @@ def test_missing_numpy_fails_instantiation_and_says_what_to_install(project_fmus
     assert lines[0] == "NULL"
     errors = [line for line in lines[1:] if line.startswith(f"{FMI_ERROR} ")]
     assert len(errors) == 1, lines
-    assert "cannot import numpy" in errors[0] and "requirements.txt" in errors[0]
+    assert "cannot import numpy" in errors[0] and "/resources/requirements.txt" in errors[0]
+    assert "//" not in errors[0]                      # the resources folder named as it is
     assert "pip install" in errors[0] and f"{fmi.tool} deploy" in errors[0]
