@@ -40,10 +40,10 @@ import orchestrator.paper as paper
 from orchestrator.cli.main import console
 def wrap(owner, attr, what, name_of):
     real = getattr(owner, attr)
-    def wrapped(*args):
+    def wrapped(*args, **kwargs):
         note(what + " begin", name_of(*args))
         try:
-            return real(*args)
+            return real(*args, **kwargs)
         finally:
             note(what + " end", name_of(*args))
     setattr(owner, attr, wrapped)

@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -76,14 +78,11 @@ def _case_line(key, res) -> str:
 
 
 def run_cases(build_dir, out: Path, stop_time=experiment.STOP_TIME, step=experiment.STEP_SIZE, cases=CASES, fmus=None,
-              progress=None, pool=None):
-    """Run the cases; return ({key: Result}, {key: metrics}) in the order of ``cases``.
-
-    In this process (``pool`` None) they run in order and a Ctrl-C stops the one running
-    (its partial result is written and marked 'interrupted'; the cases after it are not
-    run). With a :class:`orchestrator.processes.Pool` (its 'case' handler a
-    :class:`CaseRunner`) they run in its workers, as many at a time as it has: a Ctrl-C
-    stops every running case the same way and starts no other. ``fmus``: {'plant': path,
+              progress=None):
+    """Run the cases in this process, in order; return ({key: Result}, {key: metrics}) in
+    the order of ``cases``. A Ctrl-C stops the one running (its partial result is written
+    and marked 'interrupted'; the cases after it are not run); with ``--jobs`` the cases run
+    in worker processes instead (:func:`_paper_pool`). ``fmus``: {'plant': path,
     'controller': path} (default: the FMI 2.0 build in ``build_dir``; FMI 3.0 FMUs run the
     same way, docs/design.md, section 12). ``progress``: see :class:`CaseRunner`."""
     done = {}
@@ -92,18 +91,15 @@ def run_cases(build_dir, out: Path, stop_time=experiment.STOP_TIME, step=experim
         done[key] = (res, m)
         print(_case_line(key, res), flush=True)
 
-    if pool is None:
-        runner = CaseRunner(build_dir, out, stop_time, step, fmus, progress)
-        with INTERRUPT:
-            for case in cases:
-                if INTERRUPT.requested:
-                    break
-                key, res, m = runner(case)
-                finished(key, res, m)
-                if res.status == "interrupted":
-                    break
-    else:
-        pool.map("case", list(cases), done=lambda i, value: finished(*value))
+    runner = CaseRunner(build_dir, out, stop_time, step, fmus, progress)
+    with INTERRUPT:
+        for case in cases:
+            if INTERRUPT.requested:
+                break
+            key, res, m = runner(case)
+            finished(key, res, m)
+            if res.status == "interrupted":
+                break
     results = {k: done[k][0] for k, _, _ in cases if k in done}
     table = {k: done[k][1] for k, _, _ in cases if k in done}
     return results, table
@@ -183,7 +179,7 @@ def _fmi_versions(res) -> str:
 
 
 def write_report(out: Path, results, table, verdicts, stab_text, build_dir, stop_time,
-                 fmi: str = "FMI 2.0") -> Path:
+                 fmi: str = "FMI 2.0", notes=()) -> Path:
     on, off = table["tauf_on"], table["tauf_off"]
     lines = [
         "# spacerobot: paper reproduction report", "",
@@ -223,44 +219,66 @@ def write_report(out: Path, results, table, verdicts, stab_text, build_dir, stop
         "- `paper_summary.png`: the README figure", "",
         "Each case folder holds `<case>.csv` (units in the header) and `<case>.json` "
         "(everything needed to rerun it: FMU hashes, parameters, steps, algorithm, versions).",
+        *(["", *notes] if notes else []),
     ]
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path
 
 
-def figure_specs(out: Path) -> list[tuple]:
-    """The figures of a paper run as (function of :mod:`orchestrator.output.plots`, the
-    keys of the cases it shows, a function of their results (in that order) giving its
-    arguments), each drawn once; the cross-case ones first (they take longest)."""
+class Figure(NamedTuple):
+    """One figure of a paper run: ``plot`` (a function of :mod:`orchestrator.output.plots`)
+    of the results of the ``cases`` (keys), its arguments ``args(*those results)``, and the
+    PNG it writes."""
+    plot: str
+    cases: tuple
+    args: Callable
+    path: Path
+
+
+def figure_specs(out: Path) -> list[Figure]:
+    """The figures of a paper run, each drawn once; the cross-case ones first (they take
+    longest)."""
     titles = {k: t for k, t, _ in CASES}
     stable = tuple(k for k, _, _ in CASES if k != "tauf_off")
 
     def comparison(path, signal, title):
         return lambda *res: ({titles[k]: r for k, r in zip(stable, res)}, path, signal, title)
 
-    specs = [("plot_comparison", stable, comparison(
-                 out / "compare_error.png", "e",
-                 "Tracking error e = qd - q (tau_f off with B = 0 left out: diverges)")),
-             ("plot_comparison", stable, comparison(
-                 out / "compare_deflection.png", "defl", "Joint deflection theta - q")),
-             ("paper_figure", ("tauf_on", "tauf_off_B5"),
-              lambda on, off: (on, off, out / "paper_summary.png"))]
+    def per_case(plot, key, path, title):
+        return Figure(plot, (key,), lambda r: (r, path, title), path)
+
+    error, deflection, summary = (out / f"{n}.png" for n in ("compare_error",
+                                                            "compare_deflection",
+                                                            "paper_summary"))
+    specs = [Figure("plot_comparison", stable, comparison(
+                 error, "e", "Tracking error e = qd - q (tau_f off with B = 0 left out: diverges)"),
+                 error),
+             Figure("plot_comparison", stable, comparison(
+                 deflection, "defl", "Joint deflection theta - q"), deflection),
+             Figure("paper_figure", ("tauf_on", "tauf_off_B5"),
+                    lambda on, off: (on, off, summary), summary)]
     for key, fig, label in (("tauf_on", "3", "tau_f on"),
                             ("tauf_off", "5", "tau_f off (B = 0)"),
                             ("tauf_off_B5", "5b", "tau_f off, B = 5 N m s/rad")):
         rot = fig.replace("5", "6").replace("3", "4")
-        specs += [("plot_joint_tracking", (key,), lambda r, p=out / f"fig{fig}_joints_{key}.png",
-                   t=f"Fig {fig}: joint angles, {label}": (r, p, t)),
-                  ("plot_rotor_tracking", (key,), lambda r, p=out / f"fig{rot}_rotors_{key}.png",
-                   t=f"Fig {rot}: rotor vs joint angles, {label}": (r, p, t))]
+        specs += [per_case("plot_joint_tracking", key, out / f"fig{fig}_joints_{key}.png",
+                           f"Fig {fig}: joint angles, {label}"),
+                  per_case("plot_rotor_tracking", key, out / f"fig{rot}_rotors_{key}.png",
+                           f"Fig {rot}: rotor vs joint angles, {label}")]
     return specs
 
 
 def figure_jobs(results: dict, out: Path) -> list[tuple]:
     """The figures of a paper run with every case's result: (function of
     :mod:`orchestrator.output.plots`, arguments), in the order of :func:`figure_specs`."""
-    return [(name, make(*(results[k] for k in keys))) for name, keys, make in figure_specs(out)]
+    return [figure_job(f, *(results[k] for k in f.cases)) for f in figure_specs(out)]
+
+
+def figure_job(figure: Figure, *results) -> tuple:
+    """(function, arguments) of ``figure`` for the results of its cases: what
+    :func:`draw_figure` takes."""
+    return figure.plot, figure.args(*results)
 
 
 def figure_path(job) -> Path:
@@ -343,7 +361,7 @@ def _paper(runner: CaseRunner, pool) -> tuple[Path, str]:
     results, table = run_cases(runner.build_dir, out, runner.stop_time, runner.step,
                                fmus=runner.fmus, progress=runner.progress)
     if len(results) < len(CASES) or any(r.status == "interrupted" for r in results.values()):
-        return _write_interrupted(out, results, table), "interrupted"
+        return _write_unfinished(out, results, table), "interrupted"
     for job in figure_jobs(results, out):
         if INTERRUPT.requested:
             break
@@ -369,12 +387,13 @@ def _paper_pool(runner: CaseRunner, pool, importer: _Importer) -> tuple[Path, st
             if res.status == "interrupted":
                 pool.stop()
 
-    def figure(name, make):
-        return lambda *values: (name, make(*(res for _, res, _ in values)))
+    def job(figure):
+        return lambda *values: figure_job(figure, *(res for _, res, _ in values))
 
+    figures = figure_specs(out)
     jobs = [Job("case", case) for case in CASES]
-    jobs += [Job("figure", needs=tuple(index[k] for k in keys), make=figure(name, make),
-                 fresh=True) for name, keys, make in figure_specs(out)]
+    jobs += [Job("figure", needs=tuple(index[k] for k in f.cases), make=job(f), fresh=True)
+             for f in figures]
     values = pool.run(jobs, done=finished, refresh=importer.join)
     results = {k: done[k][0] for k, _, _ in CASES if k in done}
     table = {k: done[k][1] for k, _, _ in CASES if k in done}
@@ -384,48 +403,43 @@ def _paper_pool(runner: CaseRunner, pool, importer: _Importer) -> tuple[Path, st
         print(f"  {key:15s} FAILED: {why}", flush=True)
     if lost or len(results) < len(CASES) \
             or any(r.status == "interrupted" for r in results.values()):
-        report = _write_interrupted(out, results, table, figures=drawn, lost=lost)
+        report = _write_unfinished(out, results, table, figures=drawn, lost=lost)
         if lost and not INTERRUPT.requested:
             return report, "case(s) failed: " + "; ".join(f"{k}: {why}"
                                                           for k, why in lost.items())
         return report, "interrupted"
-    report, status = _finish(runner, results, table)
-    not_drawn = [f"{figure_path(draw_args).name} ({v.reason.replace(' running ', ' drawing ')})"
-                 for (name, keys, make), v in zip(figure_specs(out), values[len(CASES):])
-                 if isinstance(v, Lost)
-                 for draw_args in [(name, make(*(results[k] for k in keys)))]]
-    if not_drawn:       # said in report.md and summary.json too
-        with open(report, "a") as f:
-            f.write("\nNot drawn: " + "; ".join(not_drawn) + ".\n")
-        summary = json.loads((out / "summary.json").read_text())
-        summary["figures not drawn"] = not_drawn
-        (out / "summary.json").write_text(json.dumps(summary, indent=2))
-        if status == "ok":
-            return report, "figure(s) not drawn: " + "; ".join(not_drawn)
-    return report, status
+    not_drawn = [f"{f.path.name} (the worker process drawing it ended ({v.how}))"
+                 for f, v in zip(figures, values[len(CASES):]) if isinstance(v, Lost)]
+    return _finish(runner, results, table, not_drawn)
 
 
-def _finish(runner: CaseRunner, results, table) -> tuple[Path, str]:
+def _finish(runner: CaseRunner, results, table, not_drawn=()) -> tuple[Path, str]:
     """After the cases and figures: summary.json and report.md (or the interrupted
-    ones, when a Ctrl-C came while the figures were drawn)."""
+    ones, when a Ctrl-C came while the figures were drawn). ``not_drawn``: the figures
+    whose worker process ended (each with how), said in both and in the status."""
     out = runner.out
     if INTERRUPT.requested:
-        return _write_interrupted(out, results, table, "drawing the figures"), "interrupted"
+        return _write_unfinished(out, results, table, "drawing the figures"), "interrupted"
     failed = [k for k, r in results.items() if r.status not in ("ok", "diverged")]
     stab_text, verdicts = stability_section()
-    (out / "summary.json").write_text(json.dumps(
-        {"metrics": table, "stable": verdicts}, indent=2, default=_jsonable))
+    summary = {"metrics": table, "stable": verdicts}
+    if not_drawn:
+        summary["figures not drawn"] = list(not_drawn)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_jsonable))
     report = write_report(out, results, table, verdicts, stab_text, runner.build_dir,
-                          runner.stop_time, _fmi_versions(results["tauf_on"]))
+                          runner.stop_time, _fmi_versions(results["tauf_on"]),
+                          notes=[f"Not drawn: {'; '.join(not_drawn)}."] if not_drawn else [])
     if INTERRUPT.requested:     # the last moment a Ctrl-C can make the report incomplete
-        return _write_interrupted(out, results, table, "writing the report"), "interrupted"
+        return _write_unfinished(out, results, table, "writing the report"), "interrupted"
     if failed:
         return report, "case(s) failed: " + "; ".join(f"{k}: {results[k].error}"
                                                       for k in failed)
+    if not_drawn:
+        return report, "figure(s) not drawn: " + "; ".join(not_drawn)
     return report, "ok"
 
 
-def _write_interrupted(out: Path, results, table, during: str | None = None,
+def _write_unfinished(out: Path, results, table, during: str | None = None,
                        figures=(), lost=None) -> Path:
     """summary.json and report.md of an interrupted or incomplete paper run: which cases
     ran and how far; ``during``: the phase after the cases that the Ctrl-C stopped (every

@@ -53,8 +53,13 @@ def default_jobs() -> int:
 @dataclass(frozen=True)
 class Lost:
     """The outcome of a job whose worker process ended while running it (a crash inside an
-    FMU, a kill): ``reason`` says how. The other jobs go on (:meth:`Pool.run`)."""
-    reason: str
+    FMU, a kill): ``how`` it ended ('killed by SIGKILL', 'exit code 3'). The other jobs go
+    on (:meth:`Pool.run`)."""
+    how: str
+
+    @property
+    def reason(self) -> str:
+        return f"the worker process running it ended ({self.how})"
 
 
 def _ended(exitcode) -> str:
@@ -273,8 +278,7 @@ class Pool:
                     ok, value = w.conn.recv()
                 except (EOFError, OSError):
                     w.process.join(1.0)
-                    out[i] = Lost(f"the worker process running it ended "
-                                  f"({_ended(w.process.exitcode)})")
+                    out[i] = Lost(_ended(w.process.exitcode))
                     if not refreshed:       # no thread may run while forking
                         refreshed = True
                         if refresh is not None:
