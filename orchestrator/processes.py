@@ -237,6 +237,16 @@ class Pool:
         error = None
         refreshed = False
 
+        def fork_fresh(w: _Worker) -> _Worker:
+            """``w`` replaced by a worker forked now, after ``refresh`` (called once: no
+            thread of the parent may run while it forks)."""
+            nonlocal refreshed
+            if not refreshed:
+                refreshed = True
+                if refresh is not None:
+                    refresh()
+            return self._replace(w)
+
         def ready(fresh_worker: bool):
             for i in todo:
                 j = jobs[i]
@@ -256,11 +266,7 @@ class Pool:
                     i = ready(True)     # a fresh job it cannot run: a fresh worker can
                     if i is None:
                         continue
-                    if not refreshed:
-                        refreshed = True
-                        if refresh is not None:
-                            refresh()
-                    w = self._replace(w)
+                    w = fork_fresh(w)
                 todo.remove(i)
                 j = jobs[i]
                 arg = j.make(*(out[n] for n in j.needs)) if j.make is not None else j.arg
@@ -279,11 +285,7 @@ class Pool:
                 except (EOFError, OSError):
                     w.process.join(1.0)
                     out[i] = Lost(_ended(w.process.exitcode))
-                    if not refreshed:       # no thread may run while forking
-                        refreshed = True
-                        if refresh is not None:
-                            refresh()
-                    self._replace(w)
+                    fork_fresh(w)
                     continue
                 if not ok:
                     error = error or value
