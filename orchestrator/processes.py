@@ -87,6 +87,14 @@ def _stop(signum, frame):
     INTERRUPT.count = 1
 
 
+def _fork_blocked() -> set:
+    """The signals blocked while a worker is forked: STOP_SIGNAL and those INTERRUPT
+    catches."""
+    from orchestrator.cosim.master import INTERRUPT
+
+    return {STOP_SIGNAL, *getattr(INTERRUPT, "SIGNALS", (signal.SIGINT,))}
+
+
 def _serve(conn, handlers: dict):
     """A worker's loop: run the jobs the parent sends until it sends None (or goes)."""
     from orchestrator.cosim.master import INTERRUPT
@@ -97,6 +105,9 @@ def _serve(conn, handlers: dict):
         for s in getattr(INTERRUPT, "SIGNALS", (signal.SIGINT,)):
             signal.signal(s, signal.SIG_IGN)
         signal.signal(STOP_SIGNAL, _stop)
+        # blocked by the parent around the fork (Pool._spawn): what came meanwhile reaches
+        # these handlers now, not the parent's handlers or SIGUSR1's default (termination)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, _fork_blocked())
         while True:
             try:
                 job = conn.recv()
@@ -172,7 +183,13 @@ class Pool:
         parent, child = self._ctx.Pipe()
         p = self._ctx.Process(target=_serve, args=(child, self.handlers), daemon=True,
                               name="spacerobot-worker")
-        p.start()
+        # the child starts with the stop signals blocked until it has its own handlers
+        # (_serve); here they wait until the fork is done
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, _fork_blocked())
+        try:
+            p.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
         child.close()
         return _Worker(p, parent, fresh=fresh)
 
@@ -267,6 +284,9 @@ class Pool:
                     if i is None:
                         continue
                     w = fork_fresh(w)
+                    if INTERRUPT.requested:     # came while refresh() ran: start nothing
+                        self.stop()
+                        break
                 todo.remove(i)
                 j = jobs[i]
                 arg = j.make(*(out[n] for n in j.needs)) if j.make is not None else j.arg

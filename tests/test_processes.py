@@ -78,3 +78,17 @@ def test_an_exception_in_a_job_is_raised_after_the_running_jobs():
     with Pool(2, HANDLERS) as pool:
         with pytest.raises(ValueError, match="this job fails"):
             pool.run([Job("fail"), Job("square", 2)])
+
+
+def test_a_stop_signal_right_after_the_fork_waits_for_the_workers_handler():
+    """The parent may stop its workers at any moment, also while one is being forked: the
+    signal must reach the worker's handler (a stop request), not SIGUSR1's default action
+    (the worker's death) in the moment before the handler is installed."""
+    from orchestrator.processes import STOP_SIGNAL
+
+    with Pool(2, HANDLERS) as pool:
+        for w in pool.workers:                 # at once, before the children have started
+            os.kill(w.process.pid, STOP_SIGNAL)
+        out = pool.run([Job("square", 3), Job("square", 4)])
+        assert out == [9, 16], out
+        assert all(w.process.is_alive() for w in pool.workers)
