@@ -294,7 +294,7 @@ def draw_figure(job):
     return getattr(plots, name)(*args)
 
 
-def _prepare_figures(_=None):
+def _prepare_figures():
     """Import what drawing the figures needs (matplotlib)."""
     from orchestrator.output import plots  # noqa: F401
 
@@ -342,7 +342,7 @@ def run_paper(build_dir, out: Path, stop_time=experiment.STOP_TIME, step=experim
           + (f" in {jobs} processes" if jobs > 1 else "") + " ...", flush=True)
     with INTERRUPT:
         if jobs == 1:
-            return _paper(runner, None)
+            return _paper(runner)
         from orchestrator.processes import Pool
 
         runner.prepare()
@@ -355,7 +355,7 @@ def run_paper(build_dir, out: Path, stop_time=experiment.STOP_TIME, step=experim
                 importer.join()
 
 
-def _paper(runner: CaseRunner, pool) -> tuple[Path, str]:
+def _paper(runner: CaseRunner) -> tuple[Path, str]:
     """In this process: the cases one after another, then the figures."""
     out = runner.out
     results, table = run_cases(runner.build_dir, out, runner.stop_time, runner.step,

@@ -227,10 +227,6 @@ class Pool:
                 except ProcessLookupError:
                     pass
 
-    def map(self, name: str, args: list, done=None) -> list:
-        """``handlers[name](arg)`` for each of ``args``: :meth:`run` of independent jobs."""
-        return self.run([Job(name, a) for a in args], done)
-
     def run(self, jobs: list[Job], done=None, refresh=None) -> list:
         """Run ``jobs`` in the workers, each as soon as what it ``needs`` has finished and
         a worker is free (the first such in list order); return their values in the
